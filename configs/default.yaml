@@ -1,0 +1,73 @@
+# torchtrack defaults: every constant of the method, with its SPEC.md section.
+# Override with `--config FILE.yaml` (same layout, any subset) or `--set key=value`.
+
+device: cpu            # cpu | cuda | auto
+
+model:                 # SPEC 1, person model (metres)
+  head_w: 0.16
+  head_h: 0.24
+  head_d: 0.20
+  neck: 0.04
+  torso_w: 0.22        # distance between the two cylinder axes
+  torso_h: 0.56
+  r: 0.11              # radius of the side cylinders
+  shoulder_dy: 0.04    # shoulder line below the torso top
+
+state:                 # SPEC 2
+  free: [ry, tx, ty, tz]   # free pose components; their rates are free too
+
+ekf:                   # SPEC 2 and 7, (9)-(13)
+  acc_rot: 0.01        # rad/frame^2
+  acc_trans: 0.01      # m/frame^2
+  obs_stride: 2        # every n-th pixel in x and y
+  use_shape: true      # W_s and p_B in (11)
+
+matching:              # SPEC 3, (16)-(18)
+  sad_window: 7
+  d_max: 128           # at reference_width
+  flow_radius: 10      # at reference_width
+  reference_width: 320
+  scale_with_width: true
+  subpixel: true
+  c_v: 25.0            # (16)
+  c_d: 25.0            # (17)
+  k_v: 50.0            # (18)
+  k_d: 50.0            # (18)
+  var_min: 0.08333333333333333   # 1/12 px^2
+  c_sad: 20.0          # per window pixel
+  c_corner: 100.0      # Shi-Tomasi, 0..255 images
+  uniqueness: 0.05
+  chunk: 16            # displacements per cost-volume chunk
+
+region:                # SPEC 5, (3)-(8)
+  prior: cubature      # cubature | mc
+  cubature_w0: 0.2
+  mc_samples: 64
+  uniform_flow: 10.0   # px/frame at reference_width
+  uniform_disp: 130.0  # px at reference_width
+  t_T: 0.5
+  cues: both           # both | flow | disparity
+
+shape:                 # SPEC 6
+  n_shoulder_rows: 5
+  gap: 2
+  var_floor: 0.25
+  n_top: 3
+  occl_ratio: 0.5
+  occl_front_ratio: 0.3
+  occl_sigma: 3.0
+  merge_ratio: 1.3
+
+candidates:            # SPEC 8, (14)-(15)
+  vicinity_deg: 10.0
+  elim_frames: 5
+  elim_ratio: 1.5
+  max_candidates: 8
+
+init:                  # SPEC 9
+  init_flow: 1.0
+  init_disp: 3.0
+  std_rot: 0.2
+  std_trans: 0.1
+  std_rate_rot: 0.05
+  std_rate_trans: 0.05

@@ -1,0 +1,406 @@
+"""One typed, frozen configuration object for the whole pipeline.
+
+Every constant of the method (SPEC sections 1-9) is a field here with its
+default; ``configs/default.yaml`` lists the same keys and values with their
+SPEC references. A configuration is built from the defaults, then YAML files,
+then ``key=value`` overrides, and is validated as a whole: an unknown key, a
+wrong type or an out-of-range value raises :class:`ConfigError` naming the
+dotted key (and the closest valid key for a typo).
+
+Example:
+    >>> cfg = load_config(overrides=["ekf.acc_rot=0.02"])
+    >>> cfg.ekf.acc_rot
+    0.02
+    >>> cfg.matching.sad_window
+    7
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import yaml
+
+__all__ = [
+    "ConfigError",
+    "Config",
+    "ModelConfig",
+    "StateConfig",
+    "EKFConfig",
+    "MatchingConfig",
+    "RegionConfig",
+    "ShapeConfig",
+    "CandidateConfig",
+    "InitConfig",
+    "load_config",
+    "config_to_dict",
+    "resolve_device",
+]
+
+
+class ConfigError(ValueError):
+    """A configuration key, type or value is not valid."""
+
+
+def _f(default: Any, *, lo: float | None = None, hi: float | None = None,
+       lo_open: bool = False, choices: Iterable[Any] | None = None, doc: str = "") -> Any:
+    """A field with a validated range (``lo``/``hi`` inclusive unless ``lo_open``)."""
+    meta = {"lo": lo, "hi": hi, "lo_open": lo_open,
+            "choices": tuple(choices) if choices is not None else None, "doc": doc}
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda: type(default)(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Person model of SPEC section 1 (Fig. 2), metres."""
+
+    head_w: float = _f(0.16, lo=0, lo_open=True, doc="head box width")
+    head_h: float = _f(0.24, lo=0, lo_open=True, doc="head box height")
+    head_d: float = _f(0.20, lo=0, lo_open=True, doc="head box depth")
+    neck: float = _f(0.04, lo=0, doc="gap between torso top and head bottom")
+    torso_w: float = _f(0.22, lo=0, doc="distance between the two cylinder axes")
+    torso_h: float = _f(0.56, lo=0, lo_open=True, doc="torso height")
+    r: float = _f(0.11, lo=0, lo_open=True, doc="radius of the torso side cylinders")
+    shoulder_dy: float = _f(0.04, lo=0, doc="shoulder line below the torso top")
+
+
+@dataclass(frozen=True)
+class StateConfig:
+    """State of SPEC section 2: which of the 6 pose components the filter estimates."""
+
+    free: tuple[str, ...] = _f(("ry", "tx", "ty", "tz"),
+                               choices=("rx", "ry", "rz", "tx", "ty", "tz"),
+                               doc="free pose components (their rates are free too)")
+
+
+@dataclass(frozen=True)
+class EKFConfig:
+    """Motion model (9)-(10) and update (11)-(13)."""
+
+    acc_rot: float = _f(0.01, lo=0, doc="acceleration std, rad/frame^2")
+    acc_trans: float = _f(0.01, lo=0, doc="acceleration std, m/frame^2")
+    obs_stride: int = _f(2, lo=1, doc="use every n-th pixel in x and y")
+    use_shape: bool = _f(True, doc="use W_s and p_B in (11) (False: the paper's Fig. 10 ablation)")
+
+
+@dataclass(frozen=True)
+class MatchingConfig:
+    """SAD flow and disparity of SPEC section 3, (16)-(18)."""
+
+    sad_window: int = _f(7, lo=1, doc="SAD window W (odd)")
+    d_max: int = _f(128, lo=0, doc="largest disparity at reference_width")
+    flow_radius: int = _f(10, lo=0, doc="flow search radius R at reference_width")
+    reference_width: int = _f(320, lo=1, doc="image width that d_max and flow_radius refer to")
+    scale_with_width: bool = _f(True, doc="scale d_max and flow_radius with the image width")
+    subpixel: bool = _f(True, doc="parabola sub-pixel refinement")
+    c_v: float = _f(25.0, lo=0, doc="(16) flow contrast threshold")
+    c_d: float = _f(25.0, lo=0, doc="(17) disparity contrast threshold")
+    k_v: float = _f(50.0, lo=0, lo_open=True, doc="(18) flow variance numerator")
+    k_d: float = _f(50.0, lo=0, lo_open=True, doc="(18) disparity variance numerator")
+    var_min: float = _f(1.0 / 12.0, lo=0, doc="variance floor, px^2 (quantisation)")
+    c_sad: float = _f(20.0, lo=0, lo_open=True, doc="largest best SAD per window pixel")
+    c_corner: float = _f(100.0, lo=0, doc="Shi-Tomasi response threshold for flow")
+    uniqueness: float = _f(0.05, lo=0, doc="ambiguity ratio (negative: off)")
+    chunk: int = _f(16, lo=1, doc="displacements per chunk of the cost volume")
+
+
+@dataclass(frozen=True)
+class RegionConfig:
+    """Target region of SPEC section 5, (3)-(8)."""
+
+    prior: str = _f("cubature", choices=("cubature", "mc"), doc="prior (6) evaluation")
+    cubature_w0: float = _f(0.2, lo=0, hi=1, doc="weight of the mean point")
+    mc_samples: int = _f(64, lo=1, doc="samples for prior='mc'")
+    uniform_flow: float = _f(10.0, lo=0, lo_open=True, doc="U over flow [-a, a]^2 at reference_width")
+    uniform_disp: float = _f(130.0, lo=0, lo_open=True, doc="U over disparity [0, a] at reference_width")
+    t_T: float = _f(0.5, lo=0, hi=1, doc="posterior threshold for S_t")
+    cues: str = _f("both", choices=("both", "flow", "disparity"),
+                   doc="which observations make the likelihood (ablations)")
+
+
+@dataclass(frozen=True)
+class ShapeConfig:
+    """Shape observations of SPEC section 6."""
+
+    n_shoulder_rows: int = _f(5, lo=2, doc="N_S rows around the shoulder line")
+    gap: int = _f(2, lo=0, doc="largest gap bridged in a run, px")
+    var_floor: float = _f(0.25, lo=0, lo_open=True, doc="variance floor, px^2")
+    n_top: int = _f(3, lo=1, doc="N_t: pixels needed on the vertex row")
+    occl_ratio: float = _f(0.5, lo=0, hi=1, doc="occluded if fewer of the silhouette are in S_t")
+    occl_front_ratio: float = _f(0.3, lo=0, hi=1, doc="occluded if more see a nearer disparity")
+    occl_sigma: float = _f(3.0, lo=0, doc="sigmas for 'nearer than predicted'")
+    merge_ratio: float = _f(1.3, lo=1, doc="merged if W_s exceeds this x predicted")
+
+
+@dataclass(frozen=True)
+class CandidateConfig:
+    """Candidates of SPEC section 8, (14)-(15)."""
+
+    vicinity_deg: float = _f(10.0, lo=0, hi=90, doc="vicinity of an extremum of W_s(r_y)")
+    elim_frames: int = _f(5, lo=1, doc="frames over the ratio before elimination")
+    elim_ratio: float = _f(1.5, lo=1, doc="criterion ratio to the best")
+    max_candidates: int = _f(8, lo=1, doc="K slots per target")
+
+
+@dataclass(frozen=True)
+class InitConfig:
+    """Initialisation of SPEC section 9."""
+
+    init_flow: float = _f(1.0, lo=0, doc="moving if |flow| exceeds this, px/frame")
+    init_disp: float = _f(3.0, lo=0, doc="|d - Z_m| below this joins S_0, px")
+    std_rot: float = _f(0.2, lo=0, lo_open=True, doc="initial std of r_y, rad")
+    std_trans: float = _f(0.1, lo=0, lo_open=True, doc="initial std of the translation, m")
+    std_rate_rot: float = _f(0.05, lo=0, lo_open=True, doc="initial std of the rotation rate")
+    std_rate_trans: float = _f(0.05, lo=0, lo_open=True, doc="initial std of the velocity")
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration; sections as in SPEC.md."""
+
+    device: str = _f("cpu", choices=("cpu", "cuda", "auto"), doc="where tensors are made")
+    model: ModelConfig = field(default_factory=ModelConfig)
+    state: StateConfig = field(default_factory=StateConfig)
+    ekf: EKFConfig = field(default_factory=EKFConfig)
+    matching: MatchingConfig = field(default_factory=MatchingConfig)
+    region: RegionConfig = field(default_factory=RegionConfig)
+    shape: ShapeConfig = field(default_factory=ShapeConfig)
+    candidates: CandidateConfig = field(default_factory=CandidateConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+
+    def replace(self, **dotted: Any) -> "Config":
+        """A copy with dotted keys replaced, validated: ``cfg.replace(**{"ekf.acc_rot": 0.02})``."""
+        data = config_to_dict(self)
+        for key, value in dotted.items():
+            _set_dotted(data, key, value, source="replace()")
+        return _build(Config, data, "")
+
+
+# ---------------------------------------------------------------- building
+
+
+def _field_types(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _is_section(tp: Any) -> bool:
+    return dataclasses.is_dataclass(tp)
+
+
+def _all_keys(cls: type = None, prefix: str = "") -> list[str]:
+    cls = cls or Config
+    keys = []
+    hints = _field_types(cls)
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        if _is_section(tp):
+            keys += _all_keys(tp, f"{prefix}{f.name}.")
+        else:
+            keys.append(prefix + f.name)
+    return keys
+
+
+def _unknown(key: str, valid: Iterable[str]) -> ConfigError:
+    valid = list(valid)
+    close = difflib.get_close_matches(key, valid, n=1, cutoff=0.5)
+    if not close:
+        leaf = key.rsplit(".", 1)[-1]
+        close = [k for k in valid if k.rsplit(".", 1)[-1] == leaf][:1] or difflib.get_close_matches(
+            leaf, [k.rsplit(".", 1)[-1] for k in valid], n=1)
+        close = [k for k in valid if close and k.endswith(close[0])][:1]
+    hint = f"; did you mean '{close[0]}'?" if close else ""
+    return ConfigError(f"unknown config key '{key}'{hint}")
+
+
+def _coerce(key: str, tp: Any, value: Any, meta: Mapping[str, Any]) -> Any:
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        if isinstance(value, str):
+            value = [v.strip() for v in value.split(",") if v.strip()]
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"config key '{key}' must be a list, got {value!r}")
+        value = tuple(value)
+        for v in value:
+            if not isinstance(v, str):
+                raise ConfigError(f"config key '{key}' must be a list of strings, got {v!r}")
+        return value
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"config key '{key}' must be true or false, got {value!r}")
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise ConfigError(f"config key '{key}' must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"config key '{key}' must be a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"config key '{key}' must be finite, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"config key '{key}' must be a string, got {value!r}")
+        return value
+    raise ConfigError(f"config key '{key}' has an unsupported type {tp!r}")  # pragma: no cover
+
+
+def _check_range(key: str, value: Any, meta: Mapping[str, Any]) -> None:
+    choices = meta.get("choices")
+    if choices is not None:
+        items = value if isinstance(value, tuple) else (value,)
+        for v in items:
+            if v not in choices:
+                raise ConfigError(f"config key '{key}' must be one of {list(choices)}, got {v!r}")
+        if isinstance(value, tuple) and len(set(value)) != len(value):
+            raise ConfigError(f"config key '{key}' has repeated entries: {list(value)}")
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and isinstance(value, (int, float)) and not isinstance(value, bool):
+        if value < lo or (meta.get("lo_open") and value == lo):
+            op = ">" if meta.get("lo_open") else ">="
+            raise ConfigError(f"config key '{key}' must be {op} {lo}, got {value!r}")
+    if hi is not None and isinstance(value, (int, float)) and value > hi:
+        raise ConfigError(f"config key '{key}' must be <= {hi}, got {value!r}")
+
+
+def _build(cls: type, data: Mapping[str, Any], prefix: str) -> Any:
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"config section '{prefix.rstrip('.') or '<root>'}' must be a mapping, got {data!r}")
+    hints = _field_types(cls)
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    for k in data:
+        if k not in names:
+            raise _unknown(prefix + str(k), _all_keys())
+    kwargs = {}
+    for name, f in names.items():
+        if name not in data:
+            continue
+        tp, key = hints[name], prefix + name
+        if _is_section(tp):
+            kwargs[name] = _build(tp, data[name] if data[name] is not None else {}, key + ".")
+        else:
+            value = _coerce(key, tp, data[name], f.metadata)
+            _check_range(key, value, f.metadata)
+            kwargs[name] = value
+    obj = cls(**kwargs)
+    _check_section(obj, prefix)
+    return obj
+
+
+def _check_section(obj: Any, prefix: str) -> None:
+    """Cross-field rules."""
+    if isinstance(obj, MatchingConfig) and obj.sad_window % 2 == 0:
+        raise ConfigError(f"config key '{prefix}sad_window' must be odd, got {obj.sad_window}")
+    if isinstance(obj, StateConfig) and not obj.free:
+        raise ConfigError(f"config key '{prefix}free' must name at least one component")
+
+
+def config_to_dict(cfg: Any) -> dict[str, Any]:
+    """Plain nested dict (lists for tuples), as written to YAML or JSON."""
+    out = {}
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(v):
+            out[f.name] = config_to_dict(v)
+        elif isinstance(v, tuple):
+            out[f.name] = list(v)
+        else:
+            out[f.name] = v
+    return out
+
+
+def _merge(base: dict[str, Any], new: Mapping[str, Any], prefix: str = "") -> None:
+    for k, v in new.items():
+        if isinstance(v, Mapping) and isinstance(base.get(k), dict):
+            _merge(base[k], v, prefix + f"{k}.")
+        else:
+            base[k] = v
+
+
+def _set_dotted(data: dict[str, Any], key: str, value: Any, source: str) -> None:
+    valid = _all_keys()
+    if key not in valid:
+        raise _unknown(key, valid)
+    node = data
+    parts = key.split(".")
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+    node[parts[-1]] = value
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``'ekf.acc_rot=0.02'`` -> ``('ekf.acc_rot', 0.02)`` (the value is read as YAML)."""
+    if "=" not in text:
+        raise ConfigError(f"override '{text}' must look like key=value")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as e:
+        raise ConfigError(f"override '{text}': value is not valid YAML ({e})") from None
+    return key, value
+
+
+def load_config(paths: Iterable[str | Path] = (), overrides: Iterable[str] = (),
+                base: Mapping[str, Any] | None = None) -> Config:
+    """Defaults, then each YAML file in order, then ``key=value`` overrides.
+
+    Args:
+        paths: YAML files of the same nested layout as ``configs/default.yaml``.
+        overrides: strings like ``"ekf.acc_rot=0.02"`` (the value parsed as YAML).
+        base: an optional nested mapping applied before the files.
+
+    Raises:
+        ConfigError: naming the file and the key for anything not valid.
+    """
+    data = config_to_dict(Config())
+    if base:
+        _merge(data, base)
+    for path in paths:
+        path = Path(path)
+        try:
+            loaded = yaml.safe_load(path.read_text()) or {}
+        except FileNotFoundError:
+            raise ConfigError(f"{path}: config file not found") from None
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{path}: not valid YAML ({e})") from None
+        if not isinstance(loaded, Mapping):
+            raise ConfigError(f"{path}: a config file must hold a mapping of sections")
+        try:
+            _build(Config, _merged_copy(data, loaded), "")
+        except ConfigError as e:
+            raise ConfigError(f"{path}: {e}") from None
+        _merge(data, loaded)
+    for text in overrides:
+        key, value = parse_override(text)
+        _set_dotted(data, key, value, source="--set")
+    return _build(Config, data, "")
+
+
+def _merged_copy(data: dict[str, Any], new: Mapping[str, Any]) -> dict[str, Any]:
+    import copy
+
+    out = copy.deepcopy(data)
+    _merge(out, new)
+    return out
+
+
+def resolve_device(cfg: Config):
+    """The torch device named by ``cfg.device`` (``auto``: CUDA when available)."""
+    import torch
+
+    if cfg.device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if cfg.device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("config key 'device' is 'cuda' but no CUDA device is available")
+    return torch.device(cfg.device)
