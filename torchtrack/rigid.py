@@ -1,0 +1,118 @@
+"""Rigid transforms of the state, SPEC Eqs. (1)-(2).
+
+The 12-D state is ``x = [q, q_dot]`` with ``q = (r_x, r_y, r_z, t_x, t_y, t_z)``:
+rotation of the body about its origin ``O_b`` and translation of ``O_b`` in the
+world. **[choice]** The rotation is ``R_bw = R_y(r_y) R_x(r_x) R_z(r_z)`` (heading
+first), so for an upright walker only ``r_y`` is non-zero. With the camera
+looking along world +Z, ``r_y = 0`` shows the person's back and ``r_y = pi``
+their chest (``Z_b`` points out of the chest).
+
+The filter runs on the free components only (``cfg.state.free``; default
+``ry, tx, ty, tz`` and their rates, n = 8): :func:`to_full` and :func:`to_free`
+map between the two layouts.
+
+Example:
+    >>> import torch
+    >>> q = torch.tensor([0.0, 0.5, 0.0, 1.0, 0.5, 4.0])
+    >>> Q = pose_matrix(q)
+    >>> Q[:3, 3].tolist()
+    [1.0, 0.5, 4.0]
+    >>> idx = free_indices(("ry", "tx", "ty", "tz"))
+    >>> idx
+    [1, 3, 4, 5, 7, 9, 10, 11]
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "POSE_NAMES",
+    "STATE_NAMES",
+    "free_indices",
+    "to_full",
+    "to_free",
+    "rotation_matrix",
+    "rotation_matrix_rate",
+    "pose_matrix",
+    "pose_matrix_rate",
+]
+
+POSE_NAMES = ("rx", "ry", "rz", "tx", "ty", "tz")
+STATE_NAMES = POSE_NAMES + tuple(n + "_dot" for n in POSE_NAMES)
+
+
+def free_indices(free: Sequence[str]) -> list[int]:
+    """Indices into the 12-D state of the free pose components followed by their rates."""
+    unknown = [c for c in free if c not in POSE_NAMES]
+    if unknown:
+        raise ValueError(f"unknown state components {unknown}; valid: {list(POSE_NAMES)}")
+    pose = sorted(POSE_NAMES.index(c) for c in free)
+    return pose + [i + 6 for i in pose]
+
+
+def to_full(x: Tensor, free: Sequence[str], fill: Tensor | None = None) -> Tensor:
+    """12-D states ``(..., 12)`` from free states ``(..., n)``; others taken from ``fill`` (zeros)."""
+    idx = free_indices(free)
+    if x.shape[-1] != len(idx):
+        raise ValueError(f"free state has {x.shape[-1]} components, expected {len(idx)} for {list(free)}")
+    full = torch.zeros(x.shape[:-1] + (12,), dtype=x.dtype, device=x.device) if fill is None \
+        else fill.expand(x.shape[:-1] + (12,)).clone()
+    full[..., idx] = x
+    return full
+
+
+def to_free(x12: Tensor, free: Sequence[str]) -> Tensor:
+    """Free components ``(..., n)`` of 12-D states ``(..., 12)``."""
+    return x12[..., free_indices(free)]
+
+
+def _axis_rotations(r: Tensor):
+    """The three elementary rotations and their derivatives, each ``(..., 3, 3)``."""
+    c, s = torch.cos(r), torch.sin(r)
+    zero, one = torch.zeros_like(c[..., 0]), torch.ones_like(c[..., 0])
+
+    def mat(rows):
+        return torch.stack([torch.stack(row, -1) for row in rows], -2)
+
+    cx, sx, cy, sy, cz, sz = c[..., 0], s[..., 0], c[..., 1], s[..., 1], c[..., 2], s[..., 2]
+    rx = mat([[one, zero, zero], [zero, cx, -sx], [zero, sx, cx]])
+    ry = mat([[cy, zero, sy], [zero, one, zero], [-sy, zero, cy]])
+    rz = mat([[cz, -sz, zero], [sz, cz, zero], [zero, zero, one]])
+    drx = mat([[zero, zero, zero], [zero, -sx, -cx], [zero, cx, -sx]])
+    dry = mat([[-sy, zero, cy], [zero, zero, zero], [-cy, zero, -sy]])
+    drz = mat([[-sz, -cz, zero], [cz, -sz, zero], [zero, zero, zero]])
+    return (rx, ry, rz), (drx, dry, drz)
+
+
+def rotation_matrix(r: Tensor) -> Tensor:
+    """``R = R_y(r_y) R_x(r_x) R_z(r_z)`` for rotations ``r = (r_x, r_y, r_z)`` of shape ``(..., 3)``."""
+    (rx, ry, rz), _ = _axis_rotations(r)
+    return ry @ rx @ rz
+
+
+def rotation_matrix_rate(r: Tensor, r_dot: Tensor) -> Tensor:
+    """Time derivative ``dR/dt`` of :func:`rotation_matrix` given the rates ``r_dot (..., 3)``."""
+    (rx, ry, rz), (drx, dry, drz) = _axis_rotations(r)
+    w = r_dot[..., :, None, None]
+    return (dry @ rx @ rz) * w[..., 1, :, :] + (ry @ drx @ rz) * w[..., 0, :, :] \
+        + (ry @ rx @ drz) * w[..., 2, :, :]
+
+
+def _homogeneous(rot: Tensor, t: Tensor, last: float) -> Tensor:
+    top = torch.cat([rot, t.unsqueeze(-1)], -1)
+    bottom = torch.zeros(rot.shape[:-2] + (1, 4), dtype=rot.dtype, device=rot.device)
+    bottom[..., 0, 3] = last
+    return torch.cat([top, bottom], -2)
+
+
+def pose_matrix(q: Tensor) -> Tensor:
+    """Body-to-world transform ``Q_bw (..., 4, 4)`` of poses ``q (..., 6)`` (Eqs. (1)-(2))."""
+    return _homogeneous(rotation_matrix(q[..., :3]), q[..., 3:6], 1.0)
+
+
+def pose_matrix_rate(q: Tensor, q_dot: Tensor) -> Tensor:
+    """``Q'_bw = dQ_bw/dt (..., 4, 4)``: ``[[dR/dt, t_dot], [0, 0]]``, used by (A.1)."""
+    return _homogeneous(rotation_matrix_rate(q[..., :3], q_dot[..., :3]), q_dot[..., 3:6], 0.0)
