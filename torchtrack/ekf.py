@@ -1,0 +1,293 @@
+"""Extended Kalman filter of SPEC sections 2 and 7, Eqs. (9)-(13) and (15).
+
+The filter runs on the free state ``x = [q_free, q_dot_free]`` (``n = 2 n_free``):
+the free pose components of ``cfg.state.free`` in the canonical order
+``(rx, ry, rz, tx, ty, tz)`` (the order of the 12-D state), followed by their
+rates. Units: metres, radians, per frame (dt = 1 frame).
+
+Everything is batched by broadcasting over leading dimensions, typically
+``(B, K)`` = targets x candidate slots: a mean is ``(..., n)``, a covariance
+``(..., n, n)``, observations ``(..., M, ...)`` with ``M`` scalar observations
+per element. There is no Python loop over filters and no branching on data;
+an element without any valid observation simply keeps its prediction.
+
+Prediction (9)-(10)::
+
+    x~_t = F x^_{t-1},   X~_t = F X^_{t-1} F^T + U,   F = [[I, I], [0, I]]
+
+Update **[choice]** in information form, exactly equivalent to the gain form
+(12)-(13) for a diagonal ``W``::
+
+    J = sum_i H_i^T W_i^-1 H_i,   g = sum_i H_i^T W_i^-1 r_i,   r_i = y_i - h_i(x~)
+    X^ = (X~^-1 + J)^-1,          x^ = x~ + X^ g
+
+Example:
+    >>> import torch
+    >>> from torchtrack.config import Config
+    >>> F, U = motion_model(Config(), dtype=torch.float64)
+    >>> F.shape, U.shape
+    (torch.Size([8, 8]), torch.Size([8, 8]))
+    >>> prior = GaussianState(torch.zeros(2, 3, 8, dtype=torch.float64),
+    ...                       torch.eye(8, dtype=torch.float64).expand(2, 3, 8, 8))
+    >>> pred = predict(prior, F, U)
+    >>> H = torch.randn(2, 3, 50, 8, dtype=torch.float64)
+    >>> W = torch.ones(2, 3, 50, dtype=torch.float64)
+    >>> r = torch.randn(2, 3, 50, dtype=torch.float64)
+    >>> valid = torch.ones(2, 3, 50, dtype=torch.bool)
+    >>> out = update_information(pred, H, W, r, valid)
+    >>> out.state.mean.shape, out.criterion.shape, out.n_obs[0, 0].item()
+    (torch.Size([2, 3, 8]), torch.Size([2, 3]), 50)
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Sequence
+
+import torch
+from torch import Tensor
+
+from torchtrack.config import Config
+
+__all__ = [
+    "GaussianState",
+    "UpdateResult",
+    "free_pose_names",
+    "motion_model",
+    "predict",
+    "update_information",
+    "observation_stride_mask",
+]
+
+_POSE_ORDER = ("rx", "ry", "rz", "tx", "ty", "tz")
+
+
+class GaussianState(NamedTuple):
+    """A batch of Gaussian states: ``mean (..., n)``, ``cov (..., n, n)``.
+
+    Leading dimensions broadcast (``(B, K)`` targets x candidate slots).
+
+    Example:
+        >>> s = GaussianState(torch.zeros(4, 2, 8), torch.eye(8).expand(4, 2, 8, 8))
+        >>> s.batch_shape, s.dim
+        (torch.Size([4, 2]), 8)
+        >>> s.select((slice(None), 1)).mean.shape
+        torch.Size([4, 8])
+    """
+
+    mean: Tensor
+    cov: Tensor
+
+    @property
+    def dim(self) -> int:
+        """State dimension ``n``."""
+        return self.mean.shape[-1]
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        """Broadcast leading dimensions of mean and covariance."""
+        return torch.broadcast_shapes(self.mean.shape[:-1], self.cov.shape[:-2])
+
+    def to(self, *args, **kwargs) -> "GaussianState":
+        """Both tensors moved / cast like :meth:`torch.Tensor.to`."""
+        return GaussianState(self.mean.to(*args, **kwargs), self.cov.to(*args, **kwargs))
+
+    def select(self, index) -> "GaussianState":
+        """Index the leading (batch) dimensions: ``state.select((b, k))``."""
+        return GaussianState(self.mean[index], self.cov[index])
+
+    def mahalanobis_squared(self, x: Tensor) -> Tensor:
+        """``(x - mean)^T cov^-1 (x - mean)`` over the leading dimensions."""
+        d = (x - self.mean).unsqueeze(-1)
+        L = torch.linalg.cholesky(self.cov)
+        z = torch.linalg.solve_triangular(L, d, upper=False)
+        return z.squeeze(-1).pow(2).sum(-1)
+
+
+class UpdateResult(NamedTuple):
+    """Result of :func:`update_information`.
+
+    Attributes:
+        state: the filtered state ``(x^, X^)``; the prediction where ``n_obs == 0``.
+        criterion: Eq. (15) ``C = (1/n_t) r^T W^-1 r`` over the valid observations,
+            ``(...)``; 0 where ``n_obs == 0`` (use ``n_obs`` to tell).
+        n_obs: number of valid observations ``n_t``, ``(...)`` int64.
+    """
+
+    state: GaussianState
+    criterion: Tensor
+    n_obs: Tensor
+
+
+def free_pose_names(free: Sequence[str]) -> tuple[str, ...]:
+    """Free pose components in the order of the state vector (canonical order).
+
+    Example:
+        >>> free_pose_names(("tz", "ry", "tx", "ty"))
+        ('ry', 'tx', 'ty', 'tz')
+    """
+    unknown = [c for c in free if c not in _POSE_ORDER]
+    if unknown:
+        raise ValueError(f"unknown state components {unknown}; valid: {list(_POSE_ORDER)}")
+    return tuple(c for c in _POSE_ORDER if c in free)
+
+
+def motion_model(cfg: Config, n_free: int | None = None, dtype: torch.dtype | None = None,
+                 device: torch.device | str | None = None) -> tuple[Tensor, Tensor]:
+    """Constant-velocity model of Eq. (9): ``F (n, n)`` and ``U (n, n)``.
+
+    ``F = [[I, I], [0, I]]`` (dt = 1 frame); ``U`` is the discrete white-noise
+    acceleration covariance, per free component with acceleration std ``a``
+    (``cfg.ekf.acc_rot`` for rotations, ``cfg.ekf.acc_trans`` for translations)::
+
+        U[(p, v), (p, v)] = a^2 [[1/4, 1/2], [1/2, 1]]
+
+    Args:
+        cfg: configuration (``state.free``, ``ekf.acc_rot``, ``ekf.acc_trans``).
+        n_free: number of free pose components; checked against ``cfg.state.free``
+            when given.
+        dtype, device: of the returned tensors (default dtype, CPU).
+
+    Example:
+        >>> F, U = motion_model(Config().replace(**{"state.free": ["ry"], "ekf.acc_rot": 0.1}))
+        >>> F.tolist()
+        [[1.0, 1.0], [0.0, 1.0]]
+        >>> [[round(v, 6) for v in row] for row in U.tolist()]
+        [[0.0025, 0.005], [0.005, 0.01]]
+    """
+    names = free_pose_names(cfg.state.free)
+    if n_free is not None and n_free != len(names):
+        raise ValueError(f"n_free={n_free} does not match state.free={list(cfg.state.free)} "
+                         f"({len(names)} components)")
+    nf = len(names)
+    dtype = dtype or torch.get_default_dtype()
+    eye = torch.eye(nf, dtype=dtype, device=device)
+    zero = torch.zeros(nf, nf, dtype=dtype, device=device)
+    F = torch.cat([torch.cat([eye, eye], 1), torch.cat([zero, eye], 1)], 0)
+    acc = torch.tensor([cfg.ekf.acc_rot if c.startswith("r") else cfg.ekf.acc_trans for c in names],
+                       dtype=dtype, device=device)
+    # u = G a with G = [1/2, 1] per component (position gets a/2, rate gets a).
+    G = torch.cat([torch.diag(0.5 * acc), torch.diag(acc)], 0)
+    U = G @ G.T
+    return F, U
+
+
+def _symmetrise(A: Tensor) -> Tensor:
+    return 0.5 * (A + A.transpose(-1, -2))
+
+
+def predict(state: GaussianState, F: Tensor, U: Tensor) -> GaussianState:
+    """Prediction of Eq. (10): ``x~ = F x^``, ``X~ = F X^ F^T + U`` (symmetrised).
+
+    Args:
+        state: ``mean (..., n)``, ``cov (..., n, n)``.
+        F, U: ``(n, n)`` or broadcastable ``(..., n, n)``.
+
+    Example:
+        >>> F, U = motion_model(Config().replace(**{"state.free": ["tx"]}), dtype=torch.float64)
+        >>> s = predict(GaussianState(torch.tensor([1.0, 0.5], dtype=torch.float64),
+        ...                           torch.eye(2, dtype=torch.float64)), F, U)
+        >>> s.mean.tolist()
+        [1.5, 0.5]
+    """
+    n = state.mean.shape[-1]
+    if F.shape[-2:] != (n, n) or U.shape[-2:] != (n, n):
+        raise ValueError(f"F {tuple(F.shape)} and U {tuple(U.shape)} must end in ({n}, {n})")
+    mean = (F @ state.mean.unsqueeze(-1)).squeeze(-1)
+    cov = _symmetrise(F @ state.cov @ F.transpose(-1, -2) + U)
+    return GaussianState(mean, cov)
+
+
+def update_information(state: GaussianState, H: Tensor, W_diag: Tensor, residual: Tensor,
+                       valid: Tensor) -> UpdateResult:
+    """EKF update (12)-(13) in information form, and the criterion (15).
+
+    With ``r_i = y_i - h_i(x~)`` the residuals at the prediction and ``W``
+    diagonal, over the valid scalar observations ``i``::
+
+        J = sum_i H_i^T W_i^-1 H_i,     g = sum_i H_i^T W_i^-1 r_i
+        X^ = (X~^-1 + J)^-1,            x^ = x~ + X^ g
+        C = (1/n_t) sum_i r_i^2 / W_i                                  (15)
+
+    equal to ``K = X~ H^T (H X~ H^T + W)^-1``, ``x^ = x~ + K r``,
+    ``X^ = (I - K H) X~`` of (12)-(13) without forming the ``m x m`` matrix.
+    **[choice]** ``X~^-1`` is never formed: with ``X~ = L L^T`` (Cholesky),
+    ``X^ = L (I + L^T J L)^-1 L^T``, whose inner matrix is ``>= I`` and always
+    well conditioned. The result is symmetrised.
+
+    Elements with no valid observation keep the prediction exactly (masked,
+    no branching). Values of ``H``, ``W_diag`` and ``residual`` where ``valid`` is
+    False are ignored, even when not finite.
+
+    Args:
+        state: prediction ``mean (..., n)``, ``cov (..., n, n)`` (positive definite).
+        H: Jacobians ``(..., M, n)``.
+        W_diag: observation variances ``(..., M)``, > 0 where valid.
+        residual: ``y - h(x~)``, ``(..., M)``.
+        valid: ``(..., M)`` bool.
+
+    Returns:
+        :class:`UpdateResult` ``(state, criterion (...), n_obs (...))``.
+
+    Example:
+        >>> s = GaussianState(torch.zeros(2, dtype=torch.float64), torch.eye(2, dtype=torch.float64))
+        >>> H = torch.tensor([[1.0, 0.0]], dtype=torch.float64)
+        >>> out = update_information(s, H, torch.ones(1, dtype=torch.float64),
+        ...                          torch.tensor([2.0], dtype=torch.float64), torch.tensor([True]))
+        >>> out.state.mean.round(decimals=6).tolist(), out.state.cov.diagonal().round(decimals=6).tolist()
+        ([1.0, 0.0], [0.5, 1.0])
+        >>> out.criterion.item(), out.n_obs.item()
+        (4.0, 1)
+    """
+    n = state.mean.shape[-1]
+    if state.cov.shape[-2:] != (n, n):
+        raise ValueError(f"cov {tuple(state.cov.shape)} must end in ({n}, {n}) for mean "
+                         f"{tuple(state.mean.shape)}")
+    if H.ndim < 2 or H.shape[-1] != n:
+        raise ValueError(f"H {tuple(H.shape)} must be (..., M, {n})")
+    M = H.shape[-2]
+    for name, t in (("W_diag", W_diag), ("residual", residual), ("valid", valid)):
+        if t.ndim < 1 or t.shape[-1] != M:
+            raise ValueError(f"{name} {tuple(t.shape)} must be (..., {M}) like H {tuple(H.shape)}")
+    if valid.dtype != torch.bool:
+        raise TypeError(f"valid must be a bool tensor, got {valid.dtype}")
+
+    zero = torch.zeros((), dtype=H.dtype, device=H.device)
+    w_inv = torch.where(valid, 1.0 / torch.where(valid, W_diag, torch.ones_like(W_diag)), zero)
+    Hm = torch.where(valid.unsqueeze(-1), H, zero)
+    rm = torch.where(valid, residual, zero)
+
+    J = torch.einsum("...mi,...m,...mj->...ij", Hm, w_inv, Hm)
+    g = torch.einsum("...mi,...m->...i", Hm, w_inv * rm)
+    n_obs = valid.sum(-1)
+    criterion = (w_inv * rm * rm).sum(-1) / n_obs.clamp(min=1).to(H.dtype)
+
+    L = torch.linalg.cholesky(state.cov)
+    eye = torch.eye(n, dtype=L.dtype, device=L.device)
+    inner = eye + L.transpose(-1, -2) @ J @ L
+    L_inner = torch.linalg.cholesky(_symmetrise(inner))
+    # X^ = L inner^-1 L^T = (L_inner^-1 L^T)^T (L_inner^-1 L^T)
+    A = torch.linalg.solve_triangular(L_inner, L.transpose(-1, -2).expand_as(inner), upper=False)
+    cov_post = _symmetrise(A.transpose(-1, -2) @ A)
+    mean_post = state.mean + (cov_post @ g.unsqueeze(-1)).squeeze(-1)
+
+    observed = n_obs > 0
+    mean = torch.where(observed.unsqueeze(-1), mean_post, state.mean)
+    cov = torch.where(observed.unsqueeze(-1).unsqueeze(-1), cov_post, state.cov)
+    return UpdateResult(GaussianState(mean, cov), criterion, n_obs)
+
+
+def observation_stride_mask(height: int, width: int, stride: int,
+                            device: torch.device | str | None = None) -> Tensor:
+    """Pixels used as observations, ``(height, width)`` bool: every ``stride``-th in x and y.
+
+    **[choice]** SAD windows overlap, so neighbouring pixel observations are not
+    independent; ``cfg.ekf.obs_stride`` (default 2) thins them (SPEC section 7).
+
+    Example:
+        >>> observation_stride_mask(3, 4, 2).int().tolist()
+        [[1, 0, 1, 0], [0, 0, 0, 0], [1, 0, 1, 0]]
+    """
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+    rows = torch.arange(height, device=device) % stride == 0
+    cols = torch.arange(width, device=device) % stride == 0
+    return rows[:, None] & cols[None, :]
