@@ -1,0 +1,419 @@
+"""Candidates of SPEC section 8, Eqs. (14)-(15): mirrored hypotheses about r_y.
+
+The shoulder width ``W_s(r_y)`` at the predicted translation has local maxima
+near frontal and back views and minima near side views. Near such an extremum
+``M_t`` two headings explain the same width and the linearised filter follows
+only one of them, so when the estimate leaves the vicinity of ``M_t`` the other
+one becomes a new candidate (14); candidates whose criterion (15) stays much
+worse than the best are eliminated.
+
+Every target has ``K`` fixed slots (``cfg.candidates.max_candidates``) and a
+bool ``alive`` mask ``(B, K)``; states are ``(B, K, n)`` (see :mod:`torchtrack.ekf`
+for the free-state layout). What has to be kept between frames is one
+:class:`CandidateTrack` of tensors. Angles are wrapped to ``(-pi, pi]``.
+
+Per frame, after the EKF update (SPEC section 10), :func:`step_candidates`
+composes the three rules:
+
+1. :func:`mirror_candidates` -- new candidates by (14);
+2. :func:`update_elimination` -- elimination on this frame's criteria (15);
+3. :func:`reported_candidate` -- the candidate the target reports.
+
+Example:
+    >>> import math, torch
+    >>> from torchtrack.config import Config
+    >>> from torchtrack.ekf import GaussianState
+    >>> cfg = Config()
+    >>> grid = torch.linspace(-math.pi, math.pi, 361)[:-1]
+    >>> width = (60 + 10 * torch.cos(2 * grid)).expand(1, 8, 360)   # maxima at 0 and pi
+    >>> ext = extrema_of_width(width, grid)
+    >>> ext.valid.sum(-1)[0, 0].item()
+    4
+    >>> mean = torch.zeros(1, 8, 8); mean[0, 0, 0] = math.radians(12)   # r_y of slot 0
+    >>> state = GaussianState(mean, torch.eye(8).expand(1, 8, 8, 8))
+    >>> track = new_track(torch.tensor([[True] + [False] * 7]))
+    >>> track = track._replace(was_inside=track.alive.clone())          # inside last frame
+    >>> out = step_candidates(state, track, ext, torch.ones(1, 8), track.alive, cfg)
+    >>> out.track.alive[0, :3].tolist(), round(math.degrees(out.state.mean[0, 1, 0].item()), 3)
+    ([True, True, False], -12.0)
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from torchtrack.config import Config
+from torchtrack.ekf import GaussianState, free_pose_names
+
+__all__ = [
+    "Extrema",
+    "CandidateTrack",
+    "MirrorResult",
+    "EliminationResult",
+    "CandidateStep",
+    "wrap_angle",
+    "extrema_of_width",
+    "nearest_extremum",
+    "new_track",
+    "mirror_candidates",
+    "update_elimination",
+    "reported_candidate",
+    "select_candidate",
+    "step_candidates",
+]
+
+
+class Extrema(NamedTuple):
+    """Local extrema of ``W_s(r_y)``, ``E`` fixed slots: ``ry``, ``is_max``, ``valid`` ``(..., E)``."""
+
+    ry: Tensor
+    is_max: Tensor
+    valid: Tensor
+
+
+class CandidateTrack(NamedTuple):
+    """What the candidate rules keep between frames, per target and slot.
+
+    Attributes:
+        alive: ``(..., K)`` bool.
+        was_inside: ``(..., K)`` bool, ``r^_y`` was in the vicinity of an extremum last frame.
+        over_count: ``(..., K)`` int64, consecutive frames with ``C_k > elim_ratio x min_j C_j``.
+        history: ``(..., K, L)`` criterion (15) of the last ``L = elim_frames`` frames, oldest first.
+        history_valid: ``(..., K, L)`` bool, the entry holds a criterion.
+    """
+
+    alive: Tensor
+    was_inside: Tensor
+    over_count: Tensor
+    history: Tensor
+    history_valid: Tensor
+
+
+class MirrorResult(NamedTuple):
+    """Result of :func:`mirror_candidates`, all ``(..., K)`` but ``state``.
+
+    Attributes:
+        state: states with the new candidates written into their slots.
+        alive: alive mask including the new candidates.
+        inside: ``was_inside`` for the next frame (False for new and dead slots).
+        added: the slot received a new candidate this frame.
+        source: for added slots the slot it was mirrored from, else -1.
+        dropped: the candidate left the vicinity but no slot was free (no candidate added).
+    """
+
+    state: GaussianState
+    alive: Tensor
+    inside: Tensor
+    added: Tensor
+    source: Tensor
+    dropped: Tensor
+
+
+class EliminationResult(NamedTuple):
+    """Result of :func:`update_elimination`: the updated track and the slots ``removed (..., K)``."""
+
+    track: CandidateTrack
+    removed: Tensor
+
+
+class CandidateStep(NamedTuple):
+    """Result of :func:`step_candidates`.
+
+    Attributes:
+        state: states after (14), ``(..., K, n)``.
+        track: the track for the next frame.
+        reported: ``(...)`` int64, slot of the reported candidate.
+        added, dropped, removed: ``(..., K)`` bool, what happened this frame.
+    """
+
+    state: GaussianState
+    track: CandidateTrack
+    reported: Tensor
+    added: Tensor
+    dropped: Tensor
+    removed: Tensor
+
+
+def wrap_angle(angle: Tensor) -> Tensor:
+    """Angles wrapped to ``(-pi, pi]``.
+
+    Example:
+        >>> x = torch.tensor([3 * math.pi / 2, -math.pi, math.pi, 0.5], dtype=torch.float64)
+        >>> (wrap_angle(x) / math.pi).tolist()
+        [-0.5, 1.0, 1.0, 0.15915494309189535]
+    """
+    return math.pi - torch.remainder(math.pi - angle, 2 * math.pi)
+
+
+def _ry_indices(cfg: Config) -> tuple[int, int]:
+    names = free_pose_names(cfg.state.free)
+    if "ry" not in names:
+        raise ValueError(f"candidates mirror r_y, which is not in state.free={list(cfg.state.free)}")
+    i = names.index("ry")
+    return i, len(names) + i
+
+
+def extrema_of_width(width: Tensor, ry_grid: Tensor, max_extrema: int = 8,
+                     periodic: bool = True) -> Extrema:
+    """Local maxima and minima of ``W_s(r_y)`` sampled on an increasing ``r_y`` grid.
+
+    A sample is a maximum when it is larger than its left neighbour and not
+    smaller than its right one (minimum likewise), so a plateau counts once. The
+    position is refined by the parabola through the three samples. The caller
+    computes the samples with the person model at the predicted translation.
+
+    Args:
+        width: ``W_s`` samples ``(..., G)`` (typically ``(B, K, G)``).
+        ry_grid: the ``r_y`` of the samples, ``(G,)`` or broadcastable to ``width``,
+            increasing; with ``periodic`` a uniform grid over one full turn
+            (the last sample's right neighbour is the first).
+        max_extrema: ``E``, slots of the result (the first ``E`` extrema in grid
+            order are kept; the stadium cross-section has 4 per turn).
+        periodic: the grid covers a full turn; otherwise the end samples are
+            never extrema.
+
+    Returns:
+        :class:`Extrema` with ``(..., min(E, G))`` tensors; ``ry`` wrapped to ``(-pi, pi]``.
+
+    Example:
+        >>> grid = torch.linspace(-math.pi, math.pi, 73)[:-1]
+        >>> ext = extrema_of_width(torch.cos(2 * (grid - 0.1)), grid)
+        >>> [round(v, 4) for v, ok in zip(ext.ry.tolist(), ext.valid.tolist()) if ok]
+        [-3.0416, -1.4708, 0.1, 1.6708]
+        >>> ext.is_max[ext.valid].tolist()
+        [True, False, True, False]
+    """
+    if width.ndim < 1 or width.shape[-1] < 3:
+        raise ValueError(f"width {tuple(width.shape)} must be (..., G) with G >= 3")
+    G = width.shape[-1]
+    if ry_grid.shape[-1] != G:
+        raise ValueError(f"ry_grid {tuple(ry_grid.shape)} must end in G={G} like width")
+    if max_extrema < 1:
+        raise ValueError(f"max_extrema must be >= 1, got {max_extrema}")
+    grid = ry_grid.to(width.dtype).expand_as(width)
+    left, right = width.roll(1, -1), width.roll(-1, -1)
+    is_max = (width > left) & (width >= right)
+    is_min = (width < left) & (width <= right)
+    is_ext = is_max | is_min
+    if not periodic:
+        ends = torch.zeros(G, dtype=torch.bool, device=width.device)
+        ends[0] = ends[-1] = True
+        is_ext = is_ext & ~ends
+
+    curv = left - 2 * width + right
+    safe = torch.where(curv != 0, curv, torch.ones_like(curv))
+    offset = torch.where(curv != 0, 0.5 * (left - right) / safe, torch.zeros_like(curv))
+    step = 0.5 * wrap_angle(grid.roll(-1, -1) - grid.roll(1, -1))
+    ry = wrap_angle(grid + offset.clamp(-0.5, 0.5) * step)
+
+    E = min(max_extrema, G)
+    order = torch.argsort((~is_ext).to(torch.uint8), dim=-1, stable=True)[..., :E]
+    return Extrema(ry.gather(-1, order), is_max.gather(-1, order), is_ext.gather(-1, order))
+
+
+def nearest_extremum(ry: Tensor, extrema: Extrema) -> tuple[Tensor, Tensor, Tensor]:
+    """The nearest valid extremum of each ``r_y (...)``: ``(M (...), distance (...), found (...))``.
+
+    Distances are wrapped angles; where no extremum is valid ``found`` is False,
+    ``M`` is 0 and the distance is ``inf``.
+    """
+    d = wrap_angle(ry.unsqueeze(-1) - extrema.ry).abs()
+    d = torch.where(extrema.valid, d, torch.full_like(d, math.inf))
+    dist, idx = d.min(-1)
+    M = torch.where(extrema.valid.any(-1), extrema.ry.gather(-1, idx.unsqueeze(-1)).squeeze(-1),
+                    torch.zeros_like(dist))
+    return M, dist, extrema.valid.any(-1)
+
+
+def new_track(alive: Tensor, elim_frames: int = 5, dtype: torch.dtype | None = None) -> CandidateTrack:
+    """A track for the first frame: no history, nothing inside a vicinity.
+
+    Args:
+        alive: ``(..., K)`` bool, the initial candidates (SPEC section 9).
+        elim_frames: ``L``, length of the criterion history (``cfg.candidates.elim_frames``).
+        dtype: of the criterion history (default dtype).
+    """
+    if alive.dtype != torch.bool:
+        raise TypeError(f"alive must be a bool tensor, got {alive.dtype}")
+    dtype = dtype or torch.get_default_dtype()
+    hist_shape = alive.shape + (elim_frames,)
+    return CandidateTrack(
+        alive=alive.clone(),
+        was_inside=torch.zeros_like(alive),
+        over_count=torch.zeros(alive.shape, dtype=torch.int64, device=alive.device),
+        history=torch.zeros(hist_shape, dtype=dtype, device=alive.device),
+        history_valid=torch.zeros(hist_shape, dtype=torch.bool, device=alive.device),
+    )
+
+
+def mirror_candidates(state: GaussianState, alive: Tensor, extrema: Extrema, was_inside: Tensor,
+                      cfg: Config) -> MirrorResult:
+    """New candidates by Eq. (14).
+
+    A candidate ``k`` whose ``r^_y`` was inside the vicinity (``cfg.candidates.vicinity_deg``)
+    of its nearest local extremum last frame and is outside now spawns::
+
+        r_y' = 2 M_t - r^_y      (14)
+        r_y_dot' = -r^_y_dot     [choice]
+
+    with the other components copied, written into the first free slot of its
+    target (several at once fill free slots in slot order; when none is free the
+    candidate is not added and ``dropped`` says so). The covariance is the same
+    up to the mirror map ``x' = D x + c``, ``D = diag(-1 on r_y and its rate, 1 else)``:
+    ``X' = D X D``, i.e. the same variances, and the cross-covariances of ``r_y``
+    and its rate with the other components change sign **[choice]**.
+
+    Args:
+        state: ``mean (..., K, n)``, ``cov (..., K, n, n)``, the filtered states.
+        alive: ``(..., K)`` bool.
+        extrema: :class:`Extrema` ``(..., K, E)`` of ``W_s`` at each slot's predicted translation.
+        was_inside: ``(..., K)`` bool, from the last frame's result (``inside``).
+        cfg: configuration (``state.free``, ``candidates.vicinity_deg``).
+
+    Returns:
+        :class:`MirrorResult`.
+    """
+    i_ry, i_rate = _ry_indices(cfg)
+    n = 2 * len(free_pose_names(cfg.state.free))
+    mean, cov = state.mean, state.cov
+    if mean.shape[-1] != n or cov.shape[-2:] != (n, n) or mean.ndim < 2:
+        raise ValueError(f"state mean {tuple(mean.shape)} / cov {tuple(cov.shape)} must be "
+                         f"(..., K, {n}) / (..., K, {n}, {n}) for state.free={list(cfg.state.free)}")
+    if alive.shape != mean.shape[:-1] or was_inside.shape != alive.shape:
+        raise ValueError(f"alive {tuple(alive.shape)} and was_inside {tuple(was_inside.shape)} "
+                         f"must be {tuple(mean.shape[:-1])}")
+    if extrema.ry.shape[:-1] != alive.shape:
+        raise ValueError(f"extrema {tuple(extrema.ry.shape)} must be {tuple(alive.shape)} + (E,)")
+    cov = cov.expand(mean.shape + (n,))
+
+    M, dist, found = nearest_extremum(mean[..., i_ry], extrema)
+    inside = alive & found & (dist <= math.radians(cfg.candidates.vicinity_deg))
+    leaving = alive & was_inside & found & ~inside
+
+    free = ~alive
+    rank_leave = leaving.cumsum(-1) - 1
+    rank_free = free.cumsum(-1) - 1
+    spawn = leaving & (rank_leave < free.sum(-1, keepdim=True))
+    assign = (spawn.unsqueeze(-1) & free.unsqueeze(-2)
+              & (rank_leave.unsqueeze(-1) == rank_free.unsqueeze(-2)))  # (..., src, dst)
+    added = assign.any(-2)
+    source = torch.where(added, assign.to(torch.uint8).argmax(-2), torch.full_like(rank_free, -1))
+
+    sign = torch.ones(n, dtype=mean.dtype, device=mean.device)
+    sign[i_ry] = sign[i_rate] = -1
+    mirrored_mean = mean * sign
+    mirrored_mean[..., i_ry] = wrap_angle(2 * M - mean[..., i_ry])
+    mirrored_cov = cov * sign.unsqueeze(-1) * sign
+
+    src = source.clamp(min=0)
+    new_mean = torch.where(added.unsqueeze(-1),
+                           mirrored_mean.gather(-2, src.unsqueeze(-1).expand_as(mean)), mean)
+    new_cov = torch.where(added.unsqueeze(-1).unsqueeze(-1),
+                          mirrored_cov.gather(-3, src[..., None, None].expand_as(cov)), cov)
+    return MirrorResult(GaussianState(new_mean, new_cov), alive | added, inside, added, source,
+                        leaving & ~spawn)
+
+
+def update_elimination(track: CandidateTrack, criterion: Tensor, observed: Tensor,
+                       cfg: Config) -> EliminationResult:
+    """Elimination by the criterion (15) **[choice]**.
+
+    Among the alive candidates with a criterion this frame (``observed``), ``k``
+    is over the ratio when ``C_k > elim_ratio x min_j C_j``; it is removed when it
+    has been over for ``elim_frames`` consecutive frames. A frame where ``k`` has
+    no criterion neither counts nor breaks the run. The best candidate is never
+    over (``elim_ratio >= 1``), so a target always keeps one. Removed slots are
+    cleared (counter, history, ``was_inside``) for reuse.
+
+    Args:
+        track: :class:`CandidateTrack` ``(..., K)``.
+        criterion: Eq. (15) ``C (..., K)`` of this frame (:func:`torchtrack.ekf.update_information`).
+        observed: ``(..., K)`` bool, the criterion is defined (``n_obs > 0``).
+        cfg: configuration (``candidates.elim_frames``, ``candidates.elim_ratio``).
+
+    Returns:
+        :class:`EliminationResult` ``(track, removed)``.
+    """
+    alive = track.alive
+    if criterion.shape != alive.shape or observed.shape != alive.shape:
+        raise ValueError(f"criterion {tuple(criterion.shape)} and observed {tuple(observed.shape)} "
+                         f"must be {tuple(alive.shape)} like alive")
+    L = cfg.candidates.elim_frames
+    if track.history.shape[-1] != L:
+        raise ValueError(f"track history holds {track.history.shape[-1]} frames, "
+                         f"candidates.elim_frames is {L}")
+    obs = alive & observed
+    C = torch.where(obs, criterion, torch.zeros_like(criterion))
+    best = torch.where(obs, C, torch.full_like(C, math.inf)).amin(-1, keepdim=True)
+    over = obs & (C > cfg.candidates.elim_ratio * best)
+    count = torch.where(over, track.over_count + 1,
+                        torch.where(obs, torch.zeros_like(track.over_count), track.over_count))
+    removed = alive & (count >= L)
+    alive = alive & ~removed
+
+    history = torch.cat([track.history[..., 1:], C.to(track.history.dtype).unsqueeze(-1)], -1)
+    history_valid = torch.cat([track.history_valid[..., 1:], obs.unsqueeze(-1)], -1)
+    history_valid = history_valid & alive.unsqueeze(-1)
+    history = torch.where(history_valid, history, torch.zeros_like(history))
+    new = CandidateTrack(alive, track.was_inside & alive, torch.where(alive, count, 0),
+                         history, history_valid)
+    return EliminationResult(new, removed)
+
+
+def reported_candidate(track: CandidateTrack) -> tuple[Tensor, Tensor]:
+    """The reported candidate of each target: ``(index (...), found (...))``.
+
+    The alive candidate with the lowest mean criterion over the last
+    ``elim_frames`` frames (over the frames it has one); an alive candidate
+    without any history comes after those with one; ties go to the lower slot.
+    ``found`` is False for a target with no alive candidate (index 0).
+    """
+    alive = track.alive
+    n = track.history_valid.sum(-1)
+    mean = (track.history * track.history_valid).sum(-1) / n.clamp(min=1)
+    key = torch.where(alive & (n > 0), mean, torch.full_like(mean, math.inf))
+    first_alive = alive.to(torch.uint8).argmax(-1)
+    index = torch.where(torch.isfinite(key).any(-1), key.argmin(-1), first_alive)
+    return index, alive.any(-1)
+
+
+def select_candidate(state: GaussianState, index: Tensor) -> GaussianState:
+    """The states of slot ``index (...)`` from ``mean (..., K, n)``, ``cov (..., K, n, n)``."""
+    n = state.mean.shape[-1]
+    mean = state.mean.gather(-2, index[..., None, None].expand(index.shape + (1, n))).squeeze(-2)
+    cov = state.cov.expand(state.mean.shape + (n,))
+    cov = cov.gather(-3, index[..., None, None, None].expand(index.shape + (1, n, n))).squeeze(-3)
+    return GaussianState(mean, cov)
+
+
+def step_candidates(state: GaussianState, track: CandidateTrack, extrema: Extrema,
+                    criterion: Tensor, observed: Tensor, cfg: Config) -> CandidateStep:
+    """The candidate rules of one frame, in the order of SPEC section 10.
+
+    New candidates (14) first, then elimination on this frame's criteria (15) of
+    the candidates that existed before (a new one has no criterion yet; its
+    history starts empty), then the reported candidate.
+
+    Args:
+        state: filtered states ``(..., K, n)``.
+        track: :class:`CandidateTrack` from the last frame (:func:`new_track` at first).
+        extrema: :class:`Extrema` ``(..., K, E)``.
+        criterion: ``(..., K)``, Eq. (15) of this frame's update.
+        observed: ``(..., K)`` bool, the update had observations (``n_obs > 0``).
+        cfg: configuration.
+    """
+    mir = mirror_candidates(state, track.alive, extrema, track.was_inside, cfg)
+    fresh = mir.added
+    cleared = CandidateTrack(
+        alive=mir.alive,
+        was_inside=mir.inside,
+        over_count=torch.where(fresh, 0, track.over_count),
+        history=torch.where(fresh.unsqueeze(-1), torch.zeros_like(track.history), track.history),
+        history_valid=track.history_valid & ~fresh.unsqueeze(-1),
+    )
+    elim = update_elimination(cleared, criterion, observed & track.alive, cfg)
+    reported, _ = reported_candidate(elim.track)
+    return CandidateStep(mir.state, elim.track, reported, mir.added, mir.dropped, elim.removed)
