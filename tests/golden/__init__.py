@@ -1,0 +1,1 @@
+"""NumPy golden implementations: plain loops, the paper's equations written literally."""
