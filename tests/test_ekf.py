@@ -1,0 +1,287 @@
+"""EKF of SPEC sections 2 and 7: prediction (9)-(10), information-form update
+against the literal gain form (12)-(13), criterion (15)."""
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from torchtrack.config import Config
+from torchtrack.ekf import (GaussianState, free_pose_names, motion_model, observation_stride_mask,
+                            predict, update_information)
+
+try:
+    from tests.golden import ekf as golden
+except ImportError:  # tests/ is not a package: pytest puts it on sys.path
+    from golden import ekf as golden
+
+F64 = torch.float64
+FREE_SETS = [("ry", "tx", "ty", "tz"), ("ry",), ("tx", "tz"), ("rx", "ry", "rz", "tx", "ty", "tz"),
+             ("tz", "ry")]
+
+
+def cfg_for(free, acc_rot=0.01, acc_trans=0.02):
+    return Config().replace(**{"state.free": list(free), "ekf.acc_rot": acc_rot,
+                               "ekf.acc_trans": acc_trans})
+
+
+def random_spd(gen, shape, n, scale=1.0):
+    A = torch.randn(*shape, n, n, generator=gen, dtype=F64)
+    return scale * (A @ A.transpose(-1, -2) / n + 0.1 * torch.eye(n, dtype=F64))
+
+
+def random_problem(gen, shape, n, M, p_valid=0.7):
+    state = GaussianState(torch.randn(*shape, n, generator=gen, dtype=F64), random_spd(gen, shape, n))
+    H = torch.randn(*shape, M, n, generator=gen, dtype=F64)
+    W = torch.rand(*shape, M, generator=gen, dtype=F64) * 2 + 0.05
+    r = torch.randn(*shape, M, generator=gen, dtype=F64)
+    valid = torch.rand(*shape, M, generator=gen) < p_valid
+    return state, H, W, r, valid
+
+
+def assert_spd(cov, sym_tol=1e-12):
+    assert torch.allclose(cov, cov.transpose(-1, -2), atol=sym_tol, rtol=0)
+    assert torch.linalg.eigvalsh(cov).min() > 0
+
+
+class TestGaussianState:
+    def test_smoke_and_helpers(self):
+        s = GaussianState(torch.zeros(3, 2, 4), torch.eye(4).expand(3, 2, 4, 4))
+        assert s.dim == 4 and s.batch_shape == (3, 2)
+        assert s.to(F64).mean.dtype == F64 and s.to(F64).cov.dtype == F64
+        assert s.select(1).mean.shape == (2, 4)
+        x = torch.ones(3, 2, 4)
+        assert torch.allclose(s.mahalanobis_squared(x), torch.full((3, 2), 4.0))
+
+    def test_unpacks_like_a_tuple(self):
+        mean, cov = GaussianState(torch.zeros(2), torch.eye(2))
+        assert mean.shape == (2,) and cov.shape == (2, 2)
+
+
+class TestMotionModel:
+    @pytest.mark.parametrize("free", FREE_SETS)
+    def test_equals_golden(self, free):
+        F, U = motion_model(cfg_for(free), dtype=F64)
+        Fg, Ug = golden.motion_model(free, 0.01, 0.02)
+        np.testing.assert_allclose(F.numpy(), Fg, rtol=0, atol=0)
+        np.testing.assert_allclose(U.numpy(), Ug, rtol=1e-15, atol=1e-20)
+
+    def test_layout_is_canonical_order(self):
+        assert free_pose_names(("tz", "ry", "tx")) == ("ry", "tx", "tz")
+        _, U = motion_model(cfg_for(("tz", "ry"), acc_rot=0.1, acc_trans=1.0), dtype=F64)
+        assert U[0, 0].item() == pytest.approx(0.01 / 4)   # ry first
+        assert U[1, 1].item() == pytest.approx(1.0 / 4)    # then tz
+        assert U[0, 2].item() == pytest.approx(0.01 / 2) and U[1, 3].item() == pytest.approx(0.5)
+
+    def test_default_shapes_dtype(self):
+        F, U = motion_model(Config(), 4, dtype=torch.float32, device="cpu")
+        assert F.shape == U.shape == (8, 8) and F.dtype == torch.float32
+        assert torch.equal(U, U.T) and torch.linalg.eigvalsh(U.double()).min() > -1e-12
+
+    def test_n_free_mismatch(self):
+        with pytest.raises(ValueError, match="n_free=3 does not match"):
+            motion_model(Config(), 3)
+
+
+class TestPredict:
+    def test_equals_golden(self):
+        gen = torch.Generator().manual_seed(0)
+        cfg = cfg_for(("ry", "tx", "ty", "tz"))
+        F, U = motion_model(cfg, dtype=F64)
+        s = GaussianState(torch.randn(8, generator=gen, dtype=F64), random_spd(gen, (), 8))
+        p = predict(s, F, U)
+        xg, Xg = golden.predict(s.mean.numpy(), s.cov.numpy(), F.numpy(), U.numpy())
+        np.testing.assert_allclose(p.mean.numpy(), xg, rtol=1e-14)
+        np.testing.assert_allclose(p.cov.numpy(), Xg, rtol=1e-13, atol=1e-15)
+
+    def test_batch_shapes_and_loop(self):
+        gen = torch.Generator().manual_seed(1)
+        F, U = motion_model(Config(), dtype=F64)
+        s = GaussianState(torch.randn(3, 4, 8, generator=gen, dtype=F64), random_spd(gen, (3, 4), 8))
+        p = predict(s, F, U)
+        assert p.mean.shape == (3, 4, 8) and p.cov.shape == (3, 4, 8, 8)
+        for b in range(3):
+            for k in range(4):
+                one = predict(s.select((b, k)), F, U)
+                torch.testing.assert_close(p.mean[b, k], one.mean, rtol=1e-14, atol=0)
+                torch.testing.assert_close(p.cov[b, k], one.cov, rtol=1e-14, atol=0)
+
+    def test_grows_covariance(self):
+        gen = torch.Generator().manual_seed(2)
+        F, U = motion_model(Config(), dtype=F64)
+        s = GaussianState(torch.zeros(16, 8, dtype=F64), random_spd(gen, (16,), 8, scale=1e-3))
+        p = predict(s, F, U)
+        # X~ - F X F^T = U is PSD, and det F = 1 so det X~ >= det X.
+        assert torch.linalg.eigvalsh(p.cov - F @ s.cov @ F.T).min() > -1e-15
+        assert (torch.logdet(p.cov) > torch.logdet(s.cov)).all()
+        diag = GaussianState(torch.zeros(8, dtype=F64), torch.eye(8, dtype=F64) * 1e-2)
+        assert (predict(diag, F, U).cov.diagonal() > diag.cov.diagonal()).all()
+
+    def test_bad_model_shape(self):
+        F, U = motion_model(Config())
+        s = GaussianState(torch.zeros(4), torch.eye(4))
+        with pytest.raises(ValueError, match=r"must end in \(4, 4\)"):
+            predict(s, F, U)
+
+
+class TestUpdate:
+    @pytest.mark.parametrize("seed", range(12))
+    def test_information_form_equals_gain_form(self, seed):
+        gen = torch.Generator().manual_seed(seed)
+        n = 2 * int(torch.randint(1, 7, (1,), generator=gen))
+        M = int(torch.randint(1, 40, (1,), generator=gen))
+        s, H, W, r, valid = random_problem(gen, (), n, M)
+        out = update_information(s, H, W, r, valid)
+        xg, Xg, Cg, ng = golden.update_gain(s.mean.numpy(), s.cov.numpy(), H.numpy(), W.numpy(),
+                                            r.numpy(), valid.numpy())
+        np.testing.assert_allclose(out.state.mean.numpy(), xg, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(out.state.cov.numpy(), Xg, rtol=1e-9, atol=1e-12)
+        assert out.n_obs.item() == ng
+        assert out.criterion.item() == pytest.approx(Cg, rel=1e-12, abs=0)
+
+    def test_many_observations_equal_gain_form(self):
+        # m in the thousands, as for a region of pixels
+        gen = torch.Generator().manual_seed(99)
+        s, H, W, r, valid = random_problem(gen, (), 8, 3000, p_valid=0.5)
+        out = update_information(s, H, W, r, valid)
+        xg, Xg, Cg, ng = golden.update_gain(s.mean.numpy(), s.cov.numpy(), H.numpy(), W.numpy(),
+                                            r.numpy(), valid.numpy())
+        np.testing.assert_allclose(out.state.mean.numpy(), xg, rtol=1e-8, atol=1e-12)
+        # the gain form inverts a 1500 x 1500 matrix: compare relative to the matrix norm
+        np.testing.assert_allclose(out.state.cov.numpy(), Xg, rtol=0, atol=1e-8 * np.abs(Xg).max())
+        assert out.n_obs.item() == ng and out.criterion.item() == pytest.approx(Cg, rel=1e-12)
+
+    def test_batch_equals_per_element_loop(self):
+        gen = torch.Generator().manual_seed(3)
+        s, H, W, r, valid = random_problem(gen, (3, 4), 8, 25)
+        valid[1, 2] = False  # one element with no observation
+        out = update_information(s, H, W, r, valid)
+        assert out.state.mean.shape == (3, 4, 8) and out.state.cov.shape == (3, 4, 8, 8)
+        assert out.criterion.shape == out.n_obs.shape == (3, 4)
+        for b in range(3):
+            for k in range(4):
+                one = update_information(s.select((b, k)), H[b, k], W[b, k], r[b, k], valid[b, k])
+                torch.testing.assert_close(out.state.mean[b, k], one.state.mean, rtol=1e-12, atol=1e-14)
+                torch.testing.assert_close(out.state.cov[b, k], one.state.cov, rtol=1e-12, atol=1e-14)
+                torch.testing.assert_close(out.criterion[b, k], one.criterion, rtol=1e-12, atol=0)
+                assert out.n_obs[b, k] == one.n_obs
+
+    def test_broadcast_shared_jacobian(self):
+        gen = torch.Generator().manual_seed(4)
+        s, H, W, r, valid = random_problem(gen, (2, 3), 4, 10)
+        out = update_information(s, H[0, 0], W, r, valid)  # H (M, n) shared
+        ref = update_information(s, H[0, 0].expand(2, 3, 10, 4), W, r, valid)
+        torch.testing.assert_close(out.state.cov, ref.state.cov, rtol=0, atol=0)
+
+    def test_prediction_only_passes_through_exactly(self):
+        gen = torch.Generator().manual_seed(5)
+        s, H, W, r, valid = random_problem(gen, (2, 3), 8, 12)
+        valid[0] = False
+        H[0], W[0], r[0] = float("nan"), 0.0, float("inf")   # garbage where invalid
+        out = update_information(s, H, W, r, valid)
+        assert torch.equal(out.state.mean[0], s.mean[0]) and torch.equal(out.state.cov[0], s.cov[0])
+        assert (out.n_obs[0] == 0).all() and (out.criterion[0] == 0).all()
+        assert torch.isfinite(out.state.cov).all() and torch.isfinite(out.state.mean).all()
+        ref = update_information(s.select(1), H[1], W[1], r[1], valid[1])
+        torch.testing.assert_close(out.state.cov[1], ref.state.cov, rtol=0, atol=0)
+
+    def test_zero_observations(self):
+        s = GaussianState(torch.ones(2, 4), torch.eye(4).expand(2, 4, 4))
+        out = update_information(s, torch.zeros(2, 0, 4), torch.zeros(2, 0), torch.zeros(2, 0),
+                                 torch.zeros(2, 0, dtype=torch.bool))
+        assert torch.equal(out.state.mean, s.mean) and (out.n_obs == 0).all()
+
+    def test_invalid_entries_ignored(self):
+        gen = torch.Generator().manual_seed(6)
+        s, H, W, r, valid = random_problem(gen, (5,), 6, 20)
+        H2, W2, r2 = H.clone(), W.clone(), r.clone()
+        H2[~valid], W2[~valid], r2[~valid] = float("nan"), -1.0, float("nan")
+        a = update_information(s, H, W, r, valid)
+        b = update_information(s, H2, W2, r2, valid)
+        assert torch.equal(a.state.mean, b.state.mean) and torch.equal(a.criterion, b.criterion)
+
+    def test_update_shrinks_covariance(self):
+        gen = torch.Generator().manual_seed(7)
+        s, H, W, r, valid = random_problem(gen, (10,), 8, 15)
+        out = update_information(s, H, W, r, valid)
+        assert torch.linalg.eigvalsh(s.cov - out.state.cov).min() > -1e-12
+        assert (torch.logdet(out.state.cov) < torch.logdet(s.cov)).all()
+
+    def test_sequential_equals_joint(self):
+        # with a linear model, updating with A then B equals updating with A and B
+        gen = torch.Generator().manual_seed(8)
+        s, H, W, r, valid = random_problem(gen, (4,), 8, 30, p_valid=1.0)
+        joint = update_information(s, H, W, r, valid)
+        first = update_information(s, H[:, :12], W[:, :12], r[:, :12], valid[:, :12])
+        r2 = r[:, 12:] - (H[:, 12:] @ (first.state.mean - s.mean).unsqueeze(-1)).squeeze(-1)
+        second = update_information(first.state, H[:, 12:], W[:, 12:], r2, valid[:, 12:])
+        torch.testing.assert_close(second.state.mean, joint.state.mean, rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(second.state.cov, joint.state.cov, rtol=1e-10, atol=1e-12)
+
+    def test_float32_close_to_float64(self):
+        gen = torch.Generator().manual_seed(9)
+        s, H, W, r, valid = random_problem(gen, (2, 2), 8, 200)
+        ref = update_information(s, H, W, r, valid)
+        out = update_information(s.to(torch.float32), H.float(), W.float(), r.float(), valid)
+        assert out.state.mean.dtype == torch.float32
+        torch.testing.assert_close(out.state.mean.double(), ref.state.mean, rtol=1e-3, atol=1e-4)
+        torch.testing.assert_close(out.state.cov.double(), ref.state.cov, rtol=1e-3, atol=1e-5)
+
+    def test_exceptions(self):
+        s = GaussianState(torch.zeros(2, 4), torch.eye(4).expand(2, 4, 4))
+        H, W, r = torch.zeros(2, 5, 4), torch.ones(2, 5), torch.zeros(2, 5)
+        v = torch.ones(2, 5, dtype=torch.bool)
+        with pytest.raises(ValueError, match=r"H \(2, 5, 3\) must be \(\.\.\., M, 4\)"):
+            update_information(s, torch.zeros(2, 5, 3), W, r, v)
+        with pytest.raises(ValueError, match=r"W_diag \(2, 4\) must be \(\.\.\., 5\)"):
+            update_information(s, H, torch.ones(2, 4), r, v)
+        with pytest.raises(ValueError, match=r"residual .* must be"):
+            update_information(s, H, W, torch.zeros(2, 6), v)
+        with pytest.raises(TypeError, match="valid must be a bool tensor"):
+            update_information(s, H, W, r, v.float())
+        with pytest.raises(ValueError, match="cov"):
+            update_information(GaussianState(torch.zeros(2, 4), torch.eye(3)), H, W, r, v)
+
+    @pytest.mark.slow
+    def test_torch_compile(self):
+        gen = torch.Generator().manual_seed(10)
+        s, H, W, r, valid = random_problem(gen, (2, 3), 8, 20)
+        compiled = torch.compile(update_information)
+        a, b = compiled(s, H, W, r, valid), update_information(s, H, W, r, valid)
+        torch.testing.assert_close(a.state.cov, b.state.cov)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1),
+       free=st.sampled_from(FREE_SETS),
+       acc=st.floats(1e-4, 1.0),
+       log_w=st.floats(-4.0, 4.0),
+       p_valid=st.sampled_from([0.0, 0.05, 0.5, 1.0]))
+def test_covariance_stays_spd_over_many_steps(seed, free, acc, log_w, p_valid):
+    """200 predict/update steps x 6 filters per example: symmetric positive definite throughout."""
+    gen = torch.Generator().manual_seed(seed)
+    cfg = cfg_for(free, acc_rot=acc, acc_trans=acc)
+    F, U = motion_model(cfg, dtype=F64)
+    n = F.shape[0]
+    s = GaussianState(torch.zeros(2, 3, n, dtype=F64),
+                      torch.eye(n, dtype=F64).expand(2, 3, n, n) * 1e-2)
+    M = 6
+    for _ in range(200):
+        s = predict(s, F, U)
+        H = torch.randn(2, 3, M, n, generator=gen, dtype=F64) * 10 ** torch.empty(1).uniform_(-1, 2, generator=gen).item()
+        W = 10 ** (log_w + torch.rand(2, 3, M, generator=gen, dtype=F64))
+        r = torch.randn(2, 3, M, generator=gen, dtype=F64) * W.sqrt()
+        valid = torch.rand(2, 3, M, generator=gen) < p_valid
+        out = update_information(s, H, W, r, valid)
+        s = out.state
+        assert torch.equal(s.cov, s.cov.transpose(-1, -2))
+        assert torch.isfinite(s.mean).all()
+    assert torch.linalg.eigvalsh(s.cov).min() > 0
+
+
+def test_observation_stride_mask():
+    m = observation_stride_mask(5, 6, 2)
+    assert m.shape == (5, 6) and m.sum() == 9 and m[0, 0] and not m[1, 0] and m[4, 4]
+    assert observation_stride_mask(3, 3, 1).all()
+    with pytest.raises(ValueError, match="stride must be >= 1"):
+        observation_stride_mask(3, 3, 0)
