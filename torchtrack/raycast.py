@@ -52,7 +52,8 @@ def ray_box(origin: Tensor, direction: Tensor, half: Tensor) -> Tensor:
     t_exit = t_far.min(-1).values
     hit = (t_enter <= t_exit) & (t_enter > 0)
     t = torch.where(hit, t_enter, torch.full_like(t_enter, float("inf")))
-    onehot = torch.nn.functional.one_hot(axis, 3).to(origin.dtype)
+    # Comparison instead of F.one_hot, which is data-dependent under torch.func.vmap.
+    onehot = (axis.unsqueeze(-1) == torch.arange(3, device=axis.device)).to(origin.dtype)
     normal = onehot * -torch.sign(direction) + 0.0
     return t, normal
 

@@ -58,9 +58,13 @@ def to_full(x: Tensor, free: Sequence[str], fill: Tensor | None = None) -> Tenso
     idx = free_indices(free)
     if x.shape[-1] != len(idx):
         raise ValueError(f"free state has {x.shape[-1]} components, expected {len(idx)} for {list(free)}")
-    full = torch.zeros(x.shape[:-1] + (12,), dtype=x.dtype, device=x.device) if fill is None \
-        else fill.expand(x.shape[:-1] + (12,)).clone()
-    full[..., idx] = x
+    # Out of place (a selection matrix), so that torch.func.vmap/jacfwd can trace through it.
+    select = torch.zeros(len(idx), 12, dtype=x.dtype, device=x.device)
+    select[torch.arange(len(idx)), torch.tensor(idx)] = 1.0
+    full = x @ select
+    if fill is not None:
+        keep = 1.0 - select.sum(0)
+        full = full + fill.to(dtype=x.dtype, device=x.device) * keep
     return full
 
 
