@@ -507,3 +507,16 @@ class TestCorruptWhenRead:
         cv2.imwrite(str(path), np.zeros((H, W), np.uint16))
         with pytest.raises(DatasetError, match=re.escape(str(path)) + ": image must be 8-bit"):
             read_dataset(good).frame(1)
+
+
+def test_documented_examples_parse():
+    """The YAML examples of docs/dataset.md are valid files of their kind."""
+    text = (Path(__file__).resolve().parents[1] / "docs" / "dataset.md").read_text()
+    blocks = [yaml.safe_load(b) for b in re.findall(r"```yaml\n(.*?)```", text, re.S)]
+    calibs = [Calibration.from_dict(b) for b in blocks if "f" in b]
+    assert len(calibs) == 2
+    np.testing.assert_allclose(calibs[0].Q_cw, calibs[1].Q_cw, atol=1e-4)
+    from torchtrack.dataset import _check_init  # the same check init.yaml goes through
+    (init,) = [b for b in blocks if "targets" in b]
+    boxes = {t["id"]: t["box"] for t in init["targets"]}
+    assert _check_init(boxes, (320, 240), "docs")[2] == (10.5, 60.0, 70.0, 235.0)

@@ -854,7 +854,7 @@ def write_dataset(out_dir: str | os.PathLike, frames: Iterable[Frame], calib: Ca
     try:
         _write_contents(tmp, frames, calib, init, meta, progress, out)
         read_dataset(tmp)
-        _move_into_place(tmp, out)
+        _move_into_place(tmp, out, overwrite)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -912,7 +912,7 @@ def _write_contents(tmp: Path, frames: Iterable[Frame], calib: Calibration,
             writer.writerows(rows)
 
 
-def _move_into_place(tmp: Path, out: Path) -> None:
+def _move_into_place(tmp: Path, out: Path, overwrite: bool) -> None:
     os.chmod(tmp, 0o777 & ~_umask())
     if not out.exists():
         os.rename(tmp, out)
@@ -921,6 +921,8 @@ def _move_into_place(tmp: Path, out: Path) -> None:
         out.rmdir()
         os.rename(tmp, out)
         return
+    if not overwrite:  # something appeared there while we were writing
+        raise DatasetError(f"{out}: exists and is not empty (pass overwrite=True to replace it)")
     old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
     old.rmdir()
     os.rename(out, old)
