@@ -1,0 +1,132 @@
+"""NumPy golden of SPEC section 6 (shape observations), one hypothesis at a time.
+
+Deliberately plain: loops over rows and columns, the SPEC text written out.
+Coordinates: ``region[v, u]`` in window coords, the window's top-left pixel at
+``(x0, y0)`` of the image.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def bridge_gaps(row, gap):
+    """A False pixel is filled when True pixels lie left and right of it at most ``gap + 1`` apart."""
+    W = len(row)
+    out = list(bool(v) for v in row)
+    for c in range(W):
+        if row[c]:
+            continue
+        left = None
+        for a in range(c - 1, -1, -1):
+            if row[a]:
+                left = a
+                break
+        right = None
+        for b in range(c + 1, W):
+            if row[b]:
+                right = b
+                break
+        if left is not None and right is not None and right - left - 1 <= gap:
+            out[c] = True
+    return out
+
+
+def nearest_run(row, centre, gap):
+    """(x_left, x_right) of the bridged run holding the region pixel nearest to ``centre``, or None."""
+    filled = bridge_gaps(row, gap)
+    best, best_d = None, math.inf
+    for c in range(len(row)):
+        if row[c] and abs(c - centre) < best_d:
+            best, best_d = c, abs(c - centre)
+    if best is None:
+        return None
+    xl = best
+    while xl - 1 >= 0 and filled[xl - 1]:
+        xl -= 1
+    xr = best
+    while xr + 1 < len(row) and filled[xr + 1]:
+        xr += 1
+    return xl, xr
+
+
+def mean_var(values, floor):
+    """Mean and variance of the mean: sum (v - mean)^2 / (N (N - 1)), floored."""
+    N = len(values)
+    mean = sum(values) / N
+    var = sum((v - mean) ** 2 for v in values) / (N * (N - 1))
+    return mean, max(var, floor)
+
+
+def observe_shape(region, x0, y0, shoulder_row, shoulder_centre, shoulder_width_pred, head_band, d_tc,
+                  silhouette, disp_obs, disp_valid, disp_pred, disp_var_pred,
+                  n_rows=5, gap=2, var_floor=0.25, n_top=3, occl_ratio=0.5, occl_front_ratio=0.3,
+                  occl_sigma=3.0, merge_ratio=1.3):
+    """Returns ``(y (3,), var (3,), reason)``; ``y`` zeros and ``var`` the floor when the region failed."""
+    Hc, Wc = region.shape
+    # Occlusion.
+    n_sil = 0
+    n_seen = 0
+    n_front = 0
+    for v in range(Hc):
+        for u in range(Wc):
+            if silhouette[v, u]:
+                n_sil += 1
+                if region[v, u]:
+                    n_seen += 1
+                if disp_valid[v, u] and disp_obs[v, u] > disp_pred[v, u] + occl_sigma * math.sqrt(disp_var_pred[v, u]):
+                    n_front += 1
+    occluded = n_sil == 0 or n_seen < occl_ratio * n_sil or n_front > occl_front_ratio * n_sil
+
+    # Shoulder rows.
+    Ls = int(np.round(shoulder_row))
+    widths, mids = [], []
+    for j in range(n_rows):
+        row_img = Ls + j - (n_rows - 1) // 2
+        v = row_img - y0
+        if v < 0 or v >= Hc:
+            continue
+        run = nearest_run(region[v], shoulder_centre - x0, gap)
+        if run is None:
+            continue
+        xl, xr = run
+        widths.append(xr - xl + 1)
+        mids.append((xl + xr) / 2 + x0)
+    shoulder_ok = len(widths) >= 2
+
+    # Vertex.
+    band = [u for u in range(Wc) if head_band[0] <= u + x0 <= head_band[1]]
+    l_t = None
+    for v in range(Hc):
+        count = sum(1 for u in band if region[v, u])
+        if count > n_top:
+            l_t = v
+            break
+    rows = []
+    if l_t is not None:
+        for u in band:
+            top = None
+            for v in range(Hc):
+                if region[v, u]:
+                    top = v
+                    break
+            if top is not None and top <= l_t:
+                rows.append(top)
+    vertex_ok = l_t is not None
+
+    if occluded:
+        reason = 2
+    elif not (shoulder_ok and vertex_ok):
+        reason = 1
+    else:
+        reason = 0
+    if not (shoulder_ok and vertex_ok):
+        return np.zeros(3), np.full(3, var_floor), reason
+    W_s, V_w = mean_var(widths, var_floor)
+    p_x, V_x = mean_var(mids, var_floor)
+    L_t, V_y = mean_var(rows, var_floor)
+    L_t += y0
+    if reason == 0 and W_s > merge_ratio * shoulder_width_pred:
+        reason = 3
+    return np.array([W_s, p_x, L_t + d_tc]), np.array([V_w, V_x, V_y]), reason
