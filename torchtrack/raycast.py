@@ -74,13 +74,16 @@ def ray_capped_cylinder(origin: Tensor, direction: Tensor, radius: Tensor | floa
     ox, oy, oz = origin.unbind(-1)
     dx, dy, dz = direction.unbind(-1)
     inf = torch.full_like(ox, float("inf"))
-    # Side: a t^2 + 2 b t + c = 0.
+    # Side: a t^2 + 2 b t + c = 0, solved about the ray's closest approach to the axis,
+    # t0 = -b / a: b^2 - a c = -a c0 with c0 the squared distance there minus r^2. This
+    # avoids the cancellation in b^2 - a c when the origin is far (float32 depth at metres).
     a = dx * dx + dz * dz
     b = ox * dx + oz * dz
-    c = ox * ox + oz * oz - radius * radius
-    disc = b * b - a * c
     a_safe = torch.where(a > _EPS, a, torch.ones_like(a))
-    t_side = (-b - torch.sqrt(disc.clamp_min(_EPS))) / a_safe
+    t0 = -b / a_safe
+    mx, mz = ox + t0 * dx, oz + t0 * dz
+    disc = -a * (mx * mx + mz * mz - radius * radius)
+    t_side = t0 - torch.sqrt(disc.clamp_min(_EPS)) / a_safe
     y_side = oy + t_side * dy
     side_ok = (a > _EPS) & (disc > 0) & (t_side > 0) & (y_side.abs() <= half_height)
     t_side = torch.where(side_ok, t_side, inf)
