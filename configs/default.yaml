@@ -71,3 +71,7 @@ init:                  # SPEC 9
   std_trans: 0.1
   std_rate_rot: 0.05
   std_rate_trans: 0.05
+  min_pixels: 20       # fewer moving pixels: no motion
+  static_ratio: 0.05   # rectangle moving less than this share: static target
+  depth_estimate: mode # mode | mean (Z_m of S_v)
+  ry_samples: 360      # r_y grid for W_s(r_y) = W_s

@@ -159,6 +159,12 @@ class InitConfig:
     std_trans: float = _f(0.1, lo=0, lo_open=True, doc="initial std of the translation, m")
     std_rate_rot: float = _f(0.05, lo=0, lo_open=True, doc="initial std of the rotation rate")
     std_rate_trans: float = _f(0.05, lo=0, lo_open=True, doc="initial std of the velocity")
+    min_pixels: int = _f(20, lo=1, doc="fewer moving pixels than this: no motion (a static target)")
+    static_ratio: float = _f(0.05, lo=0, hi=1,
+                             doc="a rectangle with fewer moving pixels than this share is a static target")
+    depth_estimate: str = _f("mode", choices=("mode", "mean"),
+                             doc="Z_m: the disparity gathering most of S_v within init_disp, or the plain mean")
+    ry_samples: int = _f(360, lo=8, doc="grid of r_y over one turn for solving W_s(r_y) = W_s")
 
 
 @dataclass(frozen=True)
