@@ -92,8 +92,8 @@ class TestCastPerson:
             assert (got_hit != hit).sum() <= 2, f"case {i}: {(got_hit != hit).sum()} mask differences"
             both = got_hit & hit
             assert (out.part[i, 0].numpy()[both] != part[both]).sum() <= 2
-            np.testing.assert_allclose(out.depth[i, 0].numpy()[both], depth[both], rtol=2e-6, atol=1e-5)
-            np.testing.assert_allclose(out.point_b[i, 0].numpy()[both], point_b[both], rtol=0, atol=5e-5)
+            np.testing.assert_allclose(out.depth[i, 0].numpy()[both], depth[both], rtol=0, atol=5e-6)
+            np.testing.assert_allclose(out.point_b[i, 0].numpy()[both], point_b[both], rtol=0, atol=5e-6)
 
     def test_parts_sides(self):
         # r_y = 0 shows the back (X_b = world X = image right): the left cylinder is on the image left;
