@@ -107,7 +107,7 @@ class MatchingConfig:
     var_min: float = _f(1.0 / 12.0, lo=0, doc="variance floor, px^2 (quantisation)")
     c_sad: float = _f(20.0, lo=0, lo_open=True, doc="largest best SAD per window pixel")
     c_corner: float = _f(100.0, lo=0, doc="Shi-Tomasi response threshold for flow")
-    uniqueness: float = _f(0.05, lo=0, doc="ambiguity ratio (negative: off)")
+    uniqueness: float = _f(0.05, doc="ambiguity ratio (negative: off)")
     chunk: int = _f(16, lo=1, doc="displacements per chunk of the cost volume")
 
 

@@ -1,0 +1,645 @@
+"""SAD optical flow and stereo disparity with validity and variances (SPEC section 3).
+
+The first stage of the pipeline: for ``B`` sequences at once, the disparity
+between the left and right images and the optical flow from frame ``t-1`` to
+frame ``t``, each with a validity mask and a per-pixel variance, Eqs. (16)-(18)
+of Okada et al. (2001).
+
+How the costs are built. For a chunk of displacements, the displaced image is
+a strided ``unfold`` view of the (zero padded) other image, so the stack of
+absolute differences ``|I(p) - J(p - delta)|`` is one subtraction; the
+``W x W`` window sums are then two separable running sums (``cumsum`` along x
+and along y) of that stack, so a window costs four additions whatever ``W``.
+Only one chunk of ``cfg.matching.chunk`` displacements is alive at a time; the
+best displacement, the two neighbouring costs (sub-pixel parabola) and the
+smallest cost of the displacements more than one step away (uniqueness test)
+are carried from chunk to chunk. Costs of displacements whose window leaves
+the image are set to ``inf`` (never wrapped); pixels whose own window leaves
+the image are invalid.
+
+Tie-breaking and order. Displacements are visited in increasing ``d`` and, for
+flow, in increasing ``(v, u)`` (row-major); the first smallest cost wins. To
+keep that order with plain forward ``unfold`` views, the search runs on images
+flipped in x (disparity) or in x and y (flow); outputs are flipped back.
+
+Exactness. On integer-valued images (8-bit input) every SAD cost is an exact
+integer in float32, so the integer disparities and flows, and the masks, do
+not depend on chunking, on the region of interest or on the batch.
+
+Example:
+    >>> g = torch.Generator().manual_seed(0)
+    >>> right = torch.randint(0, 256, (1, 24, 40), generator=g).float()
+    >>> left = torch.roll(right, 3, dims=-1)          # true disparity 3
+    >>> cfg = Config().replace(**{"matching.scale_with_width": False, "matching.d_max": 8})
+    >>> res = disparity(left, right, cfg)
+    >>> res.disp[0, 12, 20].round().item(), bool(res.disp_valid[0, 12, 20])
+    (3.0, True)
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from kornia.feature import gftt_response
+from kornia.filters import spatial_gradient
+
+from torchtrack.config import Config, MatchingConfig
+
+__all__ = [
+    "DisparityResult",
+    "FlowResult",
+    "MatchResult",
+    "MatchingInputError",
+    "search_range",
+    "contrast",
+    "corner_strength",
+    "disparity",
+    "optical_flow",
+    "match",
+]
+
+_INF = float("inf")
+
+
+class MatchingInputError(ValueError):
+    """Images, region of interest or search range not valid for matching."""
+
+
+class DisparityResult(NamedTuple):
+    """Disparity on the left (reference) image's grid.
+
+    Attributes:
+        disp: ``(B, H, W)`` float32 disparity in px, ``left(x, y) ~ right(x - d, y)``; 0 where invalid.
+        disp_valid: ``(B, H, W)`` bool.
+        var_disp: ``(B, H, W)`` float32 variance ``V_d^2`` of Eq. (18), px^2; ``inf`` where invalid.
+    """
+
+    disp: torch.Tensor
+    disp_valid: torch.Tensor
+    var_disp: torch.Tensor
+
+
+class FlowResult(NamedTuple):
+    """Optical flow from frame ``t-1`` to frame ``t``, on frame ``t``'s grid.
+
+    Attributes:
+        flow: ``(B, H, W, 2)`` float32 ``(u, v)`` in px/frame: ``cur(p) ~ prev(p - (u, v))``; 0 where invalid.
+        flow_valid: ``(B, H, W)`` bool (both components valid together).
+        var_flow: ``(B, H, W, 2)`` float32 ``(V_u^2, V_v^2)`` of Eq. (18), px^2; ``inf`` where invalid.
+    """
+
+    flow: torch.Tensor
+    flow_valid: torch.Tensor
+    var_flow: torch.Tensor
+
+
+class MatchResult(NamedTuple):
+    """Both observations of one frame (SPEC section 3, "Output per frame")."""
+
+    flow: torch.Tensor
+    flow_valid: torch.Tensor
+    var_flow: torch.Tensor
+    disp: torch.Tensor
+    disp_valid: torch.Tensor
+    var_disp: torch.Tensor
+
+
+# ---------------------------------------------------------------- public helpers
+
+
+def search_range(cfg: Config | MatchingConfig, width: int) -> tuple[int, int]:
+    """Effective ``(d_max, R)`` for images ``width`` pixels wide.
+
+    With ``scale_with_width`` the configured values refer to ``reference_width``
+    (320 px) and scale linearly, rounded half up: ``d_max * width / reference_width``.
+
+    Example:
+        >>> search_range(Config(), 640)
+        (256, 20)
+        >>> search_range(Config(), 320)
+        (128, 10)
+    """
+    m = cfg.matching if isinstance(cfg, Config) else cfg
+    if not m.scale_with_width:
+        return m.d_max, m.flow_radius
+    s = width / m.reference_width
+    return int(math.floor(m.d_max * s + 0.5)), int(math.floor(m.flow_radius * s + 0.5))
+
+
+def contrast(image: torch.Tensor, window: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Window means of the squared image derivatives, the contrast of Eqs. (16)-(17).
+
+    ``f_x, f_y`` are kornia's normalised Sobel derivatives (``spatial_gradient``,
+    replicated border; a ramp of slope ``s`` grey levels/px gives ``s``), and
+    ``s_x = mean_window(f_x^2)``, ``s_y = mean_window(f_y^2)`` over the ``window x window``
+    window centred on each pixel (zeros beyond the image; only pixels whose
+    window lies inside the image are ever used).
+
+    Args:
+        image: ``(B, H, W)`` float32.
+        window: odd window size ``W``.
+
+    Returns:
+        ``(s_x, s_y)``, each ``(B, H, W)``.
+
+    Example:
+        >>> ramp = torch.arange(16.).repeat(1, 16, 1) * 10   # slope 10 in x
+        >>> s_x, s_y = contrast(ramp, 7)
+        >>> s_x[0, 8, 8].item(), s_y[0, 8, 8].item()
+        (100.0, 0.0)
+    """
+    grad = spatial_gradient(image[:, None], mode="sobel", normalized=True)[:, 0]  # (B, 2, H, W)
+    s = F.avg_pool2d(grad * grad, window, stride=1, padding=window // 2, count_include_pad=True)
+    return s[:, 0], s[:, 1]
+
+
+def corner_strength(image: torch.Tensor, window: int) -> torch.Tensor:
+    """Largest Shi-Tomasi response (kornia ``gftt_response``) within the window around each pixel.
+
+    The corner test of SPEC section 3: flow is invalid where this is below ``c_corner``.
+
+    Args:
+        image: ``(B, H, W)`` float32 in [0, 255].
+        window: odd window size ``W``.
+
+    Returns:
+        ``(B, H, W)`` float32.
+
+    Example:
+        >>> img = torch.zeros(1, 21, 21); img[:, 10:, 10:] = 255.
+        >>> bool(corner_strength(img, 7)[0, 10, 10] > 100), bool(corner_strength(img, 7)[0, 3, 3] > 0)
+        (True, False)
+    """
+    r = gftt_response(image[:, None], grads_mode="sobel")
+    return F.max_pool2d(r, window, stride=1, padding=window // 2)[:, 0]
+
+
+# ---------------------------------------------------------------- input checks
+
+
+def _check_image(name: str, x: object) -> None:
+    if not isinstance(x, torch.Tensor):
+        raise MatchingInputError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+    if x.dim() != 3:
+        raise MatchingInputError(f"{name} must have shape (B, H, W), got {tuple(x.shape)}")
+    if x.dtype != torch.float32:
+        raise MatchingInputError(f"{name} must be float32 grey levels in [0, 255], got {x.dtype}")
+    if x.numel() == 0:
+        raise MatchingInputError(f"{name} is empty: shape {tuple(x.shape)}")
+    if not bool(torch.isfinite(x).all()):
+        raise MatchingInputError(f"{name} holds NaN or inf values")
+
+
+def _check_inputs(names: tuple[str, ...], images: tuple[torch.Tensor, ...], cfg: Config,
+                  roi: torch.Tensor | None, kind: str) -> None:
+    if not isinstance(cfg, Config):
+        raise MatchingInputError(f"cfg must be a torchtrack Config, got {type(cfg).__name__}")
+    for n, x in zip(names, images):
+        _check_image(n, x)
+    ref_name, ref = names[0], images[0]
+    for n, x in zip(names[1:], images[1:]):
+        if x.shape != ref.shape:
+            raise MatchingInputError(
+                f"{n} and {ref_name} must have the same shape, got {tuple(x.shape)} and {tuple(ref.shape)}")
+        if x.device != ref.device:
+            raise MatchingInputError(f"{n} is on {x.device} but {ref_name} is on {ref.device}")
+    _, h, w = ref.shape
+    win = cfg.matching.sad_window
+    if win > h or win > w:
+        raise MatchingInputError(f"sad_window {win} is larger than the {w}x{h} images")
+    d_max, radius = search_range(cfg, w)
+    if kind in ("disparity", "match"):
+        if d_max < 1:
+            raise MatchingInputError(
+                f"effective d_max is {d_max} at width {w}: nothing to search (raise matching.d_max)")
+        if d_max > w - win:
+            raise MatchingInputError(
+                f"effective d_max {d_max} leaves no pixel with a full search range in a {w} px wide image "
+                f"with sad_window {win} (at most {w - win})")
+    if kind in ("flow", "match"):
+        if radius < 1:
+            raise MatchingInputError(
+                f"effective flow_radius is {radius} at width {w}: nothing to search (raise matching.flow_radius)")
+        if radius > min(h, w) - win:
+            raise MatchingInputError(
+                f"effective flow_radius {radius} leaves no pixel with a full search range in {w}x{h} images "
+                f"with sad_window {win} (at most {min(h, w) - win})")
+    if roi is not None:
+        if not isinstance(roi, torch.Tensor) or roi.shape != (ref.shape[0], 4):
+            shape = tuple(roi.shape) if isinstance(roi, torch.Tensor) else type(roi).__name__
+            raise MatchingInputError(f"roi must be a (B, 4) tensor of boxes x0, y0, x1, y1 with B={ref.shape[0]}, "
+                                     f"got {shape}")
+        if roi.is_floating_point() and not bool(torch.isfinite(roi).all()):
+            raise MatchingInputError("roi holds NaN or inf values")
+
+
+# ---------------------------------------------------------------- cost volume
+
+
+def _window_sad(ref: torch.Tensor, shifted: torch.Tensor, win: int) -> torch.Tensor:
+    """SAD over every full ``win x win`` window: ``(B, hh, ww)`` vs ``(B, n, hh, ww)`` -> ``(B, n, hh-win+1, ww-win+1)``.
+
+    Absolute differences, then separable running sums with a zero first
+    column/row so that each window is one subtraction. On integer-valued
+    images every partial sum is an integer below 2^24 for any realistic image
+    width and height, so the costs are exact.
+    """
+    b, n, hh, ww = shifted.shape
+    a = torch.empty((b, n, hh, ww + 1), dtype=ref.dtype, device=ref.device)
+    a[..., 0] = 0
+    torch.sub(ref[:, None], shifted, out=a[..., 1:])
+    a.abs_().cumsum_(-1)
+    s = torch.empty((b, n, hh + 1, ww - win + 1), dtype=ref.dtype, device=ref.device)
+    s[:, :, 0] = 0
+    torch.sub(a[..., win:], a[..., :-win], out=s[:, :, 1:])
+    del a
+    s.cumsum_(-2)
+    return s[:, :, win:] - s[:, :, :-win]
+
+
+def _gather_clamped(t: torch.Tensor, idx: torch.Tensor, dim: int) -> torch.Tensor:
+    """``t`` gathered at ``idx`` along ``dim`` (idx without that axis); ``inf`` where idx is out of range."""
+    n = t.shape[dim]
+    ok = (idx >= 0) & (idx < n)
+    v = t.gather(dim, idx.clamp(0, n - 1).unsqueeze(dim)).squeeze(dim)
+    return torch.where(ok, v, _INF)
+
+
+def _min_away_from(c: torch.Tensor, centre: torch.Tensor, restore: bool) -> torch.Tensor:
+    """Per pixel, the smallest of ``c`` (``(B, n, ...)``) outside indices ``centre - 1 .. centre + 1``.
+
+    The three entries are set to ``inf`` in place (and put back when
+    ``restore``): out-of-range neighbours clamp onto ``centre`` itself, or onto
+    index 0 for ``centre == -1``, which excludes exactly what is near.
+    """
+    idx = (centre[:, None] + torch.arange(-1, 2, device=c.device).view(1, 3, *([1] * (c.dim() - 2))))
+    idx = idx.clamp(0, c.shape[1] - 1)
+    saved = c.gather(1, idx) if restore else None
+    c.scatter_(1, idx, _INF)
+    out = c.amin(1)
+    if restore:
+        c.scatter_(1, idx, saved)
+    return out
+
+
+class _Best(NamedTuple):
+    """What the search keeps per pixel: best cost and index, neighbour costs, far minimum."""
+
+    cost: torch.Tensor    # smallest SAD
+    index: torch.Tensor   # its displacement index (int64), first in visiting order
+    prev: torch.Tensor    # cost at index - 1 (d - 1, or u - 1)
+    next: torch.Tensor    # cost at index + 1
+    up: torch.Tensor      # flow only: cost at v - 1
+    down: torch.Tensor    # flow only: cost at v + 1
+    far: torch.Tensor     # smallest cost more than one step away from the best
+
+
+def _disparity_search(ref: torch.Tensor, other: torch.Tensor, x_origin: torch.Tensor, width: int,
+                      d_max: int, win: int, chunk: int) -> _Best:
+    """Streaming SAD search over ``d = 0..d_max`` on x-flipped images.
+
+    ``ref`` ``(B, Hc+win-1, Wc+win-1)`` holds the windows of the ``Hc x Wc``
+    centres; ``other`` ``(B, Hc+win-1, Wc+win-1+d_max)`` the same rows and
+    columns extended by ``d_max`` (zeros beyond the image). In flipped
+    coordinates ``ref(x') ~ other(x' + d)``; the displacement is valid when the
+    window at ``x' + d`` ends inside the image: ``x_origin + j + d <= width - win``
+    for centre column ``j``.
+    """
+    b, hh, ww = ref.shape
+    hc, wc = hh - win + 1, ww - win + 1
+    dev = ref.device
+    stack = other.unfold(-1, ww, 1).permute(0, 2, 1, 3)  # (B, d_max+1, hh, ww) view: [d] = other[x' + d]
+    col = x_origin[:, None, None, None] + torch.arange(wc, device=dev)  # (B, 1, 1, Wc) absolute column
+    inf = torch.full((b, hc, wc), _INF, device=dev)
+    cost, far, last, prev, nxt = inf, inf, inf, inf, inf
+    index = torch.full((b, hc, wc), -2, dtype=torch.long, device=dev)
+    for e in range(0, d_max + 1, chunk):
+        n = min(chunk, d_max + 1 - e)
+        c = _window_sad(ref, stack[:, e:e + n], win)  # (B, n, Hc, Wc)
+        d = torch.arange(e, e + n, device=dev)[:, None, None]
+        c.masked_fill_(col + d > width - win, _INF)
+        cmin, rel = c.min(1)
+        new = cmin < cost
+        adjacent = index == e - 1  # the old best is just before this chunk: its d + 1 is c[:, 0]
+        # far from a new best at rel: the chunk outside rel-1..rel+1, and everything before when rel > 0,
+        # or everything before but the last when rel == 0 (that is the old far/prev when the old best was last)
+        before = torch.where((rel == 0) & adjacent, torch.minimum(far, prev), cost)
+        prev_new = torch.where(rel == 0, last, _gather_clamped(c, rel - 1, 1))
+        next_new = _gather_clamped(c, rel + 1, 1)  # inf at the chunk end: filled by the next chunk
+        next_old = torch.where(adjacent, c[:, 0], nxt)
+        last = c[:, n - 1].clone()
+        far_in = _min_away_from(c, torch.where(new, rel, -1), restore=False)
+        far = torch.where(new, torch.minimum(far_in, before),
+                          torch.minimum(far, torch.where(adjacent, far_in, cmin)))
+        prev = torch.where(new, prev_new, prev)
+        nxt = torch.where(new, next_new, next_old)
+        index = torch.where(new, rel + e, index)
+        cost = torch.where(new, cmin, cost)
+    return _Best(cost, index, prev, nxt, inf, inf, far)
+
+
+def _flow_search(ref: torch.Tensor, other: torch.Tensor, y_origin: torch.Tensor, x_origin: torch.Tensor,
+                 height: int, width: int, radius: int, win: int, chunk: int) -> _Best:
+    """Streaming SAD search over ``(v, u) in [-R, R]^2`` on images flipped in x and y.
+
+    ``ref`` ``(B, Hc+win-1, Wc+win-1)``; ``other`` the same region extended by
+    ``R`` on every side (zeros beyond the image). In flipped coordinates
+    ``ref(p') ~ other(p' + (u, v))``. Displacement rows (one ``v``, all ``u``)
+    are visited in order, ``max(1, chunk // (2R+1))`` rows per chunk: the
+    uniqueness test needs the previous row's costs.
+    """
+    b, hh, ww = ref.shape
+    hc, wc = hh - win + 1, ww - win + 1
+    nb = 2 * radius + 1
+    dev = ref.device
+    rows_per_chunk = max(1, chunk // nb)
+    stack = other.unfold(1, hh, 1).unfold(2, ww, 1)  # (B, nb(v), nb(u), hh, ww) view
+    row = y_origin[:, None, None] + torch.arange(hc, device=dev)[:, None]  # (B, Hc, 1)
+    col = x_origin[:, None, None] + torch.arange(wc, device=dev)  # (B, 1, Wc)
+    u = torch.arange(-radius, radius + 1, device=dev)[:, None, None]  # (nb, 1, 1)
+    col_bad = ((col[:, None] + u < 0) | (col[:, None] + u > width - win))  # (B, nb, 1, Wc)
+    inf = torch.full((b, hc, wc), _INF, device=dev)
+    cost, far, rows_before = inf, inf, inf  # rows_before: min over rows <= a-2
+    prev, nxt, up, down = inf, inf, inf, inf
+    index = torch.full((b, hc, wc), -2 * nb, dtype=torch.long, device=dev)  # (v + R) * nb + (u + R)
+    last_row, last_min = None, inf
+    for a0 in range(0, nb, rows_per_chunk):
+        na = min(rows_per_chunk, nb - a0)
+        cc = _window_sad(ref, stack[:, a0:a0 + na].flatten(1, 2), win).unflatten(1, (na, nb))
+        for i in range(na):
+            a = a0 + i
+            c = cc[:, i]  # (B, nb, Hc, Wc)
+            c.masked_fill_(col_bad, _INF)
+            c.masked_fill_(((row + a - radius < 0) | (row + a - radius > height - win))[:, None], _INF)
+            cmin, rel = c.min(1)
+            new = cmin < cost
+            kb = index % nb
+            adjacent = index // nb == a - 1  # old best in the previous row: its u-1..u+1 here are near
+            prev = torch.where(new, _gather_clamped(c, rel - 1, 1), prev)
+            nxt = torch.where(new, _gather_clamped(c, rel + 1, 1), nxt)
+            down = torch.where(new, inf, torch.where(adjacent, c.gather(1, kb.clamp(0)[:, None]).squeeze(1), down))
+            # far from a new best at (a, rel): rows <= a-2, and rows a-1 and a outside columns rel-1..rel+1
+            far_new = rows_before
+            if last_row is not None:
+                up = torch.where(new, last_row.gather(1, rel[:, None]).squeeze(1), up)
+                far_new = torch.minimum(far_new, _min_away_from(last_row, rel, restore=False))
+            far_in = _min_away_from(c, torch.where(new, rel, kb), restore=True)
+            far = torch.where(new, torch.minimum(far_new, far_in),
+                              torch.minimum(far, torch.where(adjacent, far_in, cmin)))
+            index = torch.where(new, rel + a * nb, index)
+            cost = torch.where(new, cmin, cost)
+            rows_before = torch.minimum(rows_before, last_min)
+            last_row, last_min = c, cmin
+    return _Best(cost, index, prev, nxt, up, down, far)
+
+
+def _parabola(lo: torch.Tensor, mid: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
+    """Vertex offset of the parabola through ``(-1, lo), (0, mid), (1, hi)``; 0 where a neighbour is missing."""
+    den = lo - 2 * mid + hi
+    ok = torch.isfinite(lo) & torch.isfinite(hi) & (den > 0)
+    return torch.where(ok, (lo - hi) / (2 * torch.where(ok, den, 1.0)), 0.0)
+
+
+# ---------------------------------------------------------------- regions of interest
+
+
+class _Crop(NamedTuple):
+    y0: torch.Tensor  # (B,) first centre row of the crop (search coordinates)
+    x0: torch.Tensor
+    hc: int
+    wc: int
+    inside: torch.Tensor  # (B, H, W) bool, search coordinates: centre is in the box and interior
+
+
+def _crops(roi: torch.Tensor | None, b: int, h: int, w: int, win: int, flip_y: bool,
+           device: torch.device) -> _Crop:
+    """Common crop of centres for every sequence, in the search's flipped coordinates."""
+    r = win // 2
+    ys = torch.arange(h, device=device)
+    xs = torch.arange(w, device=device)
+    if roi is None:
+        box = torch.tensor([[0, 0, w, h]], device=device).expand(b, 4)
+    else:
+        box = roi.to(device)
+        box = torch.cat([box[:, :2].floor(), box[:, 2:].ceil()], 1).long() if box.is_floating_point() else box.long()
+    x0, y0, x1, y1 = box.unbind(1)
+    x0, x1 = w - x1, w - x0  # the search runs on x-flipped images
+    if flip_y:
+        y0, y1 = h - y1, h - y0
+    x0, y0 = x0.clamp(r, w - r), y0.clamp(r, h - r)
+    x1, y1 = torch.maximum(x1.clamp(r, w - r), x0), torch.maximum(y1.clamp(r, h - r), y0)
+    inside = ((ys[:, None] >= y0[:, None, None]) & (ys[:, None] < y1[:, None, None])
+              & (xs >= x0[:, None, None]) & (xs < x1[:, None, None]))
+    hc, wc = int((y1 - y0).max()), int((x1 - x0).max())
+    y0 = torch.minimum(y0, torch.full_like(y0, h - r - hc))
+    x0 = torch.minimum(x0, torch.full_like(x0, w - r - wc))
+    return _Crop(y0, x0, hc, wc, inside)
+
+
+def _cut(img: torch.Tensor, y0: torch.Tensor, x0: torch.Tensor, hh: int, ww: int) -> torch.Tensor:
+    """Per-sequence ``(hh, ww)`` crops starting at ``(y0, x0)``: ``(B, hh, ww)``."""
+    b, h, w = img.shape
+    if hh == h and ww == w:
+        return img
+    if bool((y0 == y0[0]).all()) and bool((x0 == x0[0]).all()):
+        y, x = int(y0[0]), int(x0[0])
+        return img[:, y:y + hh, x:x + ww]
+    rows = y0[:, None] + torch.arange(hh, device=img.device)
+    cols = x0[:, None] + torch.arange(ww, device=img.device)
+    bi = torch.arange(b, device=img.device)[:, None, None]
+    return img[bi, rows[:, :, None], cols[:, None, :]]
+
+
+def _paste(values: torch.Tensor, crop: _Crop, h: int, w: int, fill: float) -> torch.Tensor:
+    """Crop-sized ``(B, hc, wc)`` values back into ``(B, H, W)`` (``fill`` elsewhere)."""
+    b = values.shape[0]
+    out = torch.full((b, h, w), fill, dtype=values.dtype, device=values.device)
+    if crop.hc == 0 or crop.wc == 0:
+        return out
+    rows = crop.y0[:, None] + torch.arange(crop.hc, device=values.device)
+    cols = crop.x0[:, None] + torch.arange(crop.wc, device=values.device)
+    bi = torch.arange(b, device=values.device)[:, None, None]
+    out[bi, rows[:, :, None], cols[:, None, :]] = values
+    return out
+
+
+# ---------------------------------------------------------------- public stages
+
+
+def _disparity(left: torch.Tensor, right: torch.Tensor, cfg: Config,
+               roi: torch.Tensor | None) -> DisparityResult:
+    m = cfg.matching
+    b, h, w = left.shape
+    win, r = m.sad_window, m.sad_window // 2
+    d_max, _ = search_range(cfg, w)
+    crop = _crops(roi, b, h, w, win, flip_y=False, device=left.device)
+    disp = torch.zeros((b, h, w), device=left.device)
+    valid = torch.zeros((b, h, w), dtype=torch.bool, device=left.device)
+    if crop.hc > 0 and crop.wc > 0:
+        lf, rf = left.flip(-1), F.pad(right.flip(-1), (0, d_max))
+        hh, ww = crop.hc + win - 1, crop.wc + win - 1
+        ys, xs = crop.y0 - r, crop.x0 - r
+        best = _disparity_search(_cut(lf, ys, xs, hh, ww), _cut(rf, ys, xs, hh, ww + d_max),
+                                 crop.x0 - r, w, d_max, win, m.chunk)
+        d = best.index.float()
+        if m.subpixel:
+            d = d + _parabola(best.prev, best.cost, best.next)
+        ok = best.cost <= m.c_sad * win * win
+        if m.uniqueness >= 0:
+            ok &= best.far > best.cost * (1 + m.uniqueness)
+        disp = _paste(d, crop, h, w, 0.0).flip(-1)
+        valid = (_paste(ok, crop, h, w, False) & crop.inside).flip(-1)
+    s_x, _ = contrast(left, win)
+    valid &= s_x >= m.c_d  # (17)
+    var = torch.clamp(m.k_d / s_x, min=m.var_min)  # (18)
+    return DisparityResult(torch.where(valid, disp, 0.0), valid, torch.where(valid, var, _INF))
+
+
+def _flow(prev: torch.Tensor, cur: torch.Tensor, cfg: Config, roi: torch.Tensor | None) -> FlowResult:
+    m = cfg.matching
+    b, h, w = cur.shape
+    win, r = m.sad_window, m.sad_window // 2
+    _, radius = search_range(cfg, w)
+    crop = _crops(roi, b, h, w, win, flip_y=True, device=cur.device)
+    flow = torch.zeros((b, h, w, 2), device=cur.device)
+    valid = torch.zeros((b, h, w), dtype=torch.bool, device=cur.device)
+    if crop.hc > 0 and crop.wc > 0:
+        cf = cur.flip(-1, -2)
+        pf = F.pad(prev.flip(-1, -2), (radius, radius, radius, radius))
+        hh, ww = crop.hc + win - 1, crop.wc + win - 1
+        ys, xs = crop.y0 - r, crop.x0 - r
+        best = _flow_search(_cut(cf, ys, xs, hh, ww), _cut(pf, ys, xs, hh + 2 * radius, ww + 2 * radius),
+                            crop.y0 - r, crop.x0 - r, h, w, radius, win, m.chunk)
+        nb = 2 * radius + 1
+        u = (best.index % nb - radius).float()
+        v = (best.index // nb - radius).float()
+        if m.subpixel:
+            u = u + _parabola(best.prev, best.cost, best.next)
+            v = v + _parabola(best.up, best.cost, best.down)
+        ok = best.cost <= m.c_sad * win * win
+        if m.uniqueness >= 0:
+            ok &= best.far > best.cost * (1 + m.uniqueness)
+        flow = torch.stack([_paste(u, crop, h, w, 0.0), _paste(v, crop, h, w, 0.0)], -1).flip(1, 2)
+        valid = (_paste(ok, crop, h, w, False) & crop.inside).flip(-1, -2)
+    s_x, s_y = contrast(cur, win)
+    valid &= torch.minimum(s_x, s_y) >= m.c_v  # (16)
+    valid &= corner_strength(cur, win) >= m.c_corner
+    var = torch.stack([m.k_v / s_x, m.k_v / s_y], -1).clamp(min=m.var_min)  # (18)
+    return FlowResult(torch.where(valid[..., None], flow, 0.0), valid,
+                      torch.where(valid[..., None], var, _INF))
+
+
+def disparity(left: torch.Tensor, right: torch.Tensor, cfg: Config,
+              roi: torch.Tensor | None = None) -> DisparityResult:
+    r"""SAD disparity on the left image with validity (17) and variance (18).
+
+    For every left pixel ``p`` the cost of ``d = 0..d_max`` is
+    ``SAD(p, d) = sum_{o in W x W} |left(p + o) - right(p + o - (d, 0))|``; the
+    disparity is the first smallest cost, refined by a parabola through the
+    neighbouring costs when ``cfg.matching.subpixel``. ``d_max`` is
+    :func:`search_range` of the image width. A pixel is valid when
+
+    - its window lies inside the image, and the best SAD is at most ``c_sad * W^2``;
+    - (17) ``s_x >= c_d``, with ``s_x = mean_window(f_x^2)`` (:func:`contrast`);
+    - uniqueness (``uniqueness >= 0``): every ``d'`` with ``|d' - d| > 1`` costs more than
+      ``SAD(p, d) * (1 + uniqueness)``;
+    - it lies in its sequence's ``roi`` box when one is given.
+
+    Displacements whose right window leaves the image are not candidates.
+    (18) ``V_d^2 = max(k_d / s_x, var_min)``.
+
+    Args:
+        left: ``(B, H, W)`` float32 reference image, grey levels in [0, 255].
+        right: ``(B, H, W)`` float32, same shape and device.
+        cfg: configuration (``cfg.matching``).
+        roi: optional ``(B, 4)`` boxes ``x0, y0, x1, y1`` (half-open, pixels): only the
+            costs of pixels inside are computed, the rest is invalid.
+
+    Returns:
+        :class:`DisparityResult` with ``disp``, ``disp_valid``, ``var_disp``, each ``(B, H, W)``.
+
+    Raises:
+        MatchingInputError: for images of other shapes, dtype or rank, NaN or inf, a window
+            larger than the image, a search range that leaves nothing to search, a bad ``roi``.
+
+    Example:
+        >>> g = torch.Generator().manual_seed(1)
+        >>> right = torch.randint(0, 256, (2, 30, 48), generator=g).float()
+        >>> left = torch.roll(right, 5, dims=-1)
+        >>> cfg = Config().replace(**{"matching.scale_with_width": False, "matching.d_max": 10})
+        >>> res = disparity(left, right, cfg)
+        >>> res.disp.shape, res.disp[res.disp_valid].round().unique().tolist()
+        (torch.Size([2, 30, 48]), [5.0])
+    """
+    _check_inputs(("left", "right"), (left, right), cfg, roi, "disparity")
+    return _disparity(left, right, cfg, roi)
+
+
+def optical_flow(prev: torch.Tensor, cur: torch.Tensor, cfg: Config,
+                 roi: torch.Tensor | None = None) -> FlowResult:
+    r"""SAD optical flow from ``prev`` (frame t-1) to ``cur`` (frame t) with validity (16) and variances (18).
+
+    Sampled on frame t's grid: the cost of ``(u, v) in [-R, R]^2`` at ``p`` is
+    ``SAD(p, u, v) = sum_{o in W x W} |cur(p + o) - prev(p + o - (u, v))|``; the flow is
+    the first smallest cost in row-major ``(v, u)`` order, each component refined by
+    a parabola when ``cfg.matching.subpixel``. ``R`` is :func:`search_range` of the
+    width. A pixel is valid when
+
+    - its window lies inside the image, and the best SAD is at most ``c_sad * W^2``;
+    - (16) ``min(s_x, s_y) >= c_v`` (:func:`contrast` of ``cur``);
+    - the window holds a corner: :func:`corner_strength` ``>= c_corner``;
+    - uniqueness: every ``(u', v')`` with ``max(|u' - u|, |v' - v|) > 1`` costs more than
+      ``SAD * (1 + uniqueness)``;
+    - it lies in its sequence's ``roi`` box when one is given.
+
+    (18) ``V_u^2 = max(k_v / s_x, var_min)``, ``V_v^2 = max(k_v / s_y, var_min)``.
+
+    Args:
+        prev: ``(B, H, W)`` float32 frame t-1, grey levels in [0, 255].
+        cur: ``(B, H, W)`` float32 frame t.
+        cfg: configuration (``cfg.matching``).
+        roi: optional ``(B, 4)`` boxes ``x0, y0, x1, y1`` on frame t.
+
+    Returns:
+        :class:`FlowResult`: ``flow`` ``(B, H, W, 2)``, ``flow_valid`` ``(B, H, W)``,
+        ``var_flow`` ``(B, H, W, 2)``.
+
+    Raises:
+        MatchingInputError: as :func:`disparity`.
+
+    Example:
+        >>> g = torch.Generator().manual_seed(2)
+        >>> prev = torch.randint(0, 256, (1, 32, 32), generator=g).float()
+        >>> cur = torch.roll(prev, (1, -2), dims=(1, 2))   # moves by u=-2, v=1
+        >>> cfg = Config().replace(**{"matching.scale_with_width": False, "matching.flow_radius": 3})
+        >>> res = optical_flow(prev, cur, cfg)
+        >>> res.flow[0, 16, 16].round().tolist(), bool(res.flow_valid[0, 16, 16])
+        ([-2.0, 1.0], True)
+    """
+    _check_inputs(("prev", "cur"), (prev, cur), cfg, roi, "flow")
+    return _flow(prev, cur, cfg, roi)
+
+
+def match(prev_left: torch.Tensor, left: torch.Tensor, right: torch.Tensor, cfg: Config,
+          roi: torch.Tensor | None = None) -> MatchResult:
+    """Flow (``prev_left`` -> ``left``) and disparity (``left`` / ``right``) of one frame.
+
+    See :func:`optical_flow` and :func:`disparity`; all three images ``(B, H, W)`` float32.
+
+    Example:
+        >>> g = torch.Generator().manual_seed(3)
+        >>> right = torch.randint(0, 256, (1, 32, 48), generator=g).float()
+        >>> left = torch.roll(right, 4, dims=-1)
+        >>> prev_left = torch.roll(left, 1, dims=-1)
+        >>> cfg = Config().replace(**{"matching.scale_with_width": False,
+        ...                           "matching.d_max": 8, "matching.flow_radius": 2})
+        >>> out = match(prev_left, left, right, cfg)
+        >>> out.flow.shape, out.disp.shape
+        (torch.Size([1, 32, 48, 2]), torch.Size([1, 32, 48]))
+    """
+    _check_inputs(("left", "right", "prev_left"), (left, right, prev_left), cfg, roi, "match")
+    fl = _flow(prev_left, left, cfg, roi)
+    dp = _disparity(left, right, cfg, roi)
+    return MatchResult(fl.flow, fl.flow_valid, fl.var_flow, dp.disp, dp.disp_valid, dp.var_disp)
