@@ -468,7 +468,11 @@ def shoulder_width_curve(cam: Camera, q: Tensor, model: ModelConfig, ry_grid: Te
     """``W_s(r_y)`` at each pose's translation and other rotations: ``(B, K, G)`` pixels.
 
     Used to find the extrema ``M_t`` of SPEC section 8 (maxima near frontal and back
-    views, minima near side views) and the initial ``r_y`` of section 9.
+    views, minima near side views) and the initial ``r_y`` of section 9. Near a
+    side view the exact form is flat over ``~2 r / Z`` rad, where one circle hides
+    the other (constant to ~1e-3 px, with a tiny maximum at the exact side view
+    of a centred body): a grid finer than that can report three extrema there,
+    so merge extrema closer than the plateau (see docs/model.md).
 
     Args:
         cam: ``(B,)`` cameras.
