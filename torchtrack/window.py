@@ -147,6 +147,7 @@ def hypothesis_window(cam: Camera, mean: Tensor, cov: Tensor, cfg: Config,
     y0 = boxes[..., 1].amin(-1).floor() - pad
     x1 = boxes[..., 2].amax(-1).ceil() + pad
     y1 = boxes[..., 3].amax(-1).ceil() + pad
+    seen = (x1 >= 0) & (x0 <= W - 1) & (y1 >= 0) & (y0 <= H - 1)  # any part in the image
     x0, x1 = x0.clamp(0, W - 1), x1.clamp(0, W - 1)
     y0, y1 = y0.clamp(0, H - 1), y1.clamp(0, H - 1)
     cap_h, cap_w = max_size or (H, W)
@@ -163,7 +164,7 @@ def hypothesis_window(cam: Camera, mean: Tensor, cov: Tensor, cfg: Config,
     gv = torch.arange(hc, device=dev)
     u = x0[..., None, None] + gu.view(1, 1, 1, wc)
     v = y0[..., None, None] + gv.view(1, 1, hc, 1)
-    inside = (u <= x1.long()[..., None, None]) & (v <= y1.long()[..., None, None])
+    inside = (u <= x1.long()[..., None, None]) & (v <= y1.long()[..., None, None]) & seen[..., None, None]
     uv = torch.stack(torch.broadcast_tensors(u, v), -1).to(mean.dtype)
     return Window(x0, y0, uv, inside)
 
