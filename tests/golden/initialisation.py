@@ -1,0 +1,181 @@
+"""NumPy golden of SPEC section 9 (initialisation), one target at a time.
+
+Deliberately plain: loops over pixels and rows, the SPEC text written out. The
+camera is untilted (``Q_cw``: camera centre at height ``h`` on the world Y axis,
+``y_c`` down = world ``-Y``), so image offsets along the body axis are
+``f dY / Z`` and (A.4) can be written with the rotation about the vertical only.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:
+    from tests.golden import shape as shape_golden
+except ImportError:  # tests/ is not a package
+    from golden import shape as shape_golden
+
+HIST_BIN = 0.25
+
+
+def depth_of(disp, s_v, disp_valid, init_disp, mode):
+    """Z_m: the plain mean over S_v, or the disparity gathering most of S_v within init_disp."""
+    H, W = disp.shape
+    vals = [disp[v, u] for v in range(H) for u in range(W) if s_v[v, u] and disp_valid[v, u]]
+    if not vals:
+        return 0.0
+    if mode == "mean":
+        return sum(vals) / len(vals)
+    n_bins = int(max(max(vals), 0.0) / HIST_BIN) + 2
+    hist = [0] * n_bins
+    for d in vals:
+        hist[min(int(max(d, 0.0) / HIST_BIN), n_bins - 1)] += 1
+    half = int(init_disp / HIST_BIN)
+    best, best_count = 0, -1
+    for j in range(n_bins):
+        count = sum(hist[i] for i in range(max(0, j - half), min(n_bins, j + half + 1)))
+        if count > best_count:
+            best, best_count = j, count
+    peak = (best + 0.5) * HIST_BIN
+    near = [d for d in vals if abs(d - peak) < init_disp]
+    return sum(near) / len(near)
+
+
+def first_frame(flow, flow_valid, disp, disp_valid, f, cx, cy, baseline, cam_height, box, m, c):
+    """Returns dict: static, s_v, z_m, s_0, width, p_b, t (world translation at depth Z_s + r), ok.
+
+    ``m``: dict of the model sizes; ``c``: dict of init_flow, init_disp, min_pixels, static_ratio,
+    depth_estimate, n_top, gap, n_rows.
+    """
+    H, W = disp.shape
+    in_box = np.ones((H, W), dtype=bool)
+    if box is not None:
+        for v in range(H):
+            for u in range(W):
+                in_box[v, u] = box[0] <= u <= box[2] and box[1] <= v <= box[3]
+    moving = np.zeros((H, W), dtype=bool)
+    for v in range(H):
+        for u in range(W):
+            mag = math.hypot(flow[v, u, 0], flow[v, u, 1])
+            moving[v, u] = flow_valid[v, u] and mag > c["init_flow"] and in_box[v, u]
+    n_moving = int(moving.sum())
+    if box is not None:
+        static = n_moving < c["static_ratio"] * int(in_box.sum())
+    else:
+        static = n_moving < c["min_pixels"]
+    s_v = (in_box & disp_valid) if (static and box is not None) else moving
+    source = s_v
+    if static and box is not None:  # the rectangle's central half
+        source = np.zeros((H, W), dtype=bool)
+        cu, cv = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
+        for v in range(H):
+            for u in range(W):
+                source[v, u] = (s_v[v, u] and abs(u - cu) <= 0.25 * (box[2] - box[0])
+                                and abs(v - cv) <= 0.25 * (box[3] - box[1]))
+    z_m = depth_of(disp, source, disp_valid, c["init_disp"], c["depth_estimate"])
+    s_0 = np.zeros((H, W), dtype=bool)
+    for v in range(H):
+        for u in range(W):
+            s_0[v, u] = s_v[v, u] and disp_valid[v, u] and abs(disp[v, u] - z_m) < c["init_disp"]
+    out = {"static": static, "s_v": s_v, "z_m": z_m, "s_0": s_0, "ok": False}
+    if z_m <= 0:
+        return out
+    z_s = f * baseline / z_m
+    top = None
+    for v in range(H):
+        if s_0[v].sum() > c["n_top"]:
+            top = v
+            break
+    if top is None:
+        return out
+    head_px = f * m["head_h"] / z_s
+    cols = [u for v in range(H) for u in range(W) if s_0[v, u] and top <= v <= top + head_px]
+    centre = sum(cols) / len(cols)
+
+    vertex_row = top
+    z = z_s
+    for _ in range(2):
+        shoulder_row = vertex_row + f * (m["head_h"] + m["neck"] + m["shoulder_dy"]) / z
+        d_tc = f * (m["head_h"] + m["neck"] + m["torso_h"] / 2) / z
+        widths, mids = [], []
+        Ls = int(np.round(shoulder_row))
+        for j in range(c["n_rows"]):
+            r = Ls + j - (c["n_rows"] - 1) // 2
+            if 0 <= r < H:
+                run = shape_golden.nearest_run(s_0[r], centre, c["gap"])
+                if run is not None:
+                    widths.append(run[1] - run[0] + 1)
+                    mids.append((run[0] + run[1]) / 2)
+        if len(widths) < 2:
+            return out
+        width = sum(widths) / len(widths)
+        p_x = sum(mids) / len(mids)
+        half = 0.5 * f * m["head_w"] / z_s
+        band = [u for u in range(W) if p_x - half <= u <= p_x + half]
+        l_t = None
+        for v in range(H):
+            if sum(1 for u in band if s_0[v, u]) > c["n_top"]:
+                l_t = v
+                break
+        if l_t is None:
+            return out
+        tops = []
+        for u in band:
+            for v in range(H):
+                if s_0[v, u]:
+                    if v <= l_t:
+                        tops.append(v)
+                    break
+        L_t = sum(tops) / len(tops)
+        p_b = (p_x, L_t + d_tc)
+        depth = z_s + m["r"]
+        x_c = (p_b[0] - cx) * depth / f
+        y_c = (p_b[1] - cy) * depth / f
+        t = (x_c, cam_height - y_c, depth)
+        # Pass 1 takes the offsets at the pose just found (on the body axis, at depth `depth`).
+        vertex_row, centre, z = L_t, p_x, depth
+    out.update(width=width, p_b=np.array(p_b), t=np.array(t), ok=True)
+    return out
+
+
+def shoulder_width(ry, t, f, cam_height, m):
+    """(A.4) exact tangent form at pose (r_y, t) for the untilted camera."""
+    a = m["torso_w"] / 2
+    xs = []
+    for side in (-a, a):
+        # Body -> world: R_y(ry) (side, y_s, 0) + t; world -> camera: x = X, z = Z (y unused).
+        X = math.cos(ry) * side + t[0]
+        Z = -math.sin(ry) * side + t[2]
+        rho = math.sqrt(X * X + Z * Z)
+        theta = math.atan2(X, Z)
+        alpha = math.asin(min(m["r"] / rho, 1.0))
+        xs.append((f * math.tan(theta - alpha), f * math.tan(theta + alpha)))
+    return max(xs[0][1], xs[1][1]) - min(xs[0][0], xs[1][0])
+
+
+def heading_solutions(width, t, f, cam_height, m, samples=360, steps=60):
+    """All r_y in (-pi, pi] with W_s(r_y) = width: grid sign changes refined by bisection (up to 4)."""
+    step = 2 * math.pi / samples
+    grid = [-math.pi + step * (i + 1) for i in range(samples)]
+    g = [shoulder_width(r, t, f, cam_height, m) - width for r in grid]
+    sols = []
+    for i in range(samples):
+        a, b = g[i], g[(i + 1) % samples]
+        if (a <= 0 < b) or (a >= 0 > b):
+            if a == 0 and g[i - 1] == 0:
+                continue
+            lo, hi = grid[i], grid[i] + step
+            if a == 0:
+                sols.append(lo)
+                continue
+            for _ in range(steps):
+                mid = 0.5 * (lo + hi)
+                gm = shoulder_width(mid, t, f, cam_height, m) - width
+                if (gm > 0) == (a > 0) and gm != 0:
+                    lo = mid
+                else:
+                    hi = mid
+            sols.append(0.5 * (lo + hi))
+    wrap = lambda x: math.pi - ((math.pi - x) % (2 * math.pi))
+    return [wrap(s) for s in sols[:4]]

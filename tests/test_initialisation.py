@@ -1,0 +1,215 @@
+"""Initialisation of SPEC section 9 on flow and disparity rendered from the person model."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchtrack.camera import Camera
+from torchtrack.candidates import wrap_angle
+from torchtrack.config import Config
+from torchtrack.initialisation import first_frame, heading_solutions, initial_covariance, initialise
+from torchtrack.person import render_person
+
+try:
+    from tests.golden import initialisation as golden
+except ImportError:  # tests/ is not a package: pytest puts it on sys.path
+    from golden import initialisation as golden
+
+F64 = torch.float64
+H, W = 120, 160
+F, CX, CY, BASE, CAM_H = 150.0, 80.0, 60.0, 0.24, 1.2   # disparities as at 320x240 with b = 0.12 m
+BACKGROUND_DISP = F * BASE / 6.0      # a wall 6 m away
+
+
+def scene(poses, dtype=torch.float32, moving=True, holes=0.0, seed=0):
+    """Camera batch and first-frame maps of persons at ``poses`` [(r_y, t_x, t_y, t_z)], one per target."""
+    B = len(poses)
+    cam = Camera.create(f=[F] * B, cx=CX, cy=CY, baseline=BASE, height=CAM_H, tilt=0.0, dtype=dtype)
+    q = torch.tensor([[[0.0, ry, 0.0, tx, ty, tz]] for ry, tx, ty, tz in poses], dtype=dtype)
+    hit = render_person(cam, q, Config().model, H, W)
+    on = hit.hit[:, 0]
+    disp = torch.where(on, F * BASE / hit.depth[:, 0], torch.full_like(hit.depth[:, 0], BACKGROUND_DISP))
+    speed = 2.0 if moving else 0.0
+    flow = torch.stack([on * speed, torch.zeros_like(disp)], -1).to(dtype)
+    gen = torch.Generator().manual_seed(seed)
+    flow_valid = torch.rand(B, H, W, generator=gen) >= holes
+    disp_valid = torch.rand(B, H, W, generator=gen) >= holes
+    return cam, flow, flow_valid, disp, disp_valid, q
+
+
+def model_dict(cfg):
+    m = cfg.model
+    return dict(head_w=m.head_w, head_h=m.head_h, head_d=m.head_d, neck=m.neck, torso_w=m.torso_w,
+                torso_h=m.torso_h, r=m.r, shoulder_dy=m.shoulder_dy)
+
+
+def golden_params(cfg):
+    ic, sc = cfg.init, cfg.shape
+    return dict(init_flow=ic.init_flow, init_disp=ic.init_disp, min_pixels=ic.min_pixels,
+                static_ratio=ic.static_ratio, depth_estimate=ic.depth_estimate, n_top=sc.n_top,
+                gap=sc.gap, n_rows=sc.n_shoulder_rows)
+
+
+def person_box(q, pad=8):
+    """A rectangle around the rendered person (image pixels)."""
+    cam, *_ = scene([(0.0, 0.0, 1.0, 3.0)])
+    hit = render_person(cam, q[:1].float(), Config().model, H, W).hit[0, 0]
+    v, u = hit.nonzero(as_tuple=True)
+    return torch.tensor([[u.min() - pad, v.min() - pad, u.max() + pad, v.max() + pad]], dtype=torch.float32)
+
+
+POSES = [(1.0, 0.0, 1.0, 3.0), (2.2, 0.4, 0.95, 2.6), (-0.9, -0.3, 1.05, 3.5)]
+
+
+class TestFirstFrameGolden:
+    @pytest.mark.parametrize("mode", ["mode", "mean"])
+    def test_matches_golden(self, mode):
+        cfg = Config().replace(**{"init.depth_estimate": mode})
+        cam, flow, fv, disp, dv, q = scene(POSES[:2], dtype=F64, holes=0.03)
+        given = torch.zeros(2, dtype=torch.bool)
+        got = first_frame(cam, flow, fv, disp, dv, cfg, cfg.model, None, given)
+        for b in range(2):
+            want = golden.first_frame(flow[b].numpy(), fv[b].numpy(), disp[b].numpy(), dv[b].numpy(),
+                                      F, CX, CY, BASE, CAM_H, None, model_dict(cfg), golden_params(cfg))
+            assert bool(got.static[b]) == want["static"]
+            assert np.array_equal(got.s_v[b].numpy(), want["s_v"])
+            assert float(got.z_m[b]) == pytest.approx(want["z_m"], abs=1e-9)
+            assert np.array_equal(got.s_0[b].numpy(), want["s_0"])
+            assert bool(got.ok[b]) and want["ok"]
+            assert float(got.width[b]) == pytest.approx(want["width"], abs=1e-9)
+            np.testing.assert_allclose(got.p_b[b].numpy(), want["p_b"], atol=1e-9)
+            np.testing.assert_allclose(got.q0[b, 0, 3:].numpy(), want["t"], atol=1e-9)
+
+    def test_static_rectangle_matches_golden(self):
+        cfg = Config()
+        cam, flow, fv, disp, dv, q = scene(POSES[:1], dtype=F64, moving=False)
+        box = person_box(q).to(F64)
+        got = first_frame(cam, flow, fv, disp, dv, cfg, cfg.model, box, torch.ones(1, dtype=torch.bool))
+        want = golden.first_frame(flow[0].numpy(), fv[0].numpy(), disp[0].numpy(), dv[0].numpy(),
+                                  F, CX, CY, BASE, CAM_H, box[0].tolist(), model_dict(cfg), golden_params(cfg))
+        assert bool(got.static[0]) and want["static"]
+        assert np.array_equal(got.s_0[0].numpy(), want["s_0"])
+        assert float(got.width[0]) == pytest.approx(want["width"], abs=1e-9)
+        np.testing.assert_allclose(got.q0[0, 0, 3:].numpy(), want["t"], atol=1e-9)
+
+
+class TestHeadingSolutions:
+    @pytest.mark.parametrize("width", [14.0, 18.5, 21.0, 30.0, 5.0])
+    def test_matches_golden(self, width):
+        cfg = Config()
+        cam = Camera.create(f=F, cx=CX, cy=CY, baseline=BASE, height=CAM_H, tilt=0.0, dtype=F64)
+        t = (0.3, 1.0, 3.0)
+        q = torch.tensor([[[0.0, 0.0, 0.0, *t]]], dtype=F64)
+        ry, valid = heading_solutions(cam, q, torch.tensor([[width]], dtype=F64), cfg.model)
+        want = golden.heading_solutions(width, t, F, CAM_H, model_dict(cfg))
+        got = ry[0, 0][valid[0, 0]].tolist()
+        if want:
+            assert got == pytest.approx(want, abs=1e-7)
+        else:  # no crossing: the extrema nearest in width, a pair (front/back or the two sides)
+            assert len(got) == 2
+            assert abs(abs(wrap_angle(torch.tensor(got[0] - got[1], dtype=F64))) - math.pi) < 0.05
+
+    def test_four_solutions_between_side_and_front_width(self):
+        cfg = Config()
+        cam = Camera.create(f=F, cx=CX, cy=CY, baseline=BASE, height=CAM_H, tilt=0.0)
+        q = torch.tensor([[[0.0, 0.0, 0.0, 0.0, 1.0, 3.0]]])
+        ry, valid = heading_solutions(cam, q, torch.tensor([[18.0]]), cfg.model)
+        assert int(valid.sum()) == 4
+
+
+class TestInitialise:
+    def test_recovers_translation_and_heading(self):
+        cfg = Config()
+        cam, flow, fv, disp, dv, q = scene(POSES, holes=0.02)
+        out = initialise(cam, flow, fv, disp, dv, cfg)
+        K = cfg.candidates.max_candidates
+        assert out.state.mean.shape == (3, K, 8) and out.state.cov.shape == (3, K, 8, 8)
+        assert out.alive.shape == (3, K) and out.region.shape == (3, H, W) and out.ok.all()
+        assert not out.alive[:, 4:].any()
+        for b, (ry, tx, ty, tz) in enumerate(POSES):
+            alive = out.alive[b]
+            assert 1 <= int(alive.sum()) <= 4
+            cand = out.state.mean[b][alive]
+            err_ry = wrap_angle(cand[:, 0] - ry).abs()
+            k = err_ry.argmin()
+            assert math.degrees(float(err_ry[k])) < 8.0, (b, cand[:, 0])
+            err_t = (cand[k, 1:4] - torch.tensor([tx, ty, tz])).norm()
+            assert float(err_t) < 0.06, (b, cand[k, 1:4])
+            assert cand[:, 4:].abs().max() == 0     # rates 0
+        assert torch.equal(out.state.cov[0, 0], initial_covariance(cfg))
+
+    def test_static_target_without_rectangle_is_an_error(self):
+        cfg = Config()
+        cam, flow, fv, disp, dv, q = scene(POSES[:2])
+        flow[1] = 0.0
+        with pytest.raises(ValueError, match="target 1 shows no motion in the first frame pair; "
+                                             "give a rectangle in init.yaml"):
+            initialise(cam, flow, fv, disp, dv, cfg)
+
+    def test_static_target_with_rectangle(self):
+        cfg = Config()
+        cam, flow, fv, disp, dv, q = scene(POSES[:1], moving=False)
+        box = person_box(q)
+        out = initialise(cam, flow, fv, disp, dv, cfg, boxes=box)
+        assert out.ok.all()
+        cand = out.state.mean[0][out.alive[0]]
+        err_ry = wrap_angle(cand[:, 0] - POSES[0][0]).abs()
+        k = err_ry.argmin()
+        assert math.degrees(float(err_ry[k])) < 8.0
+        assert float((cand[k, 1:4] - q[0, 0, 3:]).norm()) < 0.06
+        # A loose rectangle, mostly wall: Z_m comes from its central half, the person.
+        loose = initialise(cam, flow, fv, disp, dv, cfg, boxes=person_box(q, pad=25))
+        assert loose.ok.all() and torch.equal(loose.region, out.region)
+
+    def test_some_targets_with_rectangles(self):
+        cfg = Config()
+        cam, flow, fv, disp, dv, q = scene(POSES[:2])
+        flow[1] = 0.0                                        # target 1 static, with a rectangle
+        box = torch.zeros(2, 4)
+        box[1] = person_box(q[1:])[0]
+        out = initialise(cam, flow, fv, disp, dv, cfg, boxes=box, has_box=torch.tensor([False, True]))
+        assert out.ok.all()
+        for b in range(2):
+            cand = out.state.mean[b][out.alive[b]]
+            k = wrap_angle(cand[:, 0] - POSES[b][0]).abs().argmin()
+            assert float((cand[k, 1:4] - q[b, 0, 3:]).norm()) < 0.06
+
+    def test_batch_invariance(self):
+        cfg = Config()
+        cam, flow, fv, disp, dv, q = scene(POSES, holes=0.02)
+        together = initialise(cam, flow, fv, disp, dv, cfg)
+        for b in range(3):
+            alone = initialise(cam.index(slice(b, b + 1)), flow[b:b + 1], fv[b:b + 1], disp[b:b + 1],
+                               dv[b:b + 1], cfg)
+            assert torch.equal(alone.alive[0], together.alive[b])
+            assert torch.equal(alone.region[0], together.region[b])
+            torch.testing.assert_close(alone.state.mean[0], together.state.mean[b], atol=1e-5, rtol=1e-5)
+
+    def test_no_region_is_not_ok(self):
+        cfg = Config()
+        cam, flow, fv, disp, dv, q = scene(POSES[:1])
+        dv[:] = False                                        # no disparity anywhere
+        out = initialise(cam, flow, fv, disp, dv, cfg)
+        assert not out.ok.any() and not out.alive.any()
+        assert torch.isfinite(out.state.mean).all()
+
+    def test_bad_inputs(self):
+        cfg = Config()
+        cam, flow, fv, disp, dv, q = scene(POSES[:1])
+        with pytest.raises(ValueError, match=r"flow must have shape \(B, H, W, 2\)"):
+            initialise(cam, flow[..., 0], fv, disp, dv, cfg)
+        with pytest.raises(ValueError, match="disp must have shape"):
+            initialise(cam, flow, fv, disp[:, :-1], dv, cfg)
+        with pytest.raises(ValueError, match="flow_valid must be bool"):
+            initialise(cam, flow, fv.float(), disp, dv, cfg)
+        with pytest.raises(ValueError, match=r"boxes must have shape \(1, 4\)"):
+            initialise(cam, flow, fv, disp, dv, cfg, boxes=torch.zeros(4))
+        with pytest.raises(ValueError, match="x1 >= x0"):
+            initialise(cam, flow, fv, disp, dv, cfg, boxes=torch.tensor([[10.0, 0.0, 5.0, 9.0]]))
+        bad = disp.clone()
+        bad[0, 0, 0] = float("nan")
+        with pytest.raises(ValueError, match="must be finite"):
+            initialise(cam, flow, fv, bad, dv, cfg)
+        with pytest.raises(ValueError, match="batch|shape"):
+            initialise(Camera.cat([cam, cam]), flow, fv, disp, dv, cfg)

@@ -1,0 +1,455 @@
+"""Initialisation of SPEC section 9: the first states of every target from the first frame pair.
+
+The camera is static in the first frame pair, so the moving pixels belong to
+persons. Per target ``b``:
+
+1. ``S_v`` = pixels with valid flow of magnitude ``> init_flow`` (inside the
+   target's rectangle when it has one). A target with a rectangle that shows
+   (almost) no motion -- fewer moving pixels than ``static_ratio`` of the
+   rectangle -- is a static target: ``S_v`` is then the rectangle's pixels with
+   valid disparity (the paper's rectangle case). Without a rectangle, fewer than
+   ``min_pixels`` moving pixels is an error.
+   **[choice]** For a static target ``Z_m`` is taken from the rectangle's
+   central half (half its width and height): a rectangle drawn around a person
+   holds as much wall as person, but its centre is the person.
+2. ``Z_m`` = the disparity of ``S_v``; ``S_0 = {i in S_v : |d_i - Z_m| < init_disp}``.
+   **[choice]** (``depth_estimate``) ``mode``: the ``Z_m`` gathering the most
+   pixels of ``S_v`` within ``init_disp`` (the mean of those pixels), robust to
+   the background that a rectangle or the SAD windows bring in; ``mean``: the
+   SPEC's plain mean over ``S_v``.
+3. ``l_0`` = the uppermost row of ``S_0`` with more than ``N_t`` pixels. With the
+   visible-surface depth ``Z_s = f b / Z_m``, the shoulder line lies
+   ``f (head_h + neck + shoulder_dy) / Z_s`` rows lower; ``W_s`` and ``p_s`` are
+   measured there as in SPEC 6 (:func:`torchtrack.shape.measure_shoulder`, run
+   centred on the head's mean column), the vertex ``L_t`` in the head band
+   ``p_s.x +- f head_w / (2 Z_s)`` and ``p_B = (p_s.x, L_t + d_tc)`` with
+   ``d_tc = f (head_h + neck + torso_h / 2) / Z_s``. A second pass takes these
+   image offsets from the model (:func:`torchtrack.person.vertex_image`,
+   :func:`torchtrack.person.shoulder`) at the first pass's pose, which makes them
+   right for a tilted camera too (the three points lie on the body axis, so the
+   offsets do not depend on ``r_y``).
+4. Translation: ``p_B`` back-projected (A.2) at the depth of ``O_b``. ``Z_m`` is
+   the mean over the *visible surface*, which lies in front of ``O_b`` by an
+   amount that depends on ``r_y`` (about ``r`` seen from the front, more from the
+   side). **[choice]** First at ``Z_s + r``; then, per candidate, the offset is
+   the model's own: render it at the candidate pose, ``delta = Z_Ob - f b / mean(d~)``
+   over its silhouette, and ``Z_Ob = Z_s + delta`` (two fixed-point steps).
+5. Heading: every ``r_y`` in ``(-pi, pi]`` with ``W_s(r_y) = W_s`` (A.4) at that
+   translation is a candidate: ``W_s(r_y)`` sampled on ``ry_samples`` grid points,
+   sign changes of ``W_s(r_y) - W_s`` refined by bisection; up to 4 (the stadium
+   gives 4 for widths between the side and the frontal width). With no
+   crossing, the extrema of ``W_s(r_y)`` nearest in width (both of a symmetric
+   pair). After the per-candidate depth, each candidate's ``r_y`` is solved
+   again on its own curve (the crossing nearest to the first one).
+6. Rates 0; covariance ``diag(std_rot^2 | std_trans^2 | std_rate_rot^2 | std_rate_trans^2)``
+   on the free components.
+
+Example:
+    >>> import math, torch
+    >>> from torchtrack.camera import Camera
+    >>> from torchtrack.config import Config
+    >>> from torchtrack.person import render_person
+    >>> cfg = Config()
+    >>> cam = Camera.create(f=300.0, cx=160.0, cy=120.0, baseline=0.12, height=1.2, tilt=0.0)
+    >>> q = torch.tensor([[[0.0, 2.2, 0.0, 0.1, 1.0, 3.0]]])
+    >>> hit = render_person(cam, q, cfg.model, 240, 320)
+    >>> disp = torch.where(hit.hit, 36.0 / hit.depth, torch.full_like(hit.depth, 6.0))[:, 0]
+    >>> flow = torch.stack([hit.hit[:, 0] * 2.0, torch.zeros_like(disp)], -1)
+    >>> valid = torch.ones(1, 240, 320, dtype=torch.bool)
+    >>> init = initialise(cam, flow, valid, disp, valid, cfg)
+    >>> init.ok.tolist(), int(init.alive.sum())
+    ([True], 4)
+    >>> ry = init.state.mean[0, :4, 0]
+    >>> bool((ry - 2.2).abs().min() < math.radians(10))
+    True
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from torchtrack.camera import Camera, back_project, check_camera, transform_points
+from torchtrack.candidates import extrema_of_width, wrap_angle
+from torchtrack.config import Config, ModelConfig
+from torchtrack.ekf import GaussianState, free_pose_names
+from torchtrack.person import cast_person, shoulder, shoulder_width_curve, vertex_image
+from torchtrack.rigid import to_free
+from torchtrack.shape import measure_shoulder, measure_vertex
+from torchtrack.window import image_boxes
+
+__all__ = ["Initialisation", "FirstFrame", "MAX_SOLUTIONS", "initialise", "first_frame", "heading_solutions", "initial_covariance"]
+
+MAX_SOLUTIONS = 4
+_BISECTION_STEPS = 30
+_HIST_BIN = 0.25  # px, disparity histogram bin for depth_estimate="mode"
+_OFFSET_GRID = 48  # rays per side of the grid for the surface offset
+
+
+class Initialisation(NamedTuple):
+    """Result of :func:`initialise`.
+
+    Attributes:
+        state: ``(B, K, n)`` free states and ``(B, K, n, n)`` covariances,
+            ``K = cfg.candidates.max_candidates`` slots; dead slots repeat slot 0.
+        alive: ``(B, K)`` bool, the ``r_y`` solutions (up to 4) that are candidates.
+        region: ``(B, H, W)`` bool ``S_0``.
+        ok: ``(B,)`` bool, the target was initialised (``alive`` is all False otherwise).
+    """
+
+    state: GaussianState
+    alive: Tensor
+    region: Tensor
+    ok: Tensor
+
+
+class FirstFrame(NamedTuple):
+    """What the first frame pair gives per target, all ``(B, ...)``: see :func:`first_frame`."""
+
+    static: Tensor   # (B,) bool, no motion (in the rectangle)
+    s_v: Tensor      # (B, H, W) bool
+    z_m: Tensor      # (B,) px
+    s_0: Tensor      # (B, H, W) bool
+    width: Tensor    # (B,) observed W_s, px
+    p_b: Tensor      # (B, 2) observed p_B, px
+    z_s: Tensor      # (B,) depth of the visible surface f b / Z_m, m
+    q0: Tensor       # (B, 1, 6) pose at depth z_s + r, r_y = 0
+    ok: Tensor       # (B,) bool, everything was measured
+
+
+# ---------------------------------------------------------------- checks
+
+
+def _check_inputs(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp_valid: Tensor,
+                  boxes: Tensor | None, has_box: Tensor | None) -> tuple[int, int, int]:
+    check_camera(cam, "initialise: camera")
+    B = cam.f.shape[0]
+    if not isinstance(flow, Tensor) or flow.dim() != 4 or flow.shape[-1] != 2:
+        raise ValueError(f"initialise: flow must have shape (B, H, W, 2), got {tuple(getattr(flow, 'shape', ()))}")
+    _, H, W, _ = flow.shape
+    want = {"flow": (flow, (B, H, W, 2), True), "flow_valid": (flow_valid, (B, H, W), False),
+            "disp": (disp, (B, H, W), True), "disp_valid": (disp_valid, (B, H, W), False)}
+    for name, (t, shape, is_float) in want.items():
+        if not isinstance(t, Tensor) or tuple(t.shape) != shape:
+            raise ValueError(f"initialise: {name} must have shape {shape} (B from the camera), "
+                             f"got {tuple(getattr(t, 'shape', ()))}")
+        if is_float and not t.is_floating_point():
+            raise ValueError(f"initialise: {name} must be floating point, got {t.dtype}")
+        if not is_float and t.dtype != torch.bool:
+            raise ValueError(f"initialise: {name} must be bool, got {t.dtype}")
+    if not torch.isfinite(flow[flow_valid]).all() or not torch.isfinite(disp[disp_valid]).all():
+        raise ValueError("initialise: flow and disparity must be finite where valid")
+    if boxes is not None:
+        if not isinstance(boxes, Tensor) or tuple(boxes.shape) != (B, 4):
+            raise ValueError(f"initialise: boxes must have shape ({B}, 4) as x0, y0, x1, y1, "
+                             f"got {tuple(getattr(boxes, 'shape', ()))}")
+        if has_box is not None and (not isinstance(has_box, Tensor) or tuple(has_box.shape) != (B,)
+                                    or has_box.dtype != torch.bool):
+            raise ValueError(f"initialise: has_box must be a ({B},) bool tensor")
+        given = has_box if has_box is not None else torch.ones(B, dtype=torch.bool, device=boxes.device)
+        b = boxes[given]
+        if not torch.isfinite(b).all():
+            raise ValueError("initialise: boxes must be finite")
+        if ((b[:, 2] < b[:, 0]) | (b[:, 3] < b[:, 1])).any():
+            raise ValueError("initialise: boxes must have x1 >= x0 and y1 >= y0")
+    elif has_box is not None and bool(torch.as_tensor(has_box).any()):
+        raise ValueError("initialise: has_box is set but no boxes were given")
+    return B, H, W
+
+
+# ---------------------------------------------------------------- pieces
+
+
+def initial_covariance(cfg: Config, dtype=torch.float32, device=None) -> Tensor:
+    """``(n, n)`` diagonal initial covariance on the free components from ``cfg.init`` ``std_*``."""
+    names = free_pose_names(cfg.state.free)
+    ic = cfg.init
+    pose = [ic.std_rot if c.startswith("r") else ic.std_trans for c in names]
+    rate = [ic.std_rate_rot if c.startswith("r") else ic.std_rate_trans for c in names]
+    return torch.diag(torch.tensor(pose + rate, dtype=dtype, device=device) ** 2)
+
+
+def _depth_mode(disp: Tensor, mask: Tensor, width: float, depth_estimate: str) -> Tensor:
+    """``Z_m (B,)`` of the disparities ``disp (B, P)`` selected by ``mask (B, P)``."""
+    w = mask.to(disp.dtype)
+    mean = (disp * w).sum(-1) / w.sum(-1).clamp_min(1)
+    if depth_estimate == "mean":
+        return mean
+    B = disp.shape[0]
+    d = torch.where(mask, disp, torch.zeros_like(disp)).clamp_min(0)
+    n_bins = int(d.amax().item() / _HIST_BIN) + 2 if d.numel() else 2
+    idx = (d / _HIST_BIN).long().clamp(0, n_bins - 1) + n_bins * torch.arange(B, device=d.device)[:, None]
+    hist = torch.zeros(B * n_bins, dtype=disp.dtype, device=disp.device)
+    hist.index_add_(0, idx.reshape(-1), w.reshape(-1))
+    hist = hist.reshape(B, n_bins)
+    half = max(int(width / _HIST_BIN), 0)
+    csum = torch.cat([torch.zeros_like(hist[:, :1]), hist.cumsum(-1)], -1)
+    lo = (torch.arange(n_bins, device=d.device) - half).clamp(0, n_bins)
+    hi = (torch.arange(n_bins, device=d.device) + half + 1).clamp(0, n_bins)
+    peak = ((csum[:, hi] - csum[:, lo]).argmax(-1).to(disp.dtype) + 0.5) * _HIST_BIN
+    near = mask & ((disp - peak[:, None]).abs() < width)
+    wn = near.to(disp.dtype)
+    return (disp * wn).sum(-1) / wn.sum(-1).clamp_min(1)
+
+
+def _first_row(mask: Tensor, n_top: int) -> tuple[Tensor, Tensor]:
+    """Uppermost row ``(B,)`` of ``mask (B, H, W)`` with more than ``n_top`` pixels, and whether one exists."""
+    enough = mask.sum(-1) > n_top
+    return enough.to(torch.uint8).argmax(-1), enough.any(-1)
+
+
+def heading_solutions(cam: Camera, q: Tensor, width: Tensor, model: ModelConfig,
+                      samples: int = 360) -> tuple[Tensor, Tensor]:
+    """Every ``r_y`` in ``(-pi, pi]`` with ``W_s(r_y) = width`` at the poses ``q`` (SPEC 9, (A.4)).
+
+    Args:
+        cam: ``(B,)`` cameras.
+        q: ``(B, K, 6)`` poses (their ``r_y`` is ignored).
+        width: ``(B, K)`` observed ``W_s``, px.
+        model: the person model.
+        samples: grid points over one turn.
+
+    Returns:
+        ``ry (B, K, 4)`` and ``valid (B, K, 4)``: the sign changes of ``W_s(r_y) - width``
+        in grid order, refined by bisection; where there is none, the extrema
+        of ``W_s`` nearest in width (within 0.5 px of the nearest).
+
+    Example:
+        >>> import torch
+        >>> from torchtrack.camera import Camera
+        >>> from torchtrack.config import ModelConfig
+        >>> cam = Camera.create(f=300.0, cx=160.0, cy=120.0, baseline=0.1, height=1.2, tilt=0.0,
+        ...                     dtype=torch.float64)
+        >>> q = torch.tensor([[[0.0, 0.0, 0.0, 0.0, 1.2, 3.0]]], dtype=torch.float64)
+        >>> ry, ok = heading_solutions(cam, q, torch.tensor([[38.0]], dtype=torch.float64), ModelConfig())
+        >>> [round(v, 3) for v in ry[0, 0].tolist()], ok[0, 0].tolist()
+        ([-2.381, -0.761, 0.761, 2.381], [True, True, True, True])
+    """
+    dtype = q.dtype
+    step = 2 * math.pi / samples
+    grid = -math.pi + step * torch.arange(1, samples + 1, dtype=dtype, device=q.device)  # (-pi, pi]
+    curve = shoulder_width_curve(cam, q, model, grid)                                      # (B, K, G)
+    g = curve - width.unsqueeze(-1)
+    g_next = g.roll(-1, -1)
+    cross = ((g <= 0) & (g_next > 0)) | ((g >= 0) & (g_next < 0))
+    cross = cross & ~((g == 0) & (g.roll(1, -1) == 0))
+    order = torch.argsort((~cross).to(torch.uint8), dim=-1, stable=True)[..., :MAX_SOLUTIONS]
+    valid = cross.gather(-1, order)
+    lo = grid.expand_as(g).gather(-1, order)
+    g_lo = g.gather(-1, order)
+    # Bisection on [lo, lo + step]; the sign at lo is known.
+    sign_lo = torch.sign(g_lo)
+    a, b = lo, lo + step
+    for _ in range(_BISECTION_STEPS):
+        mid = 0.5 * (a + b)
+        qm = _with_ry(q.unsqueeze(-2).expand(mid.shape + (6,)), mid)
+        gm = shoulder(cam, qm.reshape(q.shape[0], -1, 6), model).width.reshape(mid.shape) - width.unsqueeze(-1)
+        same = torch.sign(gm) == sign_lo
+        a = torch.where(same, mid, a)
+        b = torch.where(same, b, mid)
+    ry = torch.where(sign_lo == 0, lo, 0.5 * (a + b))
+    # No crossing: the extrema nearest in width.
+    ext = extrema_of_width(curve, grid, max_extrema=8)
+    ext_w = torch.where(ext.valid, _curve_at(cam, q, ext.ry, model), torch.full_like(ext.ry, math.inf))
+    dist = (ext_w - width.unsqueeze(-1)).abs()
+    near = ext.valid & (dist <= dist.amin(-1, keepdim=True) + 0.5)
+    order_e = torch.argsort((~near).to(torch.uint8), dim=-1, stable=True)[..., :MAX_SOLUTIONS]
+    ry_e, valid_e = ext.ry.gather(-1, order_e), near.gather(-1, order_e)
+    none = ~valid.any(-1, keepdim=True)
+    ry = torch.where(none, ry_e, ry)
+    valid = torch.where(none, valid_e, valid)
+    return wrap_angle(ry), valid
+
+
+def _with_ry(q: Tensor, ry: Tensor) -> Tensor:
+    onehot = torch.zeros(6, dtype=q.dtype, device=q.device)
+    onehot[1] = 1.0
+    return q * (1.0 - onehot) + ry.unsqueeze(-1) * onehot
+
+
+def _curve_at(cam: Camera, q: Tensor, ry: Tensor, model: ModelConfig) -> Tensor:
+    """``W_s`` at poses ``q (B, K, 6)`` with ``r_y = ry (B, K, E)`` -> ``(B, K, E)``."""
+    qe = _with_ry(q.unsqueeze(-2).expand(ry.shape + (6,)), ry)
+    return shoulder(cam, qe.reshape(q.shape[0], -1, 6), model).width.reshape(ry.shape)
+
+
+def _camera_to_world(cam: Camera, p_c: Tensor) -> Tensor:
+    q_cw = cam.Q_cw.reshape(cam.Q_cw.shape[:1] + (1,) * (p_c.dim() - 2) + (4, 4))
+    return transform_points(q_cw, p_c)
+
+
+def _surface_offset(cam: Camera, q: Tensor, rays: Tensor, model: ModelConfig) -> Tensor:
+    """``delta (B, C)``: depth of ``O_b`` minus ``f b / mean(d~)`` over the model's silhouette at ``q``."""
+    hit = cast_person(cam, q, rays, model)
+    fb = (cam.f * cam.baseline).reshape(-1, 1, 1)
+    d = torch.where(hit.hit, fb / hit.depth.clamp_min(1e-6), torch.zeros_like(hit.depth))
+    n = hit.hit.sum(-1).clamp_min(1).to(d.dtype)
+    mean_d = d.sum(-1) / n
+    z_surface = fb[..., 0] / mean_d.clamp_min(1e-9)
+    z_origin = transform_points(cam.Q_wc.reshape(-1, 1, 4, 4), q[..., 3:6])[..., 2]
+    delta = z_origin - z_surface
+    return torch.where(hit.hit.any(-1), delta, torch.full_like(delta, model.r))
+
+
+# ---------------------------------------------------------------- the stage
+
+
+def initialise(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp_valid: Tensor,
+               cfg: Config, boxes: Tensor | None = None, model: ModelConfig | None = None, *,
+               has_box: Tensor | None = None) -> Initialisation:
+    """Initial candidate states of ``B`` targets from their first frame pair (SPEC 9).
+
+    Args:
+        cam: ``(B,)`` cameras, one per target.
+        flow, flow_valid: ``(B, H, W, 2)`` flow and ``(B, H, W)`` bool validity of the
+            target's sequence (first frame pair).
+        disp, disp_valid: ``(B, H, W)`` disparity and validity.
+        cfg: configuration (``init``, ``shape``, ``state.free``, ``candidates.max_candidates``).
+        boxes: optional ``(B, 4)`` rectangles ``x0, y0, x1, y1`` (image pixels, inclusive).
+        model: the person model (``cfg.model`` by default).
+        has_box: ``(B,)`` bool, which targets have a rectangle (all, when ``boxes`` is given).
+
+    Returns:
+        :class:`Initialisation`.
+
+    Raises:
+        ValueError: bad shapes or values; a target without a rectangle that shows
+            no motion ("target N shows no motion in the first frame pair; give a
+            rectangle in init.yaml").
+    """
+    model = cfg.model if model is None else model
+    if not isinstance(model, ModelConfig):
+        raise TypeError(f"initialise: model must be a ModelConfig, got {type(model).__name__}")
+    B, H, W = _check_inputs(cam, flow, flow_valid, disp, disp_valid, boxes, has_box)
+    if "ry" not in cfg.state.free:
+        raise ValueError(f"initialise: r_y must be a free component, got state.free={list(cfg.state.free)}")
+    K = cfg.candidates.max_candidates
+    if K < MAX_SOLUTIONS:
+        raise ValueError(f"initialise: candidates.max_candidates={K} must hold the {MAX_SOLUTIONS} r_y solutions")
+    dtype, dev = flow.dtype, flow.device
+    cam = cam.to(dtype=dtype)
+    given = torch.zeros(B, dtype=torch.bool, device=dev) if boxes is None else (
+        has_box.to(dev) if has_box is not None else torch.ones(B, dtype=torch.bool, device=dev))
+    m = first_frame(cam, flow, flow_valid, disp, disp_valid, cfg, model, boxes, given)
+    bad = m.static & ~given
+    if bool(bad.any()):
+        n = int(bad.nonzero()[0, 0])
+        raise ValueError(f"target {n} shows no motion in the first frame pair; give a rectangle in init.yaml")
+    s_0, ok, w_obs, p_b, z_s, q0 = m.s_0, m.ok, m.width, m.p_b, m.z_s, m.q0
+    ic = cfg.init
+
+    # Headings at the first translation, then per-candidate depth of O_b and headings again.
+    ry, valid = heading_solutions(cam, q0, w_obs[:, None], model, ic.ry_samples)       # (B, 1, 4)
+    ry, valid = ry[:, 0], valid[:, 0]
+    ray_b = back_project(cam, p_b, torch.ones_like(z_s))                                 # (B, 3), z = 1
+    q_c = _with_ry(q0.expand(B, MAX_SOLUTIONS, 6), ry)
+    for _ in range(2):
+        delta = _surface_offset(cam, q_c, _rays_over_model(cam, q_c, model), model)     # (B, 4)
+        t_c = _camera_to_world(cam, ray_b[:, None] * (z_s[:, None] + delta)[..., None])   # (B, 4, 3)
+        q_c = torch.cat([q_c[..., :3], t_c], -1)
+    again, valid_again = heading_solutions(cam, q_c, w_obs[:, None].expand(B, MAX_SOLUTIONS), model,
+                                           ic.ry_samples)                                # (B, 4, 4)
+    gap = wrap_angle(again - ry[..., None]).abs()
+    gap = torch.where(valid_again, gap, torch.full_like(gap, math.inf))
+    pick = gap.argmin(-1, keepdim=True)
+    ry = torch.where(valid_again.any(-1), again.gather(-1, pick)[..., 0], ry)
+    q_c = _with_ry(q_c, ry)
+
+    # States in K slots.
+    alive4 = valid & ok[:, None]
+    full = torch.cat([q_c, torch.zeros_like(q_c)], -1)
+    free = to_free(full, cfg.state.free)                                                  # (B, 4, n)
+    first = alive4.to(torch.uint8).argmax(-1)
+    fill = free.gather(1, first[:, None, None].expand(B, 1, free.shape[-1]))
+    free = torch.where(alive4[..., None], free, fill)
+    mean = torch.cat([free, fill.expand(B, K - MAX_SOLUTIONS, free.shape[-1])], 1)
+    alive = torch.cat([alive4, torch.zeros(B, K - MAX_SOLUTIONS, dtype=torch.bool, device=dev)], 1)
+    cov = initial_covariance(cfg, dtype, dev).expand(B, K, -1, -1).clone()
+    return Initialisation(GaussianState(mean, cov), alive, s_0, ok)
+
+
+def first_frame(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp_valid: Tensor,
+                cfg: Config, model: ModelConfig, boxes: Tensor | None, given: Tensor) -> FirstFrame:
+    """Steps 1-4 of the module docstring (regions, ``Z_m``, ``W_s``, ``p_B``, first translation); inputs trusted."""
+    B, H, W = disp.shape
+    ic, dev, dtype = cfg.init, flow.device, flow.dtype
+    f = cam.f
+    fb = cam.f * cam.baseline
+
+    # S_v: moving pixels, or a static target's rectangle.
+    v_img, u_img = torch.meshgrid(torch.arange(H, dtype=dtype, device=dev),
+                                  torch.arange(W, dtype=dtype, device=dev), indexing="ij")
+    if boxes is None:
+        in_box = torch.ones(B, H, W, dtype=torch.bool, device=dev)
+    else:
+        bx = boxes.to(device=dev, dtype=dtype)[:, :, None, None]
+        in_box = (u_img >= bx[:, 0]) & (u_img <= bx[:, 2]) & (v_img >= bx[:, 1]) & (v_img <= bx[:, 3])
+        centre = ((u_img - 0.5 * (bx[:, 0] + bx[:, 2])).abs() <= 0.25 * (bx[:, 2] - bx[:, 0])) & \
+                 ((v_img - 0.5 * (bx[:, 1] + bx[:, 3])).abs() <= 0.25 * (bx[:, 3] - bx[:, 1]))
+        in_box = in_box | ~given[:, None, None]
+    moving = flow_valid & (flow.norm(dim=-1) > ic.init_flow) & in_box
+    n_moving = moving.sum((-2, -1))
+    box_pixels = in_box.sum((-2, -1)).to(dtype)
+    static = torch.where(given, n_moving.to(dtype) < ic.static_ratio * box_pixels, n_moving < ic.min_pixels)
+    rect = (static & given)[:, None, None]
+    s_v = torch.where(rect, in_box & disp_valid, moving)
+
+    # Z_m (from the rectangle's central half for a static target) and S_0.
+    with_disp = (s_v & disp_valid).reshape(B, -1)
+    source = with_disp if boxes is None else torch.where(rect, s_v & centre, s_v).reshape(B, -1)
+    source = source & with_disp
+    z_m = _depth_mode(disp.reshape(B, -1), source, ic.init_disp, ic.depth_estimate)
+    s_0 = s_v & disp_valid & ((disp - z_m[:, None, None]).abs() < ic.init_disp)
+    depth_ok = with_disp.any(-1) & (z_m > 0)
+    z_s = fb / torch.where(depth_ok, z_m, torch.ones_like(z_m))          # visible-surface depth
+
+    # Vertex row and head column of S_0.
+    top, top_ok = _first_row(s_0, cfg.shape.n_top)
+    topf = top.to(dtype)
+    head_px = f * model.head_h / z_s
+    rows = v_img.expand(B, H, W)
+    in_head = s_0 & (rows >= topf[:, None, None]) & (rows <= (topf + head_px)[:, None, None])
+    wh = in_head.to(dtype)
+    head_col = (u_img * wh).sum((-2, -1)) / wh.sum((-2, -1)).clamp_min(1)
+
+    region = s_0.unsqueeze(1)                                            # a full-image window, K = 1
+    zero = torch.zeros(B, 1, dtype=torch.long, device=dev)
+    # Pass 0: offsets from the model's proportions; pass 1: from the model at pass 0's pose.
+    shoulder_off = f * (model.head_h + model.neck + model.shoulder_dy) / z_s
+    d_tc = f * (model.head_h + model.neck + model.torso_h / 2) / z_s
+    vertex_row, centre = topf, head_col
+    for _ in range(2):
+        w_s, _, p_x, _, ok_s = measure_shoulder(region, zero, zero, (vertex_row + shoulder_off)[:, None],
+                                                centre[:, None], cfg)
+        half = 0.5 * f * model.head_w / z_s
+        band = torch.stack([p_x[:, 0] - half, p_x[:, 0] + half], -1)[:, None]
+        L_t, _, ok_v = measure_vertex(region, zero, zero, band, cfg)
+        p_b = torch.stack([p_x[:, 0], L_t[:, 0] + d_tc], -1)
+        t0 = _camera_to_world(cam, back_project(cam, p_b, z_s + model.r))   # (B, 3)
+        q0 = torch.cat([torch.zeros(B, 3, dtype=dtype, device=dev), t0], -1)[:, None]  # (B, 1, 6)
+        vtx = vertex_image(cam, q0, model)
+        sh = shoulder(cam, q0, model)
+        shoulder_off = (sh.row - vtx.uv[..., 1])[:, 0]
+        d_tc = vtx.d_tc[:, 0]
+        vertex_row, centre = L_t[:, 0], p_x[:, 0]
+    ok = depth_ok & top_ok & ok_s[:, 0] & ok_v[:, 0]
+    return FirstFrame(static, s_v, z_m, s_0, w_s[:, 0], p_b, z_s, q0, ok)
+
+
+def _rays_over_model(cam: Camera, q: Tensor, model: ModelConfig, n: int = _OFFSET_GRID) -> Tensor:
+    """Camera rays ``(B, n*n, 3)`` on a regular grid over the union of the model's image boxes at ``q (B, C, 6)``.
+
+    The surface offset needs the mean over the silhouette only, so a fixed grid
+    over the box that holds the model is enough (and much cheaper than every pixel).
+    """
+    full = torch.cat([q, torch.zeros_like(q)], -1)
+    box = image_boxes(cam, full, model)                                           # (B, C, 4)
+    x0, y0 = box[..., 0].amin(-1), box[..., 1].amin(-1)
+    x1, y1 = box[..., 2].amax(-1), box[..., 3].amax(-1)
+    s = (torch.arange(n, dtype=q.dtype, device=q.device) + 0.5) / n
+    u = x0[:, None] + (x1 - x0)[:, None] * s                                      # (B, n)
+    v = y0[:, None] + (y1 - y0)[:, None] * s
+    uv = torch.stack(torch.broadcast_tensors(u[:, None, :], v[:, :, None]), -1).reshape(q.shape[0], -1, 2)
+    return back_project(cam, uv, torch.ones(uv.shape[:-1], dtype=q.dtype, device=q.device))
