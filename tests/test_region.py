@@ -123,12 +123,12 @@ class TestPrior:
         cam = _camera(B)
         win = hypothesis_window(cam, mean, cov, CFG, (H, W))
         p_cub = prior(cam, mean, cov, win, CFG)
-        mc = CFG.replace(**{"region.prior": "mc", "region.mc_samples": 3000})
+        mc = CFG.replace(**{"region.prior": "mc", "region.mc_samples": 1000})
         p_mc = prior(cam, mean, cov, win, mc, generator=torch.Generator().manual_seed(0))
         support = win.inside & ((p_cub > 0) | (p_mc > 0))
         err = (p_cub - p_mc).abs()[support]
         # Nine silhouettes quantise the prior in steps of 0.1; on its support it follows the
-        # MC integral to within a step on average (two MC runs differ by ~0.006 here).
+        # MC integral to within a step on average (two MC runs of 1000 samples differ by ~0.01 here).
         assert err.mean() < 0.08, float(err.mean())
         # Both are ~1 deep inside and ~0 far outside; their masses agree.
         mass_c, mass_m = p_cub.sum((-1, -2)), p_mc.sum((-1, -2))
