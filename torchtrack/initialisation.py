@@ -86,6 +86,7 @@ MAX_SOLUTIONS = 4
 _BISECTION_STEPS = 30
 _HIST_BIN = 0.25  # px, disparity histogram bin for depth_estimate="mode"
 _OFFSET_GRID = 48  # rays per side of the grid for the surface offset
+_SAME_RY = math.radians(0.5)  # solutions closer than this are one
 
 
 class Initialisation(NamedTuple):
@@ -356,6 +357,11 @@ def initialise(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp
     pick = gap.argmin(-1, keepdim=True)
     ry = torch.where(valid_again.any(-1), again.gather(-1, pick)[..., 0], ry)
     q_c = _with_ry(q_c, ry)
+
+    # Two first-pass solutions may settle on the same crossing: keep the first.
+    close = wrap_angle(ry[..., :, None] - ry[..., None, :]).abs() < _SAME_RY
+    earlier = torch.ones(MAX_SOLUTIONS, MAX_SOLUTIONS, dtype=torch.bool, device=dev).tril(-1)
+    valid = valid & ~(close & earlier & valid[..., None, :]).any(-1)
 
     # States in K slots.
     alive4 = valid & ok[:, None]
