@@ -92,13 +92,14 @@ def iter_frames(scenario: Scenario, *, device=None, start: int = 0,
 
 
 def init_box(mask: Tensor, person: int, margin: int = 2) -> tuple[int, int, int, int] | None:
-    """Bounding rectangle ``(x0, y0, x1, y1)`` (inclusive pixels) of a person in a mask, with a margin."""
+    """Rectangle ``(x0, y0, x1, y1)`` around a person in a mask, ``x0 <= u < x1``, ``y0 <= v < y1``
+    (the ``init.yaml`` convention), grown by ``margin`` pixels and clipped to the image."""
     ys, xs = torch.nonzero(mask == person, as_tuple=True)
     if ys.numel() == 0:
         return None
     H, W = mask.shape
     return (max(int(xs.min()) - margin, 0), max(int(ys.min()) - margin, 0),
-            min(int(xs.max()) + margin, W - 1), min(int(ys.max()) + margin, H - 1))
+            min(int(xs.max()) + 1 + margin, W), min(int(ys.max()) + 1 + margin, H))
 
 
 def calibration(scenario: Scenario):
