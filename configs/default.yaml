@@ -29,15 +29,16 @@ matching:              # SPEC 3, (16)-(18)
   reference_width: 320
   scale_with_width: true
   subpixel: true
-  c_v: 25.0            # (16)
-  c_d: 25.0            # (17)
+  c_v: 2.0             # (16), tuned (docs/matching.md)
+  c_d: 0.5             # (17), tuned (docs/matching.md)
   k_v: 50.0            # (18)
   k_d: 50.0            # (18)
   var_min: 0.08333333333333333   # 1/12 px^2
   c_sad: 20.0          # per window pixel
-  c_corner: 100.0      # Shi-Tomasi, 0..255 images
-  uniqueness: 0.05
+  c_corner: 5.0        # Shi-Tomasi, 0..255 images, tuned
+  uniqueness: 0.3      # tuned (docs/matching.md)
   chunk: 16            # displacements per cost-volume chunk
+  prefilter_cap: 31.0  # disparity SAD on the x-derivative clipped to +-31 (0: raw images)
 
 region:                # SPEC 5, (3)-(8)
   prior: cubature      # cubature | mc

@@ -112,6 +112,8 @@ class TestDisparity:
         {"chunk": 1, "uniqueness": 0.2, "c_sad": 8.0},
         {"chunk": 16, "sad_window": 5, "c_d": 200.0, "k_d": 500.0},
         {"sad_window": 3, "d_max": 9, "chunk": 4},
+        {"prefilter_cap": 0.0, "c_sad": 6.0},
+        {"prefilter_cap": 8.0, "uniqueness": 0.0},
     ])
     def test_golden(self, kw):
         cfg = make_cfg(**kw)
@@ -346,8 +348,9 @@ class TestRealImages:
         known = torch.from_numpy(gt > 0)
         valid = res.disp_valid[0] & known
         err = (res.disp[0] - torch.from_numpy(gt)).abs()[valid]
-        assert valid.sum() / known.sum() > 0.5
-        assert (err > 1).float().mean() < 0.12
+        # the target: StereoBM (blockSize 7, 64 disparities) has 72 % coverage, 9.1 % bad > 1 px
+        assert valid.sum() / known.sum() > 0.9 * 0.72
+        assert (err > 1).float().mean() < 0.091
 
     def test_rubberwhale_flow_is_mostly_right(self, data_root):
         scene = data_root / "middlebury-flow" / "RubberWhale"
@@ -361,5 +364,6 @@ class TestRealImages:
         known = torch.from_numpy((np.abs(gt) < 1e9).all(-1))
         valid = res.flow_valid[0] & known
         epe = (res.flow[0] + torch.from_numpy(gt)).norm(dim=-1)[valid]
-        assert valid.sum() / known.sum() > 0.2
-        assert epe.mean() < 0.6
+        # the target: below Farneback's 0.36 px at 40 % coverage or more
+        assert valid.sum() / known.sum() > 0.4
+        assert epe.mean() < 0.36

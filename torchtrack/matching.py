@@ -54,6 +54,7 @@ __all__ = [
     "MatchingInputError",
     "search_range",
     "contrast",
+    "prefilter",
     "corner_strength",
     "disparity",
     "optical_flow",
@@ -153,6 +154,30 @@ def contrast(image: torch.Tensor, window: int) -> tuple[torch.Tensor, torch.Tens
     grad = spatial_gradient(image[:, None], mode="sobel", normalized=True)[:, 0]  # (B, 2, H, W)
     s = F.avg_pool2d(grad * grad, window, stride=1, padding=window // 2, count_include_pad=True)
     return s[:, 0], s[:, 1]
+
+
+def prefilter(image: torch.Tensor, cap: float) -> torch.Tensor:
+    """Clipped horizontal derivative, the images the disparity SAD compares when ``prefilter_cap > 0``.
+
+    ``clip(sobel_x(image), -cap, cap) + cap`` with kornia's raw (unnormalised)
+    Sobel kernel and a replicated border, like OpenCV StereoBM's ``XSOBEL``
+    prefilter: it removes the brightness offsets between the two cameras and
+    keeps integer grey levels integer.
+
+    Args:
+        image: ``(B, H, W)`` float32.
+        cap: clipping level, > 0.
+
+    Returns:
+        ``(B, H, W)`` float32 in ``[0, 2 cap]``.
+
+    Example:
+        >>> ramp = torch.arange(8.).repeat(1, 5, 1)   # slope 1: raw Sobel 8
+        >>> prefilter(ramp, 31.)[0, 2, 1:-1].tolist()
+        [39.0, 39.0, 39.0, 39.0, 39.0, 39.0]
+    """
+    gx = spatial_gradient(image[:, None], mode="sobel", normalized=False)[:, 0, 0]
+    return gx.clamp(-cap, cap) + cap
 
 
 def corner_strength(image: torch.Tensor, window: int) -> torch.Tensor:
@@ -478,7 +503,9 @@ def _disparity(left: torch.Tensor, right: torch.Tensor, cfg: Config,
     disp = torch.zeros((b, h, w), device=left.device)
     valid = torch.zeros((b, h, w), dtype=torch.bool, device=left.device)
     if crop.hc > 0 and crop.wc > 0:
-        lf, rf = left.flip(-1), F.pad(right.flip(-1), (0, d_max))
+        lp, rp = (prefilter(left, m.prefilter_cap), prefilter(right, m.prefilter_cap)) if m.prefilter_cap > 0 \
+            else (left, right)
+        lf, rf = lp.flip(-1), F.pad(rp.flip(-1), (0, d_max))
         hh, ww = crop.hc + win - 1, crop.wc + win - 1
         ys, xs = crop.y0 - r, crop.x0 - r
         best = _disparity_search(_cut(lf, ys, xs, hh, ww), _cut(rf, ys, xs, hh, ww + d_max),
@@ -536,7 +563,9 @@ def disparity(left: torch.Tensor, right: torch.Tensor, cfg: Config,
     r"""SAD disparity on the left image with validity (17) and variance (18).
 
     For every left pixel ``p`` the cost of ``d = 0..d_max`` is
-    ``SAD(p, d) = sum_{o in W x W} |left(p + o) - right(p + o - (d, 0))|``; the
+    ``SAD(p, d) = sum_{o in W x W} |L(p + o) - R(p + o - (d, 0))|``, where ``L, R`` are the
+    images themselves, or their :func:`prefilter` when ``cfg.matching.prefilter_cap > 0``
+    (**[choice]**, default 31: the clipped x-derivative, as OpenCV StereoBM); the
     disparity is the first smallest cost, refined by a parabola through the
     neighbouring costs when ``cfg.matching.subpixel``. ``d_max`` is
     :func:`search_range` of the image width. A pixel is valid when
@@ -567,10 +596,11 @@ def disparity(left: torch.Tensor, right: torch.Tensor, cfg: Config,
     Example:
         >>> g = torch.Generator().manual_seed(1)
         >>> right = torch.randint(0, 256, (2, 30, 48), generator=g).float()
-        >>> left = torch.roll(right, 5, dims=-1)
+        >>> left = torch.roll(right, 5, dims=-1)   # columns 0..4 have no match
         >>> cfg = Config().replace(**{"matching.scale_with_width": False, "matching.d_max": 10})
         >>> res = disparity(left, right, cfg)
-        >>> res.disp.shape, res.disp[res.disp_valid].round().unique().tolist()
+        >>> seen = res.disp_valid[..., 8:]
+        >>> res.disp.shape, res.disp[..., 8:][seen].round().unique().tolist()
         (torch.Size([2, 30, 48]), [5.0])
     """
     _check_inputs(("left", "right"), (left, right), cfg, roi, "disparity")

@@ -8,6 +8,8 @@ filter written out, float64. It defines what ``torchtrack.matching`` computes:
 - Shi-Tomasi: structure tensor blurred by a 7x7 Gaussian (sigma 1, weights
   summing to 1, border reflected without repeating the edge), smaller
   eigenvalue; the corner strength is its maximum over the W x W window;
+- disparity SAD on the images, or with ``prefilter_cap > 0`` on the raw
+  Sobel x derivative (kernel not divided by 8) clipped to [-cap, cap] plus cap;
 - a pixel whose window leaves the image is invalid; a displacement whose
   window leaves the image is not a candidate;
 - the first smallest SAD wins, visiting d = 0..d_max, or (v, u) row-major from -R;
@@ -47,6 +49,12 @@ def derivatives(img):
                     fx[y, x] += SOBEL_X[i, j] * img[yy, xx]
                     fy[y, x] += SOBEL_Y[i, j] * img[yy, xx]
     return fx, fy
+
+
+def prefilter(img, cap):
+    """Raw Sobel x (replicated border) clipped to [-cap, cap], plus cap."""
+    fx, _ = derivatives(img)
+    return np.clip(fx * 8.0, -cap, cap) + cap
 
 
 def window_mean(a, y, x, r):
@@ -102,6 +110,8 @@ def disparity(left, right, p, roi=None):
     r = p["sad_window"] // 2
     d_max, _ = search_range(p, w)
     fx, _ = derivatives(left)
+    if p["prefilter_cap"] > 0:
+        left, right = prefilter(left, p["prefilter_cap"]), prefilter(right, p["prefilter_cap"])
     disp = np.zeros((h, w))
     valid = np.zeros((h, w), dtype=bool)
     var = np.full((h, w), np.inf)
