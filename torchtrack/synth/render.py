@@ -86,7 +86,7 @@ class RenderOutput(NamedTuple):
         depth: ``(B, H, W)`` camera-frame Z of the surface seen (``inf``: none).
         disparity: ``(B, H, W)`` ``f b / depth`` (0 where no surface).
         mask: ``(B, H, W)`` long, person id (0 static background).
-        part: ``(B, H, W)`` long, slot of the part seen in the :class:`PartTable` (-1: none).
+        part: ``(B, H, W)`` long, index of the part seen in its scene's part list (-1: none).
         flow: ``(B, H, W, 2)`` flow ``(u, v)`` from ``t-1`` to ``t`` in px, or None.
         flow_valid: ``(B, H, W)`` bool, or None.
     """
@@ -183,10 +183,10 @@ def _shade(table: PartTable, hit: Hit, rays_w: Tensor, settings: Sequence[Render
     tex_p = hit.local + _gather_parts(table.tex_offset, hit.part)
     rot = _gather_parts(table.pose[:, :, :3, :3], hit.part)
     normal_w = _mat_vec(rot, hit.normal)
-    # Size of a pixel on the surface, stretched where the surface is seen at a slant.
-    cos = ((normal_w * rays_w).sum(-1).abs() / rays_w.norm(dim=-1)).clamp_min(0.2)
+    # Size of a pixel at the surface's depth. It ignores the slant on purpose: a point's
+    # texture must not change when its part turns, or the images would break the flow.
     depth = torch.where(torch.isfinite(hit.t), hit.t, torch.full_like(hit.t, 1e3))
-    footprint = depth / (focal[:, None].to(dt) * cos)
+    footprint = depth / focal[:, None].to(dt)
     albedo = shade_albedo(tex_p, hit.part, table.textures, hit.normal, footprint)
     light = torch.tensor([s.light for s in settings], dtype=dt, device=dev)
     light = light / light.norm(dim=-1, keepdim=True)
@@ -271,8 +271,9 @@ def render(table: PartTable, camera: Camera, height: int, width: int,
     if prev_table is not None:
         flow, flow_valid = _flow(table, prev_table, hit, camera, rays_c, H, W)
         flow, flow_valid = flow.view(B, H, W, 2), flow_valid.view(B, H, W)
+    own = torch.where(hit.part >= 0, _gather_parts(table.index, hit.part), torch.full_like(hit.part, -1))
     return RenderOutput(torch.stack(left), torch.stack(right), depth.view(B, H, W),
-                        disparity.view(B, H, W), mask.view(B, H, W), hit.part.view(B, H, W),
+                        disparity.view(B, H, W), mask.view(B, H, W), own.view(B, H, W),
                         flow, flow_valid)
 
 
@@ -299,7 +300,8 @@ def _flow(table: PartTable, prev: PartTable, hit: Hit, camera: Camera, rays_c: T
     dirs_c = p_c / z_safe.unsqueeze(-1)
     back = cast_rays(prev, centre, _mat_vec(rot_cw[:, None], dirs_c))
     same = (back.part == hit.part) & (back.t >= z_safe * (1 - 1e-4) - 1e-5)
-    inside = (u_prev >= 0) & (u_prev <= W - 1) & (v_prev >= 0) & (v_prev <= H - 1)
+    tol = 1e-3  # px: static points on the border column must stay inside despite rounding
+    inside = (u_prev >= -tol) & (u_prev <= W - 1 + tol) & (v_prev >= -tol) & (v_prev <= H - 1 + tol)
     valid = ahead & same & inside
     flow = torch.where(ahead.unsqueeze(-1), flow, torch.zeros_like(flow))
     return flow, valid

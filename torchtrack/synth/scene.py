@@ -129,7 +129,9 @@ class PartTable(NamedTuple):
         n_box: number of box slots ``Pb`` (the rest are cylinders).
         size: ``(B, P, 3)``; pose: ``(B, P, 4, 4)`` part-to-world; owner: ``(B, P)`` long;
         active: ``(B, P)`` bool (False for padding); tex_offset: ``(B, P, 3)``;
-        textures: the packed :class:`TextureTable` (same ``P`` axis).
+        textures: the packed :class:`TextureTable` (same ``P`` axis);
+        index: ``(B, P)`` long, the part's position in its own scene's list (-1 for padding),
+        so that part maps do not depend on what else is in the batch.
     """
 
     n_box: int
@@ -139,6 +141,7 @@ class PartTable(NamedTuple):
     active: Tensor
     tex_offset: Tensor
     textures: TextureTable
+    index: Tensor
 
     def with_pose(self, pose: Tensor) -> "PartTable":
         return self._replace(pose=pose)
@@ -156,18 +159,20 @@ def pack_parts(scenes_parts: Sequence[Sequence[Part]], *, device=None) -> PartTa
     owner = np.zeros((B, P), dtype=np.int64)
     active = np.zeros((B, P), dtype=bool)
     offset = np.zeros((B, P, 3))
+    index = np.full((B, P), -1, dtype=np.int64)
     textures: list[list[Texture | None]] = [[None] * P for _ in range(B)]
     seeds = [[0] * P for _ in range(B)]
     for b in range(B):
         slots = list(enumerate(boxes[b])) + [(pb + k, c) for k, c in enumerate(cyls[b])]
-        for k, part in slots:
+        for own, (k, part) in enumerate(slots):
+            index[b, k] = own
             size[b, k], pose[b, k], owner[b, k], active[b, k] = part.size, part.pose, part.owner, True
             offset[b, k] = part.tex_offset
             textures[b][k], seeds[b][k] = part.texture, part.seed
     as_f = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
     return PartTable(pb, as_f(size), as_f(pose), torch.as_tensor(owner, device=device),
                      torch.as_tensor(active, device=device), as_f(offset),
-                     pack(textures, seeds).to(device))
+                     pack(textures, seeds).to(device), torch.as_tensor(index, device=device))
 
 
 def _rot_y(a: float) -> np.ndarray:

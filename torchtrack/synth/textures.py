@@ -8,7 +8,7 @@ rigidly with it, which is what makes the renderer's optical flow exact. Kinds:
 - ``noise``: multi-scale value noise (fBm, ``octaves`` octaves, coarsest
   feature ``scale`` m), clothing- or plaster-like.
 - ``stripes``: soft square wave of period ``period`` along the local ``axis``.
-- ``checks``: 3-D checkerboard of cell ``period``.
+- ``checks``: checkerboard of cell ``period`` across the surface (blended by the normal).
 - ``bricks``: rows of bricks (height ``period``, length ``2 period``) in the
   local x-y plane, per-brick shade and dark mortar.
 - ``image``: a grey image file tiled over the surface (``image_size`` metres),
@@ -212,7 +212,7 @@ def fbm(p: Tensor, scale: Tensor, octaves: Tensor, seed: Tensor, footprint: Tens
 
     ``scale`` (coarsest feature, m), ``octaves`` (1..5) and ``seed`` are ``(M,)``;
     octave ``k`` has lattice ``scale / 2^k`` and weight ``2^-k``. With ``footprint``
-    (the size of a pixel on the surface, m) octaves finer than 1.5 pixels fade out
+    (the size of a pixel on the surface, m) octaves finer than 2 pixels fade out
     (a camera integrates over its pixels; point-sampling them would alias).
     """
     total = torch.zeros_like(p[..., 0])
@@ -225,16 +225,21 @@ def fbm(p: Tensor, scale: Tensor, octaves: Tensor, seed: Tensor, footprint: Tens
         lattice = scale / 2.0 ** k
         norm = norm + amp * amp
         if footprint is not None:
-            amp = amp * ((lattice / footprint - 1.5) / 1.5).clamp(0.0, 1.0)
+            amp = amp * ((lattice / footprint - 2.0) / 1.5).clamp(0.0, 1.0)
         noise = _subset(amp > 0, lambda q, sd: _value_noise(q + 17.31 * k, sd + 101 * k),
                         p / lattice.unsqueeze(-1), seed)
         total = total + amp * noise
     return total / (torch.sqrt(norm.clamp_min(1e-12)) * _FBM_STD)
 
 
-def _square_wave(x: Tensor) -> Tensor:
-    """Soft square wave of period 1 in ``[-1, 1]``."""
-    return torch.tanh(4.0 * torch.sin(2.0 * torch.pi * x)) / np.tanh(4.0)
+def _square_wave(x: Tensor, period: Tensor, footprint: Tensor) -> Tensor:
+    """Square wave of ``period`` in about ``[-1, 1]`` at ``x``, its edges softened over ~1.5 pixels.
+
+    ``tanh(k sin(2 pi x / period))`` has edges ``period / (pi k)`` wide; ``k`` is
+    chosen so that this is 1.5 ``footprint`` (at most 4: crisp, at least 0.3: a sine).
+    """
+    k = (period / (1.5 * torch.pi * footprint.clamp_min(1e-6))).clamp(0.3, 4.0)
+    return torch.tanh(k * torch.sin(2.0 * torch.pi * x / period)) / torch.tanh(k)
 
 
 def _noise_pattern(p, prm, seed, footprint):
@@ -242,15 +247,28 @@ def _noise_pattern(p, prm, seed, footprint):
     return n.clamp(-2.5, 2.5) / 1.5
 
 
-def _stripes(p, prm):
+def _stripes(p, prm, footprint):
     axis = prm[:, _AXIS].round().to(torch.long)
     coord = torch.gather(p, -1, axis.unsqueeze(-1)).squeeze(-1)
-    return _square_wave(coord / prm[:, _PERIOD])
+    return _square_wave(coord, prm[:, _PERIOD], footprint)
 
 
-def _checks(p, prm):
-    cells = torch.floor(p / prm[:, _PERIOD, None]).to(torch.long).sum(-1)
-    return 1.0 - 2.0 * (cells % 2).to(p.dtype)
+def _in_plane(p: Tensor, normal: Tensor) -> tuple[Tensor, Tensor]:
+    """The two local coordinates across the dominant axis of the normal: x -> (z, y), y -> (x, z), z -> (x, y)."""
+    axis = normal.abs().argmax(-1)
+    u = torch.where(axis == 0, p[..., 2], p[..., 0])
+    v = torch.where(axis == 1, p[..., 2], p[..., 1])
+    return u, v
+
+
+def _checks(p, normal, prm, footprint):
+    # Checks across each axis, blended by the squared normal components (continuous around
+    # cylinders; a 3-D parity pattern would go flat on faces that lie near a cell boundary).
+    period = 2.0 * prm[:, _PERIOD]
+    sx, sy, sz = (_square_wave(p[:, i], period, footprint) for i in range(3))
+    w = normal * normal
+    w = w / w.sum(-1, keepdim=True).clamp_min(1e-12)
+    return w[:, 0] * sy * sz + w[:, 1] * sx * sz + w[:, 2] * sx * sy
 
 
 def _bricks(p, prm, seed):
@@ -272,8 +290,8 @@ def _pattern(p: Tensor, normal: Tensor, prm: Tensor, seed: Tensor, table: Textur
     kind = prm[:, _KIND].round().to(torch.long)
     out = torch.zeros_like(prm[:, 0])
     for name, fn, args in (("noise", _noise_pattern, (p, prm, seed, footprint)),
-                           ("stripes", _stripes, (p, prm)),
-                           ("checks", _checks, (p, prm)),
+                           ("stripes", _stripes, (p, prm, footprint)),
+                           ("checks", _checks, (p, normal, prm, footprint)),
                            ("bricks", _bricks, (p, prm, seed)),
                            ("image", lambda *a: _image_pattern(*a, table), (p, normal, prm))):
         sel = kind == KINDS.index(name)
@@ -285,10 +303,7 @@ def _pattern(p: Tensor, normal: Tensor, prm: Tensor, seed: Tensor, table: Textur
 def _image_pattern(p: Tensor, normal: Tensor, prm: Tensor, table: TextureTable) -> Tensor:
     """Tiled image lookup (bilinear), projected along the dominant axis of the local normal."""
     out = torch.zeros_like(p[..., 0])
-    axis = normal.abs().argmax(-1)
-    # The two in-plane coordinates for each dominant axis: x -> (z, y), y -> (x, z), z -> (x, y).
-    u = torch.where(axis == 0, p[..., 2], p[..., 0])
-    v = torch.where(axis == 1, p[..., 2], p[..., 1])
+    u, v = _in_plane(p, normal)
     which = prm[..., _IMAGE].round().to(torch.long)
     for k, img in enumerate(table.images):
         sel = which == k
