@@ -39,6 +39,7 @@ matching:              # SPEC 3, (16)-(18)
   uniqueness: 0.3      # tuned (docs/matching.md)
   chunk: 16            # displacements per cost-volume chunk
   prefilter_cap: 31.0  # disparity SAD on the x-derivative clipped to +-31 (0: raw images)
+  compile: false       # torch.compile the per-chunk search (slow first call, faster after)
 
 region:                # SPEC 5, (3)-(8)
   prior: cubature      # cubature | mc

@@ -312,12 +312,25 @@ def test_memory_stays_bounded_with_a_small_chunk():
     assert grown_mib < 80, f"peak memory grew by {grown_mib:.0f} MiB"
 
 
+def test_streaming_step_equals_the_chunk_step():
+    """The search step written for torch.compile, run eagerly here, gives the eager step's results."""
+    from torchtrack import matching as m
+
+    left, right = stereo_batch(9, 2, 17, 23)
+    lf, rf = left.flip(-1), torch.nn.functional.pad(right.flip(-1), (0, 6))
+    x0 = torch.zeros(2, dtype=torch.long)
+    for chunk in (1, 4, 7):
+        a = m._disparity_search(lf, rf, x0, 23, 6, 7, chunk)
+        b = m._disparity_search(lf, rf, x0, 23, 6, 7, chunk, step=m._disparity_step_streaming)
+        for x, y in zip(a, b):
+            assert torch.equal(x, y)
+
+
 @pytest.mark.slow
 def test_torch_compile_gives_the_same_result():
     left, right = stereo_batch(9, 2, 17, 23)
-    cfg = make_cfg()
-    eager = disparity(left, right, cfg)
-    compiled = torch.compile(disparity)(left, right, cfg)
+    eager = disparity(left, right, make_cfg())
+    compiled = disparity(left, right, make_cfg(compile=True))
     for a, b in zip(eager, compiled):
         assert torch.equal(a, b)
 

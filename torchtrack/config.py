@@ -110,6 +110,7 @@ class MatchingConfig:
     uniqueness: float = _f(0.3, doc="ambiguity ratio (negative: off)")
     chunk: int = _f(16, lo=1, doc="displacements per chunk of the cost volume")
     prefilter_cap: float = _f(31.0, lo=0, doc="disparity SAD on the x-derivative clipped to this (0: raw images)")
+    compile: bool = _f(False, doc="run the per-chunk search through torch.compile (slow first call)")
 
 
 @dataclass(frozen=True)

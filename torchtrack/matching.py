@@ -62,6 +62,13 @@ __all__ = [
 ]
 
 _INF = float("inf")
+_COMPILED: dict[str, object] = {}  # torch.compile'd search steps, made on first use
+
+
+def _compiled(fn):
+    if fn.__name__ not in _COMPILED:
+        _COMPILED[fn.__name__] = torch.compile(fn, dynamic=False)
+    return _COMPILED[fn.__name__]
 
 
 class MatchingInputError(ValueError):
@@ -321,8 +328,73 @@ class _Best(NamedTuple):
     far: torch.Tensor     # smallest cost more than one step away from the best
 
 
+def _disparity_step(ref: torch.Tensor, shifted: torch.Tensor, col: torch.Tensor, e: torch.Tensor, limit: int,
+                    win: int, cost: torch.Tensor, index: torch.Tensor, far: torch.Tensor, prev: torch.Tensor,
+                    nxt: torch.Tensor, last: torch.Tensor):
+    """One chunk ``d = e .. e+n-1`` of :func:`_disparity_search`; returns the updated per-pixel state."""
+    n = shifted.shape[1]
+    c = _window_sad(ref, shifted, win)  # (B, n, Hc, Wc)
+    c = c.masked_fill(col + (torch.arange(n, device=c.device)[:, None, None] + e) > limit, _INF)
+    cmin, rel = c.min(1)
+    new = cmin < cost
+    adjacent = index == e - 1  # the old best is just before this chunk: its d + 1 is c[:, 0]
+    # far from a new best at rel: the chunk outside rel-1..rel+1, and everything before when rel > 0,
+    # or everything before but the last when rel == 0 (that is the old far/prev when the old best was last)
+    before = torch.where((rel == 0) & adjacent, torch.minimum(far, prev), cost)
+    prev_new = torch.where(rel == 0, last, _gather_clamped(c, rel - 1, 1))
+    next_new = _gather_clamped(c, rel + 1, 1)  # inf at the chunk end: filled by the next chunk
+    next_old = torch.where(adjacent, c[:, 0], nxt)
+    last = c[:, n - 1].clone()
+    far_in = _min_away_from(c, torch.where(new, rel, -1), restore=False)
+    far = torch.where(new, torch.minimum(far_in, before),
+                      torch.minimum(far, torch.where(adjacent, far_in, cmin)))
+    prev = torch.where(new, prev_new, prev)
+    nxt = torch.where(new, next_new, next_old)
+    index = torch.where(new, rel + e, index)
+    cost = torch.where(new, cmin, cost)
+    return cost, index, far, prev, nxt, last
+
+
+def _disparity_step_streaming(ref: torch.Tensor, slab: torch.Tensor, col: torch.Tensor, e: torch.Tensor, limit: int,
+                              win: int, cost: torch.Tensor, index: torch.Tensor, far: torch.Tensor,
+                              prev: torch.Tensor, nxt: torch.Tensor, last: torch.Tensor, before: torch.Tensor):
+    """One chunk of the search written for ``torch.compile``: one displacement at a time.
+
+    ``slab`` ``(B, hh, ww + n - 1)`` holds the other image's columns for ``d = e .. e+n-1``.
+    The window sums are shifted-slice additions and the state is updated per
+    displacement with a few element-wise operations, so the compiler fuses the
+    chunk into a few loops without a cost volume in memory. ``before`` is the
+    smallest cost up to ``d - 2``. Equal to :func:`_disparity_step` on
+    integer-valued images (exact window sums either way).
+    """
+    hh, ww = ref.shape[-2:]
+    n = slab.shape[-1] - ww + 1
+    hc, wc = hh - win + 1, ww - win + 1
+    for i in range(n):
+        a = (ref - slab[..., i:i + ww]).abs()
+        bx = a[..., 0:wc]
+        for j in range(1, win):
+            bx = bx + a[..., j:j + wc]
+        c = bx[:, 0:hc]
+        for r in range(1, win):
+            c = c + bx[:, r:r + hc]
+        d = e + i
+        c = torch.where(col + d > limit, _INF, c)
+        adjacent = index == d - 1
+        nxt = torch.where(adjacent, c, nxt)
+        new = c < cost
+        far = torch.where(new, before, torch.where(adjacent, far, torch.minimum(far, c)))
+        prev = torch.where(new, last, prev)
+        nxt = torch.where(new, _INF, nxt)
+        index = torch.where(new, d, index)
+        cost = torch.where(new, c, cost)
+        before = torch.minimum(before, last)
+        last = c
+    return cost, index, far, prev, nxt, last, before
+
+
 def _disparity_search(ref: torch.Tensor, other: torch.Tensor, x_origin: torch.Tensor, width: int,
-                      d_max: int, win: int, chunk: int) -> _Best:
+                      d_max: int, win: int, chunk: int, step=None) -> _Best:
     """Streaming SAD search over ``d = 0..d_max`` on x-flipped images.
 
     ``ref`` ``(B, Hc+win-1, Wc+win-1)`` holds the windows of the ``Hc x Wc``
@@ -338,30 +410,16 @@ def _disparity_search(ref: torch.Tensor, other: torch.Tensor, x_origin: torch.Te
     stack = other.unfold(-1, ww, 1).permute(0, 2, 1, 3)  # (B, d_max+1, hh, ww) view: [d] = other[x' + d]
     col = x_origin[:, None, None, None] + torch.arange(wc, device=dev)  # (B, 1, 1, Wc) absolute column
     inf = torch.full((b, hc, wc), _INF, device=dev)
-    cost, far, last, prev, nxt = inf, inf, inf, inf, inf
-    index = torch.full((b, hc, wc), -2, dtype=torch.long, device=dev)
+    state = (inf, torch.full((b, hc, wc), -2, dtype=torch.long, device=dev), inf, inf, inf, inf)
     for e in range(0, d_max + 1, chunk):
         n = min(chunk, d_max + 1 - e)
-        c = _window_sad(ref, stack[:, e:e + n], win)  # (B, n, Hc, Wc)
-        d = torch.arange(e, e + n, device=dev)[:, None, None]
-        c.masked_fill_(col + d > width - win, _INF)
-        cmin, rel = c.min(1)
-        new = cmin < cost
-        adjacent = index == e - 1  # the old best is just before this chunk: its d + 1 is c[:, 0]
-        # far from a new best at rel: the chunk outside rel-1..rel+1, and everything before when rel > 0,
-        # or everything before but the last when rel == 0 (that is the old far/prev when the old best was last)
-        before = torch.where((rel == 0) & adjacent, torch.minimum(far, prev), cost)
-        prev_new = torch.where(rel == 0, last, _gather_clamped(c, rel - 1, 1))
-        next_new = _gather_clamped(c, rel + 1, 1)  # inf at the chunk end: filled by the next chunk
-        next_old = torch.where(adjacent, c[:, 0], nxt)
-        last = c[:, n - 1].clone()
-        far_in = _min_away_from(c, torch.where(new, rel, -1), restore=False)
-        far = torch.where(new, torch.minimum(far_in, before),
-                          torch.minimum(far, torch.where(adjacent, far_in, cmin)))
-        prev = torch.where(new, prev_new, prev)
-        nxt = torch.where(new, next_new, next_old)
-        index = torch.where(new, rel + e, index)
-        cost = torch.where(new, cmin, cost)
+        if step is None:
+            state = _disparity_step(ref, stack[:, e:e + n], col, torch.tensor(e, device=dev), width - win, win,
+                                    *state)
+        else:
+            state = step(ref, other[..., e:e + ww + n - 1], col.squeeze(1), torch.tensor(e, device=dev),
+                         width - win, win, *(state if len(state) == 7 else state + (inf,)))
+    cost, index, far, prev, nxt = state[:5]
     return _Best(cost, index, prev, nxt, inf, inf, far)
 
 
@@ -509,7 +567,8 @@ def _disparity(left: torch.Tensor, right: torch.Tensor, cfg: Config,
         hh, ww = crop.hc + win - 1, crop.wc + win - 1
         ys, xs = crop.y0 - r, crop.x0 - r
         best = _disparity_search(_cut(lf, ys, xs, hh, ww), _cut(rf, ys, xs, hh, ww + d_max),
-                                 crop.x0 - r, w, d_max, win, m.chunk)
+                                 crop.x0 - r, w, d_max, win, m.chunk,
+                                 step=_compiled(_disparity_step_streaming) if m.compile else None)
         d = best.index.float()
         if m.subpixel:
             d = d + _parabola(best.prev, best.cost, best.next)
