@@ -9,7 +9,6 @@ path (torso centre, with the facing direction every 10 frames).
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
@@ -43,9 +42,9 @@ def plot(name: str, out: Path) -> Path:
         q = np.array([person.state(k, sc.scene.fps) for k in range(sc.frames)])
         col = colours[min(person.id, len(colours) - 1)] / 255.0
         top.plot(q[:, 3], q[:, 5], color=col, label=f"person {person.id}")
-        for k in range(0, sc.frames, 10):
-            ry = q[k, 1]
-            top.arrow(q[k, 3], q[k, 5], 0.25 * math.sin(ry), 0.25 * math.cos(ry), color=col, width=0.01)
+        k = np.arange(0, sc.frames, 10)
+        top.quiver(q[k, 3], q[k, 5], np.sin(q[k, 1]), np.cos(q[k, 1]), color=col, angles="xy",
+                   scale_units="xy", scale=3.0, width=0.012)
     for prop in sc.scene.props:
         x, z = prop.position
         if prop.kind == "pillar":

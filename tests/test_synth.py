@@ -70,18 +70,22 @@ class TestGroundTruth:
         assert set(torch.unique(b.mask).tolist()) <= {0, 1, 2}
         assert set(b.states) == {1, 2} and b.states[1].shape == (12,)
 
-    @pytest.mark.parametrize("name", ["cross", "rotate"])
-    def test_flow_warps_previous_frame_onto_current(self, name):
+    @pytest.mark.parametrize("name, size, start, mean, q90", [
+        ("approach", (160, 120), 80, 2.0, 4.5),
+        pytest.param("cross", (320, 240), 20, 1.5, 3.5, marks=pytest.mark.slow),
+        pytest.param("rotate", (320, 240), 20, 1.5, 3.5, marks=pytest.mark.slow),
+    ])
+    def test_flow_warps_previous_frame_onto_current(self, name, size, start, mean, q90):
         # Noise-free, unshaded: the texture moves rigidly, so I_{t-1}(p - flow) = I_t(p)
         # up to bilinear interpolation on textured, unoccluded, non-boundary pixels.
-        sc = load_scenario(name, overrides=CLEAN)
-        a, b = list(iter_frames(sc, start=20, stop=22))
+        sc = load_scenario(name, size=size, overrides=CLEAN)
+        a, b = list(iter_frames(sc, start=start, stop=start + 2))
         ok = _interior(b) & _textured(b.left)
         person = ok & (b.mask == 1)
-        assert person.sum() > 300
+        assert person.sum() > 300 * (size[0] / 320) ** 2
         err = (_warp(a.left, b.flow) - b.left).abs()
-        assert err[person].mean() < 1.5
-        assert err[person].quantile(0.9) < 3.5
+        assert err[person].mean() < mean
+        assert err[person].quantile(0.9) < q90
         assert err[ok].mean() < 0.3
         # Flow is wrong somewhere else: the identity (zero flow) does much worse on the person.
         assert (a.left - b.left).abs()[person].mean() > 3 * err[person].mean()

@@ -18,7 +18,7 @@ derivatives divided by the frame rate).
 Example:
     >>> traj = Trajectory(start=(0.0, 3.0), heading=0.5 * math.pi, segments=((10.0, 1.0, 0.0),))
     >>> q = traj.state(1.0, fps=20.0, base_height=1.14, shape=BodyShape())
-    >>> [round(v, 3) for v in (q[3], q[5], q[9])]
+    >>> [round(float(v), 3) for v in (q[3], q[5], q[9])]
     [1.0, 3.0, 0.05]
 """
 from __future__ import annotations

@@ -183,10 +183,12 @@ def _shade(table: PartTable, hit: Hit, rays_w: Tensor, settings: Sequence[Render
     tex_p = hit.local + _gather_parts(table.tex_offset, hit.part)
     rot = _gather_parts(table.pose[:, :, :3, :3], hit.part)
     normal_w = _mat_vec(rot, hit.normal)
-    # Size of a pixel at the surface's depth. It ignores the slant on purpose: a point's
-    # texture must not change when its part turns, or the images would break the flow.
+    # Size of a pixel on the surface. On moving parts it ignores the slant on purpose: a
+    # point's texture must not change when its part turns, or the images would break the flow.
     depth = torch.where(torch.isfinite(hit.t), hit.t, torch.full_like(hit.t, 1e3))
-    footprint = depth / focal[:, None].to(dt)
+    cos = ((normal_w * rays_w).sum(-1).abs() / rays_w.norm(dim=-1)).clamp_min(0.25)
+    static = _gather_parts(table.owner, hit.part) == 0
+    footprint = depth / (focal[:, None].to(dt) * torch.where(static, cos, torch.ones_like(cos)))
     albedo = shade_albedo(tex_p, hit.part, table.textures, hit.normal, footprint)
     light = torch.tensor([s.light for s in settings], dtype=dt, device=dev)
     light = light / light.norm(dim=-1, keepdim=True)
