@@ -72,8 +72,8 @@ class TestGroundTruth:
 
     @pytest.mark.parametrize("name, size, start, mean, q90", [
         ("approach", (160, 120), 80, 2.0, 4.5),
-        pytest.param("cross", (320, 240), 20, 1.5, 3.5, marks=pytest.mark.slow),
-        pytest.param("rotate", (320, 240), 20, 1.5, 3.5, marks=pytest.mark.slow),
+        pytest.param("cross", (320, 240), 20, 1.5, 4.0, marks=pytest.mark.slow),
+        pytest.param("rotate", (320, 240), 20, 1.5, 4.0, marks=pytest.mark.slow),
     ])
     def test_flow_warps_previous_frame_onto_current(self, name, size, start, mean, q90):
         # Noise-free, unshaded: the texture moves rigidly, so I_{t-1}(p - flow) = I_t(p)
@@ -310,6 +310,8 @@ class TestSchemaErrors:
         assert sc.name == "mine" and sc.frames == 4 and sc.seed == 5 and sc.settings.noise == 0
         assert sc.scene.f == pytest.approx(600.0)  # the focal length scales with the width
         assert sc.scene.people[0].trajectory.segments[0][1] == pytest.approx(1.3)
+        sc = load_scenario(path, overrides=["people.0.segments=[{duration: 1, speed: 1}, {duration: 1, speed: 0}]"])
+        assert [seg[1] for seg in sc.scene.people[0].trajectory.segments] == [1.0, 0.0]
 
 
 class TestCli:

@@ -231,7 +231,13 @@ def _set_dotted(data: dict, key: str, raw: str) -> None:
         if p not in schema:
             raise _unknown(prefix, p, schema)
         if i == len(parts) - 1:
-            if isinstance(schema[p], (dict, _ListOf)):
+            if isinstance(schema[p], _ListOf):
+                value = yaml.safe_load(raw) if raw.strip() else []
+                if not isinstance(value, list):
+                    raise ScenarioError(f"scenario key '{key}' must be a list, got {value!r}")
+                node[p] = value
+                return
+            if isinstance(schema[p], dict):
                 raise ScenarioError(f"scenario key '{key}' is a section; set one of its keys")
             node[p] = yaml.safe_load(raw) if raw.strip() else ""
             if isinstance(schema[p], str) and not isinstance(node[p], str):

@@ -1,6 +1,6 @@
-# Paper Fig. 9: the person walks a circle of radius ~1.15 m while turning about
+# Paper Fig. 9: the person walks a circle of radius ~1.27 m while turning about
 # the vertical axis by 225 degrees (90 -> -135: right, away, left, then back
-# towards the camera), at 2.7-5.0 m from the camera.
+# towards the camera), at 2.6-5.1 m from the camera.
 description: walks a circle, turning 225 degrees about the vertical axis
 seed: 11
 frames: 100
@@ -12,9 +12,9 @@ props:
      texture: {kind: stripes, albedo: 0.55, contrast: 0.4, period: 0.12, axis: y, grain: 0.2}}
 people:
   - id: 1
-    start: [-0.3, 2.7]
+    start: [-0.3, 2.6]
     heading_deg: 90
-    speed: 0.9
+    speed: 1.0
     turn_deg_s: -45
     clothes:
       shirt: {kind: checks, albedo: 0.5, contrast: 0.4, period: 0.06, grain: 0.15}
