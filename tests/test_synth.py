@@ -253,6 +253,15 @@ class TestRendering:
         q = traj.state(4.0, 25.0, 1.14, BodyShape())
         assert abs(q[3]) < 1e-9 and abs(q[5] - 3.0) < 1e-9 and abs(q[1] - 2 * math.pi) < 1e-9
 
+    @pytest.mark.parametrize("kind", ["plain", "noise", "stripes", "checks", "bricks"])
+    def test_texture_kinds(self, kind):
+        sc = load_scenario("demo", frames=1, size=(64, 48),
+                           overrides=[f"room.wall.kind={kind}", "room.wall.plain_fraction=0", "room.wall.grain=0",
+                                      "render.noise=0", "render.shading=false", "render.blur=0"])
+        fr = next(iter_frames(sc))
+        wall = fr.left[(fr.part == part_names(sc).index("wall"))]
+        assert (wall.std() < 0.5) if kind == "plain" else (wall.std() > 5)
+
     def test_image_texture(self, tmp_path):
         import cv2
 

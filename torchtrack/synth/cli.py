@@ -10,12 +10,14 @@ scenario YAML file (schema in ``docs/synthetic.md``).
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 from pathlib import Path
 
 from tqdm import tqdm
 
-from torchtrack.synth.scenarios import ScenarioError, load_scenario, scenario_names
+from torchtrack.dataset import DatasetError, write_dataset
+from torchtrack.synth.scenarios import Scenario, ScenarioError, load_scenario, scenario_names
 from torchtrack.synth.sequence import calibration, init_box, iter_frames, to_dataset_frame
 
 __all__ = ["main", "build_parser", "write_scenario"]
@@ -50,29 +52,29 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def write_scenario(scenario, out: Path, *, device="cpu", progress: bool = True, overwrite: bool = False) -> Path:
-    """Render every frame of ``scenario`` and write the dataset folder ``out``."""
-    from torchtrack.dataset import write_dataset
-
-    boxes: dict[int, tuple] = {}
-
-    def frames():
-        for fr in tqdm(iter_frames(scenario, device=device), total=scenario.frames, unit="frame",
-                       desc=scenario.name, disable=not progress):
-            if fr.index == 0:
-                box = init_box(fr.mask, scenario.target)
-                if box is not None:
-                    boxes[scenario.target] = box
-            yield to_dataset_frame(fr)
-
+def write_scenario(scenario: Scenario, out: Path, *, device="cpu", progress: bool = True,
+                   overwrite: bool = False) -> Path:
+    """Render every frame of ``scenario`` and write the dataset folder ``out`` (with ``init.yaml``
+    holding the target's rectangle in frame 0)."""
+    bar = tqdm(total=scenario.frames, unit="frame", desc=scenario.name, disable=not progress)
+    rendered = iter_frames(scenario, device=device)
+    first = next(rendered)
+    box = init_box(first.mask, scenario.target)
+    init = {scenario.target: box} if box is not None else None
     meta = {"scenario": scenario.name, "description": scenario.description, "seed": scenario.seed,
             "target": scenario.target, "fps": scenario.scene.fps, "frames": scenario.frames,
             "renderer": RENDERER, "spec": scenario.spec}
-    # The init box is known only once frame 0 is rendered; render it first.
-    first = next(iter_frames(scenario, device=device, stop=1))
-    box = init_box(first.mask, scenario.target)
-    init = {scenario.target: box} if box is not None else None
-    return write_dataset(out, frames(), calibration(scenario), init=init, meta=meta, overwrite=overwrite)
+
+    def dataset_frames():
+        for fr in itertools.chain([first], rendered):
+            yield to_dataset_frame(fr)
+            bar.update(1)
+
+    try:
+        return write_dataset(out, dataset_frames(), calibration(scenario), init=init, meta=meta,
+                             overwrite=overwrite)
+    finally:
+        bar.close()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -91,8 +93,6 @@ def main(argv: list[str] | None = None) -> int:
                            overrides=args.overrides)
     except ScenarioError as e:
         ap.error(str(e))
-    from torchtrack.dataset import DatasetError
-
     try:
         path = write_scenario(sc, args.out, device=args.device, progress=not args.quiet,
                               overwrite=args.overwrite)

@@ -27,6 +27,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import yaml
 
+from torchtrack.camera import Camera
 from torchtrack.config import ModelConfig
 from torchtrack.synth.bodies import BodyShape, Trajectory
 from torchtrack.synth.render import RenderSettings
@@ -314,10 +315,8 @@ class Scenario:
     def seed(self) -> int:
         return self.scene.seed
 
-    def camera(self, device=None):
+    def camera(self, device=None) -> Camera:
         """The left camera as a :class:`~torchtrack.camera.Camera` batch of one."""
-        from torchtrack.camera import Camera
-
         s = self.scene
         return Camera.create(s.f, s.cx, s.cy, s.baseline, height=s.camera_height, tilt=s.tilt, device=device)
 
