@@ -66,6 +66,8 @@ def main(argv=None) -> int:
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 8, 32])
     ap.add_argument("--chunks", type=int, nargs="+", default=[8, 16, 32])
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--compiled-chunk", type=int, default=16, help="chunk of the compiled runs")
+    ap.add_argument("--threads", type=int, nargs="+", default=[torch.get_num_threads()])
     ap.add_argument("--no-compile", action="store_true")
     args = ap.parse_args(argv)
 
@@ -83,12 +85,15 @@ def main(argv=None) -> int:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}, "
           f"load average {os.getloadavg()[0]:.1f}")
     print(f"StereoBM 320x240 D 128 W 7: {t_bm * 1e3:.2f} ms, {stereobm_rate / 1e6:,.0f} M pixel-disparities/s")
-    print(f"{'stage':<10} {'mode':<9} {'chunk':>5} {'B':>3} {'ms/frame':>9} {'M px-disp/s':>12} {'x StereoBM':>10}")
+    print(f"{'stage':<10} {'mode':<9} {'chunk':>5} {'thr':>3} {'B':>3} {'ms/frame':>9} {'M px-disp/s':>12} "
+          f"{'x StereoBM':>10}")
     for b in args.batches:
         left, right = scene(b)
         prev = torch.roll(left, (1, -2), dims=(1, 2))
-        for mode in modes:
-            for chunk in args.chunks:
+        runs = [("eager", c) for c in args.chunks] + [("compiled", args.compiled_chunk) for _ in modes[1:]]
+        for threads in args.threads:
+            torch.set_num_threads(threads)
+            for mode, chunk in runs:
                 cfg = base.replace(**{"matching.chunk": chunk, "matching.compile": mode == "compiled"})
                 for stage, fn, n_disp in (
                         ("disparity", lambda: disparity(left, right, cfg), 129),
@@ -96,19 +101,19 @@ def main(argv=None) -> int:
                     fn()  # warm-up (compiles)
                     t = timed(fn, args.repeat)
                     rate = b * H * W * n_disp / t
-                    rows.append({"stage": stage, "mode": mode, "chunk": chunk, "B": b, "seconds": t, "rate": rate,
-                                 "ratio": rate / stereobm_rate})
-                    print(f"{stage:<10} {mode:<9} {chunk:>5} {b:>3} {t / b * 1e3:9.1f} {rate / 1e6:12,.0f} "
-                          f"{rate / stereobm_rate:10.3f}", flush=True)
+                    rows.append({"stage": stage, "mode": mode, "chunk": chunk, "threads": threads, "B": b,
+                                 "seconds": t, "rate": rate, "ratio": rate / stereobm_rate})
+                    print(f"{stage:<10} {mode:<9} {chunk:>5} {threads:>3} {b:>3} {t / b * 1e3:9.1f} "
+                          f"{rate / 1e6:12,.0f} {rate / stereobm_rate:10.3f}", flush=True)
     big = max(args.batches)
     best = {s: max((r for r in rows if r["stage"] == s and r["B"] == big), key=lambda r: r["rate"])
             for s in ("disparity", "flow")}
     out = {"stereobm_rate": stereobm_rate, "disparity_rate": best["disparity"]["rate"],
            "flow_rate": best["flow"]["rate"], "ratio": best["disparity"]["rate"] / stereobm_rate,
            "peak_rss_gib": peak_rss_gib(), "best": best, "table": rows,
-           "threads": torch.get_num_threads(), "torch": torch.__version__}
+           "torch": torch.__version__, "load_average": os.getloadavg()[0]}
     print(f"best at B={big}: disparity {out['disparity_rate'] / 1e6:,.0f} M/s ({out['ratio']:.3f} x StereoBM, "
-          f"{best['disparity']['mode']}, chunk {best['disparity']['chunk']}), flow {out['flow_rate'] / 1e6:,.0f} M/s; "
+          f"{best['disparity']['mode']}, chunk {best['disparity']['chunk']}, {best['disparity']['threads']} threads), flow {out['flow_rate'] / 1e6:,.0f} M/s; "
           f"peak RSS {out['peak_rss_gib']:.2f} GiB")
     if args.json:
         args.json.write_text(json.dumps(out, indent=2))

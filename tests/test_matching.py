@@ -326,12 +326,27 @@ def test_streaming_step_equals_the_chunk_step():
             assert torch.equal(x, y)
 
 
+def test_streaming_flow_row_equals_the_chunk_step():
+    from torchtrack import matching as m
+
+    prev, cur = flow_batch(2, 3, 19, 23)
+    cf, pf = cur.flip(-1, -2), torch.nn.functional.pad(prev.flip(-1, -2), (2, 2, 2, 2))
+    z = torch.zeros(3, dtype=torch.long)
+    a = m._flow_search(cf, pf, z, z, 19, 23, 2, 7, 5)
+    b = m._flow_search(cf, pf, z, z, 19, 23, 2, 7, 5, step=m._flow_row_streaming)
+    for x, y in zip(a, b):
+        assert torch.equal(x, y)
+
+
 @pytest.mark.slow
 def test_torch_compile_gives_the_same_result():
     left, right = stereo_batch(9, 2, 17, 23)
     eager = disparity(left, right, make_cfg())
     compiled = disparity(left, right, make_cfg(compile=True))
     for a, b in zip(eager, compiled):
+        assert torch.equal(a, b)
+    prev = torch.roll(left, (1, -1), dims=(1, 2))
+    for a, b in zip(optical_flow(prev, left, make_cfg()), optical_flow(prev, left, make_cfg(compile=True))):
         assert torch.equal(a, b)
 
 

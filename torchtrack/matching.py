@@ -423,8 +423,64 @@ def _disparity_search(ref: torch.Tensor, other: torch.Tensor, x_origin: torch.Te
     return _Best(cost, index, prev, nxt, inf, inf, far)
 
 
+def _flow_row_streaming(ref: torch.Tensor, slab: torch.Tensor, col: torch.Tensor, row_bad: torch.Tensor,
+                        a: torch.Tensor, limit: int, win: int, cost: torch.Tensor, best_a: torch.Tensor,
+                        best_b: torch.Tensor, far: torch.Tensor, prev: torch.Tensor, nxt: torch.Tensor,
+                        up: torch.Tensor, down: torch.Tensor, rows_before: torch.Tensor,
+                        last_row: torch.Tensor):
+    """One displacement row ``v = a - R`` of the flow search written for ``torch.compile``.
+
+    ``slab`` ``(B, hh, ww + 2R)``: the other image's rows for this ``v``. Like
+    :func:`_disparity_step_streaming`, one displacement at a time without a cost
+    volume; the next row needs this one's costs ``(B, nb, Hc, Wc)`` (the v - 1
+    neighbour, and its smallest cost outside columns ``b-1 .. b+1`` for the
+    uniqueness test), so they are returned.
+    """
+    hh, ww = ref.shape[-2:]
+    nb = slab.shape[-1] - ww + 1
+    radius = nb // 2
+    hc, wc = hh - win + 1, ww - win + 1
+    inf = torch.full_like(cost, _INF)
+    row, before_in_row, last_in_row = [], inf, inf
+    suffix = [last_row[:, nb - 1]] * nb  # last row's smallest cost from column b on
+    for b in range(nb - 2, -1, -1):
+        suffix[b] = torch.minimum(suffix[b + 1], last_row[:, b])
+    prefix = inf  # last row's smallest cost up to column b - 2
+    for b in range(nb):
+        d = (ref - slab[..., b:b + ww]).abs()
+        bx = d[..., 0:wc]
+        for j in range(1, win):
+            bx = bx + d[..., j:j + wc]
+        c = bx[:, 0:hc]
+        for r in range(1, win):
+            c = c + bx[:, r:r + hc]
+        c = torch.where(row_bad | (col + (b - radius) < 0) | (col + (b - radius) > limit), _INF, c)
+        in_last_row = best_a == a - 1
+        near = (in_last_row & ((best_b - b).abs() <= 1)) | ((best_a == a) & (best_b == b - 1))
+        down = torch.where(in_last_row & (best_b == b), c, down)
+        nxt = torch.where((best_a == a) & (best_b == b - 1), c, nxt)
+        new = c < cost
+        if b >= 2:
+            prefix = torch.minimum(prefix, last_row[:, b - 2])
+        away = torch.minimum(prefix, suffix[b + 2]) if b + 2 < nb else prefix
+        far_new = torch.minimum(torch.minimum(rows_before, away), before_in_row)
+        far = torch.where(new, far_new, torch.where(near, far, torch.minimum(far, c)))
+        prev = torch.where(new, last_in_row, prev)
+        nxt = torch.where(new, _INF, nxt)
+        up = torch.where(new, last_row[:, b], up)
+        down = torch.where(new, _INF, down)
+        best_a = torch.where(new, a, best_a)
+        best_b = torch.where(new, b, best_b)
+        cost = torch.where(new, c, cost)
+        before_in_row = torch.minimum(before_in_row, last_in_row)
+        last_in_row = c
+        row.append(c)
+    rows_before = torch.minimum(rows_before, suffix[0])
+    return cost, best_a, best_b, far, prev, nxt, up, down, rows_before, torch.stack(row, 1)
+
+
 def _flow_search(ref: torch.Tensor, other: torch.Tensor, y_origin: torch.Tensor, x_origin: torch.Tensor,
-                 height: int, width: int, radius: int, win: int, chunk: int) -> _Best:
+                 height: int, width: int, radius: int, win: int, chunk: int, step=None) -> _Best:
     """Streaming SAD search over ``(v, u) in [-R, R]^2`` on images flipped in x and y.
 
     ``ref`` ``(B, Hc+win-1, Wc+win-1)``; ``other`` the same region extended by
@@ -448,6 +504,17 @@ def _flow_search(ref: torch.Tensor, other: torch.Tensor, y_origin: torch.Tensor,
     prev, nxt, up, down = inf, inf, inf, inf
     index = torch.full((b, hc, wc), -2 * nb, dtype=torch.long, device=dev)  # (v + R) * nb + (u + R)
     last_row, last_min = None, inf
+    if step is not None:
+        slab_rows = other.unfold(1, hh, 1)  # (B, nb, ww + 2R, hh): [a] = other rows a .. a+hh-1
+        lim = torch.full((b, nb, hc, wc), _INF, device=dev)
+        st = (inf, torch.full((b, hc, wc), -2, dtype=torch.long, device=dev),
+              torch.zeros((b, hc, wc), dtype=torch.long, device=dev), inf, inf, inf, inf, inf, inf, lim)
+        for a in range(nb):
+            row_bad = (row + a - radius < 0) | (row + a - radius > height - win)
+            st = step(ref, slab_rows[:, a].transpose(-1, -2), col, row_bad, torch.tensor(a, device=dev),
+                      width - win, win, *st)
+        cost, best_a, best_b, far, prev, nxt, up, down = st[:8]
+        return _Best(cost, best_a * nb + best_b, prev, nxt, up, down, far)
     for a0 in range(0, nb, rows_per_chunk):
         na = min(rows_per_chunk, nb - a0)
         cc = _window_sad(ref, stack[:, a0:a0 + na].flatten(1, 2), win).unflatten(1, (na, nb))
@@ -597,7 +664,8 @@ def _flow(prev: torch.Tensor, cur: torch.Tensor, cfg: Config, roi: torch.Tensor 
         hh, ww = crop.hc + win - 1, crop.wc + win - 1
         ys, xs = crop.y0 - r, crop.x0 - r
         best = _flow_search(_cut(cf, ys, xs, hh, ww), _cut(pf, ys, xs, hh + 2 * radius, ww + 2 * radius),
-                            crop.y0 - r, crop.x0 - r, h, w, radius, win, m.chunk)
+                            crop.y0 - r, crop.x0 - r, h, w, radius, win, m.chunk,
+                            step=_compiled(_flow_row_streaming) if m.compile else None)
         nb = 2 * radius + 1
         u = (best.index % nb - radius).float()
         v = (best.index // nb - radius).float()
