@@ -120,12 +120,21 @@ def _bounding_radius(table: PartTable) -> Tensor:
     return torch.where(is_box, box, cyl) * 1.001 + 1e-4
 
 
+def _near_sphere(rel: Tensor, direction: Tensor, radius: Tensor) -> Tensor:
+    """Rays ``direction (M, 3)`` from the origin that pass within ``radius (M,)`` of ``rel (M, 3)``, ahead."""
+    along = (direction * rel).sum(-1)
+    len2 = (direction * direction).sum(-1)
+    dist2 = (rel * rel).sum(-1) - along * along / len2
+    return (dist2 <= radius * radius) & (along > -radius * torch.sqrt(len2))
+
+
 def cast_rays(table: PartTable, origin: Tensor, direction: Tensor) -> Hit:
     """Nearest hit of rays ``origin (B, 3)`` + t ``direction (B, N, 3)`` (world) with every active part.
 
     ``t`` is in units of ``direction``: with camera rays of unit z it is the depth ``Z``.
     Each part is tested only against the rays that pass through its bounding
-    sphere (an exact cull: the result is that of testing every ray).
+    sphere, found among the rays through its person's bounding sphere (an
+    exact cull: the result is that of testing every ray).
     """
     B, N, _ = direction.shape
     dev, dt = direction.device, direction.dtype
@@ -134,36 +143,65 @@ def cast_rays(table: PartTable, origin: Tensor, direction: Tensor) -> Hit:
     best_local = torch.zeros(B * N, 3, dtype=dt, device=dev)
     best_normal = torch.zeros(B * N, 3, dtype=dt, device=dev)
     flat_dir = direction.reshape(B * N, 3)
-    inv_len2 = 1.0 / (direction * direction).sum(-1)
-    radius = _bounding_radius(table)
     batch_of = torch.arange(B, device=dev).repeat_interleave(N)
-    for k in range(table.size.shape[1]):
-        rot = table.pose[:, k, :3, :3]
-        rel = table.pose[:, k, :3, 3] - origin                                   # (B, 3) centre from origin
-        # Squared distance from the sphere centre to each ray line, and the ray's reach.
-        along = (direction * rel[:, None, :]).sum(-1)
-        dist2 = (rel * rel).sum(-1)[:, None] - along * along * inv_len2
-        r = radius[:, k, None]
-        near = (dist2 <= r * r) & (along > -r * direction.norm(dim=-1)) & table.active[:, k, None]
-        idx = torch.nonzero(near.reshape(-1), as_tuple=True)[0]
-        if idx.numel() == 0:
-            continue
-        b = batch_of[idx]
-        rot_b = rot[b]
-        o_l = _mat_t_vec(rot_b, -rel[b])
-        d_l = _mat_t_vec(rot_b, flat_dir[idx])
-        size = table.size[b, k]
+    radius = torch.where(table.active, _bounding_radius(table), torch.full_like(table.size[..., 0], -1.0))
+    rel = table.pose[:, :, :3, 3] - origin[:, None, :]                       # (B, P, 3) part centres
+
+    def test(k: int, idx: Tensor | None) -> None:
+        """Intersect part ``k`` with the rays ``idx`` (None: all) and keep the nearer hits."""
+        if idx is None:
+            rot = table.pose[:, k, None, :3, :3]
+            o_l = _mat_t_vec(rot[:, 0], -rel[:, k]).unsqueeze(1).expand(B, N, 3).reshape(B * N, 3)
+            d_l = _mat_t_vec(rot, direction).reshape(B * N, 3)
+            size = table.size[:, k, None, :].expand(B, N, 3).reshape(B * N, 3)
+            cur_t = best_t
+        else:
+            b = batch_of[idx]
+            rot = table.pose[b, k, :3, :3]
+            o_l = _mat_t_vec(rot, -rel[b, k])
+            d_l = _mat_t_vec(rot, flat_dir[idx])
+            size = table.size[b, k]
+            cur_t = best_t[idx]
         if k < table.n_box:
             t, n = ray_box(o_l, d_l, size)
         else:
             t, n = ray_capped_cylinder(o_l, d_l, size[:, 0], size[:, 1])
-        closer = t < best_t[idx]
-        sel = idx[closer]
+        closer = t < cur_t
+        sel = torch.nonzero(closer, as_tuple=True)[0] if idx is None else idx[closer]
         t_c = t[closer]
         best_t[sel] = t_c
         best_part[sel] = k
         best_local[sel] = o_l[closer] + t_c[:, None] * d_l[closer]
         best_normal[sel] = n[closer]
+
+    for k in torch.nonzero((table.owner == 0).all(0) & table.active.any(0), as_tuple=True)[0].tolist():
+        # Static parts: cull by their own sphere (the floor and wall cover nearly everything).
+        near = _near_sphere(rel[:, k, None, :], direction, radius[:, k, None]).reshape(-1)
+        test(k, None if bool(near.float().mean() > 0.5) else torch.nonzero(near, as_tuple=True)[0])
+    owners = torch.unique(table.owner[table.active]).tolist()
+    mixed = [k for k in range(table.size.shape[1])
+             if not bool((table.owner[:, k] == 0).all()) or not bool(table.active[:, k].any())]
+    for owner in owners:
+        if owner > 0:
+            # One sphere around all of a person's parts (per scene; radius -1 where absent).
+            mine = (table.owner == owner) & table.active
+            w = mine.to(dt)
+            centre = (rel * w[..., None]).sum(1) / w.sum(1).clamp_min(1)[:, None]
+            reach = torch.where(mine, (rel - centre[:, None]).norm(dim=-1) + radius,
+                                torch.full_like(radius, -1.0)).amax(1)
+            near = _near_sphere(centre[:, None, :], direction, reach[:, None]).reshape(-1)
+        else:
+            near = torch.ones(B * N, dtype=torch.bool, device=dev)
+        candidates = torch.nonzero(near, as_tuple=True)[0]
+        for k in [k for k in mixed if bool(((table.owner[:, k] == owner) & table.active[:, k]).any())]:
+            if candidates.numel() == 0:
+                break
+            b = batch_of[candidates]
+            ok = (table.owner[b, k] == owner) & table.active[b, k]
+            ok &= _near_sphere(rel[b, k], flat_dir[candidates], radius[b, k])
+            idx = candidates[ok]
+            if idx.numel():
+                test(k, idx)
     return Hit(best_t.view(B, N), best_part.view(B, N), best_local.view(B, N, 3), best_normal.view(B, N, 3))
 
 

@@ -32,7 +32,7 @@ from torchtrack.config import ModelConfig
 from torchtrack.synth.bodies import BodyShape, Trajectory
 from torchtrack.synth.render import RenderSettings
 from torchtrack.synth.scene import Person, Prop, Scene
-from torchtrack.synth.textures import KINDS, Texture
+from torchtrack.synth.textures import Texture
 
 __all__ = ["ScenarioError", "Scenario", "load_scenario", "scenario_names", "scenario_dir", "SCHEMA"]
 
