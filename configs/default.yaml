@@ -21,6 +21,7 @@ ekf:                   # SPEC 2 and 7, (9)-(13)
   acc_trans: 0.01      # m/frame^2
   obs_stride: 2        # every n-th pixel in x and y
   use_shape: true      # W_s and p_B in (11)
+  gate_sigma: 3.0      # validation gate, innovation stds (0: off)
 
 matching:              # SPEC 3, (16)-(18)
   sad_window: 7
@@ -65,6 +66,7 @@ candidates:            # SPEC 8, (14)-(15)
   elim_frames: 5
   elim_ratio: 1.5
   max_candidates: 8
+  facing_speed: 0.01   # m/frame; a candidate walking backwards is dropped (0: off)
 
 init:                  # SPEC 9
   init_flow: 1.0

@@ -61,6 +61,7 @@ __all__ = [
     "mirror_candidates",
     "update_elimination",
     "reported_candidate",
+    "walking_backwards",
     "select_candidate",
     "step_candidates",
 ]
@@ -318,7 +319,7 @@ def mirror_candidates(state: GaussianState, alive: Tensor, extrema: Extrema, was
 
 
 def update_elimination(track: CandidateTrack, criterion: Tensor, observed: Tensor,
-                       cfg: Config) -> EliminationResult:
+                       cfg: Config, implausible: Tensor | None = None) -> EliminationResult:
     """Elimination by the criterion (15) **[choice]**.
 
     Among the alive candidates with a criterion this frame (``observed``), ``k``
@@ -333,6 +334,8 @@ def update_elimination(track: CandidateTrack, criterion: Tensor, observed: Tenso
         criterion: Eq. (15) ``C (..., K)`` of this frame (:func:`torchtrack.ekf.update_information`).
         observed: ``(..., K)`` bool, the criterion is defined (``n_obs > 0``).
         cfg: configuration (``candidates.elim_frames``, ``candidates.elim_ratio``).
+        implausible: optional ``(..., K)`` bool (:func:`walking_backwards`): such a
+            candidate counts as over the ratio while another alive one is not implausible.
 
     Returns:
         :class:`EliminationResult` ``(track, removed)``.
@@ -349,6 +352,8 @@ def update_elimination(track: CandidateTrack, criterion: Tensor, observed: Tenso
     C = torch.where(obs, criterion, torch.zeros_like(criterion))
     best = torch.where(obs, C, torch.full_like(C, math.inf)).amin(-1, keepdim=True)
     over = obs & (C > cfg.candidates.elim_ratio * best)
+    if implausible is not None:
+        over = over | (obs & implausible & (alive & ~implausible).any(-1, keepdim=True))
     count = torch.where(over, track.over_count + 1,
                         torch.where(obs, torch.zeros_like(track.over_count), track.over_count))
     removed = alive & (count >= L)
@@ -363,15 +368,42 @@ def update_elimination(track: CandidateTrack, criterion: Tensor, observed: Tenso
     return EliminationResult(new, removed)
 
 
-def reported_candidate(track: CandidateTrack) -> tuple[Tensor, Tensor]:
+def walking_backwards(state: GaussianState, cfg: Config) -> Tensor:
+    """``(..., K)`` bool: the candidate's chest faces away from where it walks.
+
+    **[choice]** (SPEC 8) the model is symmetric front to back, so ``r_y`` and
+    ``r_y + pi`` render alike and no observation of (11) tells them apart; both
+    solve ``W_s(r_y) = W_s`` at initialisation. A walking person faces where they
+    go: a candidate whose chest direction ``(sin r_y, cos r_y)`` (world X, Z) has a
+    negative dot product with its horizontal velocity, at a speed above
+    ``candidates.facing_speed`` (m/frame; 0 turns the rule off), is implausible.
+    """
+    names = free_pose_names(cfg.state.free)
+    speed_min = cfg.candidates.facing_speed
+    if speed_min <= 0 or not {"ry", "tx", "tz"} <= set(names):
+        return torch.zeros(state.mean.shape[:-1], dtype=torch.bool, device=state.mean.device)
+    m = len(names)
+    ry = state.mean[..., names.index("ry")]
+    vx = state.mean[..., m + names.index("tx")]
+    vz = state.mean[..., m + names.index("tz")]
+    speed = torch.sqrt(vx * vx + vz * vz)
+    facing = torch.sin(ry) * vx + torch.cos(ry) * vz
+    return (speed > speed_min) & (facing < 0)
+
+
+def reported_candidate(track: CandidateTrack, implausible: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """The reported candidate of each target: ``(index (...), found (...))``.
 
     The alive candidate with the lowest mean criterion over the last
     ``elim_frames`` frames (over the frames it has one); an alive candidate
     without any history comes after those with one; ties go to the lower slot.
-    ``found`` is False for a target with no alive candidate (index 0).
+    Candidates marked ``implausible`` (``(..., K)`` bool) are passed over while
+    another alive one is not. ``found`` is False for a target with no alive
+    candidate (index 0).
     """
     alive = track.alive
+    if implausible is not None:
+        alive = alive & ~(implausible & (alive & ~implausible).any(-1, keepdim=True))
     n = track.history_valid.sum(-1)
     mean = (track.history * track.history_valid).sum(-1) / n.clamp(min=1)
     key = torch.where(alive & (n > 0), mean, torch.full_like(mean, math.inf))
@@ -414,6 +446,7 @@ def step_candidates(state: GaussianState, track: CandidateTrack, extrema: Extrem
         history=torch.where(fresh.unsqueeze(-1), torch.zeros_like(track.history), track.history),
         history_valid=track.history_valid & ~fresh.unsqueeze(-1),
     )
-    elim = update_elimination(cleared, criterion, observed & track.alive, cfg)
-    reported, _ = reported_candidate(elim.track)
+    backwards = walking_backwards(mir.state, cfg)
+    elim = update_elimination(cleared, criterion, observed & track.alive, cfg, backwards)
+    reported, _ = reported_candidate(elim.track, backwards)
     return CandidateStep(mir.state, elim.track, reported, mir.added, mir.dropped, elim.removed)

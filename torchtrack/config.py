@@ -88,6 +88,7 @@ class EKFConfig:
     acc_trans: float = _f(0.01, lo=0, doc="acceleration std, m/frame^2")
     obs_stride: int = _f(2, lo=1, doc="use every n-th pixel in x and y")
     use_shape: bool = _f(True, doc="use W_s and p_B in (11) (False: the paper's Fig. 10 ablation)")
+    gate_sigma: float = _f(3.0, lo=0, doc="validation gate in innovation stds (0: off)")
 
 
 @dataclass(frozen=True)
@@ -149,6 +150,7 @@ class CandidateConfig:
     elim_frames: int = _f(5, lo=1, doc="frames over the ratio before elimination")
     elim_ratio: float = _f(1.5, lo=1, doc="criterion ratio to the best")
     max_candidates: int = _f(8, lo=1, doc="K slots per target")
+    facing_speed: float = _f(0.01, lo=0, doc="walking faster (m/frame), a candidate facing backwards is dropped")
 
 
 @dataclass(frozen=True)

@@ -54,6 +54,7 @@ __all__ = [
     "motion_model",
     "predict",
     "update_information",
+    "gate",
     "observation_stride_mask",
 ]
 
@@ -273,6 +274,40 @@ def update_information(state: GaussianState, H: Tensor, W_diag: Tensor, residual
     mean = torch.where(observed.unsqueeze(-1), mean_post, state.mean)
     cov = torch.where(observed.unsqueeze(-1).unsqueeze(-1), cov_post, state.cov)
     return UpdateResult(GaussianState(mean, cov), criterion, n_obs)
+
+
+def gate(state: GaussianState, H: Tensor, W_diag: Tensor, residual: Tensor, valid: Tensor,
+         sigma: float) -> Tensor:
+    """Validation gate: keep scalar observations whose residual is within ``sigma`` innovation stds.
+
+    **[choice]** (SPEC 7) the pixels of ``S_t`` are not all the target's, and SAD
+    matching has gross errors (a wrong disparity of a few pixels is metres of
+    depth); a Gaussian update lets a few of them drag the state. Observation
+    ``i`` is kept where ``r_i^2 <= sigma^2 (H_i X~ H_i^T + W_i)``, its own
+    innovation variance, so the gate widens with the prediction's uncertainty.
+    ``sigma <= 0`` keeps everything.
+
+    Args:
+        state: prediction ``(..., n)``, ``(..., n, n)``.
+        H, W_diag, residual, valid: as in :func:`update_information`.
+        sigma: gate width in standard deviations.
+
+    Returns:
+        ``(..., M)`` bool, ``valid`` with the outliers removed.
+
+    Example:
+        >>> s = GaussianState(torch.zeros(1), torch.eye(1))
+        >>> H = torch.ones(2, 1); W = torch.ones(2)
+        >>> gate(s, H, W, torch.tensor([1.0, 9.0]), torch.tensor([True, True]), 3.0).tolist()
+        [True, False]
+    """
+    if sigma <= 0:
+        return valid
+    Hm = torch.where(valid.unsqueeze(-1), H, torch.zeros((), dtype=H.dtype, device=H.device))
+    spread = torch.einsum("...mi,...ij,...mj->...m", Hm, state.cov, Hm)
+    innov = spread + torch.where(valid, W_diag, torch.ones_like(W_diag))
+    r = torch.where(valid, residual, torch.zeros_like(residual))
+    return valid & (r * r <= sigma * sigma * innov)
 
 
 def observation_stride_mask(height: int, width: int, stride: int,

@@ -165,9 +165,11 @@ def body_parts(model: ModelConfig, shape: BodyShape, phase: float):
         ("neck", "cylinder", (shape.neck_r, 0.5 * m.neck + 0.02, 0),
          _pose(eye, (0, half_t + 0.5 * m.neck, 0)), (0, 0, 0)),
     ]
-    # Arms hang from the shoulder line just outside the torso; legs from the hips.
+    # Arms hang from the shoulder line, the upper arm flush with the torso's outer side: the
+    # model's stadium (torso_w + 2 r wide) stands for the shoulders with the upper arms, as a
+    # real person's shoulder width does; swinging, the lower arm leaves it to the front and back.
     shoulder_y = half_t - m.shoulder_dy
-    arm_x = ax + m.r + shape.arm_r + 0.005
+    arm_x = ax + m.r - shape.arm_r
     hl = 0.5 * shape.arm_len
     for name, sx, swing in (("arm_left", -1, -arm), ("arm_right", 1, arm)):
         rot = _rot_x(swing)

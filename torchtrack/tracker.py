@@ -1,0 +1,331 @@
+"""The per-frame step of SPEC section 10: it composes the stages and nothing else.
+
+For ``B`` targets x ``K`` candidate slots at once, frame ``t``:
+
+matching (flow ``t-1 -> t``, disparity ``t``, once per sequence) -> predict (10)
+-> window and prior (6), predicted observations (A.1)-(A.5) -> posterior (3),
+region ``S_t`` -> shape observations (section 6) -> EKF update (11)-(13) ->
+criterion (15), new candidates (14), elimination -> outputs.
+
+Targets belong to sequences through ``seq (B,)``: the matching of a frame is
+computed once per sequence and gathered by every target of it.
+
+Example:
+    >>> import torch
+    >>> from torchtrack.config import Config
+    >>> flags = describe_flags(torch.tensor([FLAG_NO_OBSERVATION | FLAG_NO_SHAPE]))
+    >>> flags
+    ['no_observation|no_shape']
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from torchtrack import candidates as cand
+from torchtrack import ekf, observation, region, shape
+from torchtrack.camera import Camera, check_camera
+from torchtrack.config import Config
+from torchtrack.initialisation import initialise
+from torchtrack.matching import MatchResult, match
+from torchtrack.rigid import free_indices, to_full
+from torchtrack.window import Window, gather_window, hypothesis_window
+
+__all__ = [
+    "FLAG_NO_OBSERVATION",
+    "FLAG_OUT_OF_IMAGE",
+    "FLAG_NO_SHAPE",
+    "FLAG_ENDED",
+    "describe_flags",
+    "TrackerState",
+    "FrameOutput",
+    "start",
+    "step",
+    "Tracker",
+    "check_images",
+]
+
+FLAG_NO_OBSERVATION = 1  # no valid observation in the region: prediction only
+FLAG_OUT_OF_IMAGE = 2    # the predicted target is outside the image: prediction only
+FLAG_NO_SHAPE = 4        # shape not observed (failed region, occlusion, merged persons)
+FLAG_ENDED = 8           # the target's sequence has ended: state frozen
+FLAG_NAMES = {FLAG_NO_OBSERVATION: "no_observation", FLAG_OUT_OF_IMAGE: "out_of_image",
+              FLAG_NO_SHAPE: "no_shape", FLAG_ENDED: "ended"}
+
+
+def describe_flags(flags: Tensor) -> list[str]:
+    """Readable names of per-target flag bits, ``'|'``-joined (``''`` when none)."""
+    out = []
+    for value in flags.reshape(-1).tolist():
+        out.append("|".join(name for bit, name in FLAG_NAMES.items() if value & bit))
+    return out
+
+
+class TrackerState(NamedTuple):
+    """What one frame hands to the next.
+
+    Attributes:
+        est: filtered free states ``(B, K, n)`` and covariances.
+        track: candidate bookkeeping (:class:`torchtrack.candidates.CandidateTrack`).
+        reported: ``(B,)`` slot of the reported candidate.
+    """
+
+    est: ekf.GaussianState
+    track: cand.CandidateTrack
+    reported: Tensor
+
+
+class FrameOutput(NamedTuple):
+    """Per-frame results for every target and candidate.
+
+    Attributes:
+        state: ``(B, K, 12)`` full states (SPEC 2 layout).
+        cov: ``(B, K, n, n)`` covariances of the free states.
+        criterion: ``(B, K)`` Eq. (15) (0 where nothing was observed).
+        alive: ``(B, K)`` bool.
+        reported: ``(B,)`` slot of the reported candidate.
+        flags: ``(B,)`` int bit set (``FLAG_*``) of the reported candidate.
+        shape_reason: ``(B, K)`` int8 (0 used; see :mod:`torchtrack.shape`).
+        n_obs: ``(B, K)`` number of scalar observations used.
+        region: ``(B, K, Hc, Wc)`` bool ``S_t`` in window coordinates.
+        window_x0, window_y0: ``(B, K)`` where each window sits in the image.
+        shape_obs: ``(B, K, 3)`` the observed ``[W_s, p_B]`` (valid where ``shape_reason == 0``).
+    """
+
+    state: Tensor
+    cov: Tensor
+    criterion: Tensor
+    alive: Tensor
+    reported: Tensor
+    flags: Tensor
+    shape_reason: Tensor
+    n_obs: Tensor
+    region: Tensor
+    window_x0: Tensor
+    window_y0: Tensor
+    shape_obs: Tensor
+
+    def region_mask(self, image_size: tuple[int, int], slot: Tensor | None = None) -> Tensor:
+        """``(B, H, W)`` bool region of the reported (or given) candidate in image coordinates."""
+        H, W = image_size
+        B, K, hc, wc = self.region.shape
+        idx = self.reported if slot is None else slot
+        b = torch.arange(B, device=idx.device)
+        reg, x0, y0 = self.region[b, idx], self.window_x0[b, idx], self.window_y0[b, idx]
+        out = torch.zeros(B, H, W, dtype=torch.bool, device=reg.device)
+        v = (y0[:, None, None] + torch.arange(hc, device=reg.device)[None, :, None]).clamp(0, H - 1)
+        u = (x0[:, None, None] + torch.arange(wc, device=reg.device)[None, None, :]).clamp(0, W - 1)
+        out[b[:, None, None].expand_as(reg), v.expand_as(reg), u.expand_as(reg)] = reg
+        return out
+
+
+def check_images(where: str, *images: Tensor) -> None:
+    """Raise ``ValueError`` naming ``where`` for images that are not finite ``(S, H, W)`` float."""
+    for img in images:
+        if not isinstance(img, Tensor) or img.dim() != 3 or not img.is_floating_point():
+            raise ValueError(f"{where}: images must be float tensors (S, H, W), got "
+                             f"{getattr(img, 'dtype', type(img))} {tuple(getattr(img, 'shape', ()))}")
+        if not torch.isfinite(img).all():
+            raise ValueError(f"{where}: an input image holds NaN or infinite values")
+
+
+def _ry_slot(cfg: Config) -> int | None:
+    """Index of ``r_y`` in the free state, or ``None`` when it is not free."""
+    idx = free_indices(cfg.state.free)
+    return idx.index(1) if 1 in idx else None
+
+
+def _stride_mask(window: Window, stride: int) -> Tensor:
+    """Pixels on the global ``obs_stride`` grid (so the choice does not depend on the window)."""
+    u = window.uv[..., 0].long()
+    v = window.uv[..., 1].long()
+    return (u % stride == 0) & (v % stride == 0)
+
+
+def _window_observations(m: MatchResult, seq: Tensor, window: Window):
+    """Observed ``(u, v, d)``, validity and variances gathered into the windows."""
+    obs = torch.cat([m.flow, m.disp.unsqueeze(-1)], -1)
+    valid = torch.stack([m.flow_valid, m.flow_valid, m.disp_valid], -1)
+    var = torch.cat([m.var_flow, m.var_disp.unsqueeze(-1)], -1)
+    packed = torch.cat([obs, var, valid.to(obs.dtype)], -1)  # one gather for all nine
+    g = gather_window(packed, seq, window)
+    return g[..., 0:3], g[..., 6:9] > 0.5, g[..., 3:6]
+
+
+def step(state: TrackerState, cam: Camera, m: MatchResult, seq: Tensor, cfg: Config,
+         motion: tuple[Tensor, Tensor], active: Tensor | None = None) -> tuple[TrackerState, FrameOutput]:
+    """One frame of SPEC section 10 for all targets and candidates.
+
+    Args:
+        state: the previous frame's :class:`TrackerState`.
+        cam: ``(B,)`` cameras, one per target.
+        m: matching of the frame for the ``S`` sequences (``(S, H, W, ...)``).
+        seq: ``(B,)`` long, the sequence of each target.
+        cfg: configuration.
+        motion: ``(F, U)`` of Eq. (9) (:func:`torchtrack.ekf.motion_model`).
+        active: ``(B,)`` bool, targets whose sequence has this frame (others are frozen).
+
+    Returns:
+        the next :class:`TrackerState` and this frame's :class:`FrameOutput`.
+    """
+    H, W = m.disp.shape[-2:]
+    F, U = motion
+    alive = state.track.alive
+    # (10) prediction.
+    pred = ekf.predict(state.est, F, U)
+    # Windows, prior (6), predicted observations (A.1)-(A.5).
+    win = hypothesis_window(cam, pred.mean, pred.cov, cfg, (H, W))
+    pri = region.prior(cam, pred.mean, pred.cov, win, cfg)
+    pix = observation.predict_pixels(cam, pred.mean, win, cfg)
+    obs, obs_valid, obs_var = _window_observations(m, seq, win)
+    # (3)-(8) posterior and the region S_t.
+    a, b = region.uniform_ranges(cfg, W)
+    post = region.posterior(pri, obs, obs_valid, obs_var, pix.h, pix.jac, pred.cov,
+                            flow_range=a, disp_range=b, cues=cfg.region.cues)
+    reg = (post > cfg.region.t_T) & win.inside & alive[..., None, None]
+    # Section 6: shape observations.
+    sp = observation.predict_shape(cam, pred.mean, cfg)
+    disp_var_pred = torch.einsum("bkhwn,bknm,bkhwm->bkhw", pix.jac[..., 2, :], pred.cov, pix.jac[..., 2, :])
+    so = shape.observe_shape(reg, win, sp.shoulder_row, sp.shoulder_centre, sp.h[..., 0], sp.head_band,
+                             sp.d_tc, pix.on_model & win.inside, obs[..., 2], obs_valid[..., 2],
+                             pix.h[..., 2], disp_var_pred, cfg)
+    # (11): pixel observations on the stride grid inside S_t, then [W_s, p_B].
+    B, K, n = pred.mean.shape
+    use_pix = reg & _stride_mask(win, cfg.ekf.obs_stride)
+    pix_valid = (obs_valid & use_pix.unsqueeze(-1)).reshape(B, K, -1)
+    pix_H = pix.jac.reshape(B, K, -1, n)
+    pix_r = (obs - pix.h).reshape(B, K, -1)
+    pix_W = obs_var.reshape(B, K, -1)
+    shape_used = so.used & cfg.ekf.use_shape
+    H_all = torch.cat([pix_H, sp.jac], -2)
+    r_all = torch.cat([pix_r, so.y - sp.h], -1)
+    W_all = torch.cat([pix_W, so.var], -1)
+    v_all = torch.cat([pix_valid, shape_used.unsqueeze(-1).expand(B, K, 3)], -1) & alive[..., None]
+    v_all = ekf.gate(pred, H_all, W_all, r_all, v_all, cfg.ekf.gate_sigma)
+    upd = ekf.update_information(pred, H_all, W_all, r_all, v_all)
+    est = upd.state
+    ry = _ry_slot(cfg)
+    if ry is not None:
+        mean = est.mean.clone()
+        mean[..., ry] = cand.wrap_angle(mean[..., ry])
+        est = ekf.GaussianState(mean, est.cov)
+    # (14), (15): candidates.
+    observed = upd.n_obs > 0
+    if ry is not None:
+        grid = torch.linspace(-math.pi, math.pi, 73, dtype=est.mean.dtype, device=est.mean.device)[:-1]
+        extrema = cand.extrema_of_width(observation.ry_width_curve(cam, est.mean, cfg, grid), grid)
+        cs = cand.step_candidates(est, state.track, extrema, upd.criterion, observed, cfg)
+        est, track, reported = cs.state, cs.track, cs.reported
+    else:
+        track = cand.update_elimination(state.track, upd.criterion, observed & alive, cfg).track
+        reported = cand.reported_candidate(track)[0]
+    # Targets whose sequence has ended keep their last state.
+    if active is not None:
+        keep = ~active
+        est = ekf.GaussianState(torch.where(keep[:, None, None], state.est.mean, est.mean),
+                                torch.where(keep[:, None, None, None], state.est.cov, est.cov))
+        track = cand.CandidateTrack(*(torch.where(keep.view((-1,) + (1,) * (new.dim() - 1)), old, new)
+                                      for old, new in zip(state.track, track)))
+        reported = torch.where(keep, state.reported, reported)
+    b_idx = torch.arange(B, device=reported.device)
+    in_image = win.inside.flatten(2).any(-1)
+    flags = torch.where(upd.n_obs[b_idx, reported] == 0, FLAG_NO_OBSERVATION, 0)
+    flags = flags | torch.where(~in_image[b_idx, reported], FLAG_OUT_OF_IMAGE, 0)
+    flags = flags | torch.where(~shape_used[b_idx, reported], FLAG_NO_SHAPE, 0)
+    if active is not None:
+        flags = flags | torch.where(~active, FLAG_ENDED, 0)
+    out = FrameOutput(
+        state=to_full(est.mean, cfg.state.free), cov=est.cov, criterion=upd.criterion,
+        alive=track.alive, reported=reported, flags=flags, shape_reason=so.reason,
+        n_obs=upd.n_obs, region=reg, window_x0=win.x0, window_y0=win.y0, shape_obs=so.y)
+    return TrackerState(est, track, reported), out
+
+
+def start(cam: Camera, m: MatchResult, seq: Tensor, cfg: Config,
+          boxes: Tensor | None = None) -> tuple[TrackerState, FrameOutput]:
+    """Initial state from the first frame pair (SPEC section 9), one per target.
+
+    Args:
+        cam: ``(B,)`` cameras.
+        m: matching of frame 1 (flow 0 -> 1, disparity of frame 1) for the ``S`` sequences.
+        seq: ``(B,)`` sequence of each target.
+        cfg: configuration.
+        boxes: optional ``(B, 4)`` first-frame rectangles ``(x0, y0, x1, y1)``; rows of NaN
+            mean "no rectangle" for that target.
+    """
+    has_box = None
+    if boxes is not None:
+        has_box = torch.isfinite(boxes).all(-1)
+        boxes = torch.where(has_box[:, None], boxes, torch.zeros_like(boxes))
+    init = initialise(cam, m.flow[seq], m.flow_valid[seq], m.disp[seq], m.disp_valid[seq], cfg,
+                      boxes=boxes, has_box=has_box)
+    track = cand.new_track(init.alive, cfg.candidates.elim_frames, dtype=init.state.mean.dtype)
+    reported = cand.reported_candidate(track)[0]
+    est = init.state
+    B, K, n = est.mean.shape
+    zeros = torch.zeros(B, K, dtype=est.mean.dtype, device=est.mean.device)
+    izeros = torch.zeros(B, K, dtype=torch.long, device=est.mean.device)
+    region0 = init.region[:, None].expand(B, K, *init.region.shape[1:]) & init.alive[..., None, None]
+    flags = torch.where(init.ok, 0, FLAG_NO_OBSERVATION)
+    out = FrameOutput(
+        state=to_full(est.mean, cfg.state.free), cov=est.cov, criterion=zeros, alive=init.alive,
+        reported=reported, flags=flags | FLAG_NO_SHAPE, shape_reason=torch.zeros(B, K, dtype=torch.int8,
+                                                                                 device=zeros.device),
+        n_obs=izeros, region=region0, window_x0=izeros, window_y0=izeros,
+        shape_obs=torch.zeros(B, K, 3, dtype=est.mean.dtype, device=est.mean.device))
+    return TrackerState(est, track, reported), out
+
+
+class Tracker:
+    """Track ``B`` targets in ``S`` stereo sequences, frame by frame.
+
+    Args:
+        cfg: configuration.
+        cameras: ``(S,)`` cameras, one per sequence.
+        seq: ``(B,)`` long, the sequence of each target (default: one target per sequence).
+        boxes: optional ``(B, 4)`` first-frame rectangles (NaN rows: none).
+
+    Feed frames with :meth:`update` ``(left, right)`` of shape ``(S, H, W)``; the
+    first two calls initialise (the camera is static in the first pair): frame 0
+    returns ``None``, frame 1 the initial state, every later call a :class:`FrameOutput`.
+    """
+
+    def __init__(self, cfg: Config, cameras: Camera, seq: Tensor | None = None,
+                 boxes: Tensor | None = None) -> None:
+        check_camera(cameras, "tracker cameras")
+        S = cameras.f.shape[0]
+        self.cfg = cfg
+        self.seq = torch.arange(S, device=cameras.f.device) if seq is None else seq.to(cameras.f.device).long()
+        if self.seq.numel() and (self.seq.min() < 0 or self.seq.max() >= S):
+            raise ValueError(f"seq must index the {S} sequences, got {self.seq.tolist()}")
+        self.cameras = cameras
+        self.cam = cameras.index(self.seq)
+        self.boxes = boxes
+        dtype = cameras.f.dtype
+        self.motion = ekf.motion_model(cfg, dtype=dtype, device=cameras.f.device)
+        self.state: TrackerState | None = None
+        self._prev: Tensor | None = None
+        self.frame_index = -1
+
+    def match(self, left: Tensor, right: Tensor) -> MatchResult:
+        """The frame's flow (from the previous left image) and disparity, per sequence."""
+        return match(self._prev, left, right, self.cfg)
+
+    def update(self, left: Tensor, right: Tensor, active: Tensor | None = None) -> FrameOutput | None:
+        """Feed frame ``t``; returns its output (``None`` for frame 0; frame 1 gives the initial state)."""
+        check_images(f"frame {self.frame_index + 1}", left, right)
+        self.frame_index += 1
+        if self._prev is None:
+            self._prev = left
+            return None
+        m = self.match(left, right)
+        self._prev = left
+        if self.state is None:
+            self.state, out = start(self.cam, m, self.seq, self.cfg, self.boxes)
+            return out
+        act = None if active is None else active.to(self.seq.device)[self.seq]
+        self.state, out = step(self.state, self.cam, m, self.seq, self.cfg, self.motion, act)
+        return out
