@@ -1,0 +1,272 @@
+"""batch_track end to end on tiny synthetic datasets (the demo scene, 3 frames at 96x72).
+
+The tracker is run as few times as possible: one rendered dataset per session,
+copied into the layouts each test needs, and one tracked output folder shared by
+the read-only checks.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from torchtrack.cli import batch_track as bt
+from torchtrack.cli.outputs import TracksError, TracksWriter, read_tracks, track_columns
+from torchtrack.config import load_config
+from torchtrack.rigid import STATE_NAMES
+from torchtrack.tracker import Tracker
+
+SIZE = (96, 72)
+FRAMES = 3
+FAST = ["--quiet", "--set", "candidates.max_candidates=4"]
+K = 4
+
+
+@pytest.fixture(scope="session")
+def cache(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("cache")
+
+
+@pytest.fixture(scope="session")
+def demo(cache) -> Path:
+    return bt.demo_dataset(cache, size=SIZE, frames=FRAMES, progress=False)
+
+
+def _layout(root: Path, demo: Path, names=("seq_a", "seq_b"), no_init=("seq_b",)) -> Path:
+    root.mkdir(parents=True, exist_ok=True)
+    for n in names:
+        shutil.copytree(demo, root / n)
+        if n in no_init:
+            (root / n / "init.yaml").unlink()
+    return root
+
+
+@pytest.fixture(scope="module")
+def tracked(tmp_path_factory, demo):
+    """One batch of three sequences tracked with all pictures: ``seq_a`` (init.yaml), ``seq_b``
+    (none: initialised from motion) and ``bad``, whose frame 1 is corrupt."""
+    base = tmp_path_factory.mktemp("tracked")
+    data = _layout(base / "data", demo, names=("bad", "seq_a", "seq_b"))
+    png = data / "bad" / "left" / "000001.png"
+    png.write_bytes(png.read_bytes()[:64])  # header intact (the folder opens), image data cut
+    out = base / "out"
+    rc = bt.main([str(data), "--out", str(out), "--all-pictures", *FAST])
+    return rc, data, out, png
+
+
+def _partials(out: Path) -> list[Path]:
+    return [p for p in out.iterdir() if p.name.startswith(".") and p.is_dir()] if out.exists() else []
+
+
+class TestOutputs:
+    def test_corrupt_frame_fails_that_sequence_only(self, tracked):
+        rc, _, out, png = tracked
+        assert rc == 1
+        assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["seq_a", "seq_b"]
+        assert _partials(out) == []
+        (failure,) = json.loads((out / "failures.json").read_text())["failures"]
+        assert failure["sequence"] == "bad" and failure["frame"] == 1
+        assert str(png) in failure["error"] and "corrupt" in failure["error"]
+
+    def test_csv_columns_and_rows(self, tracked):
+        out = tracked[2]
+        cfg = load_config()
+        for name, targets in (("seq_a", [1]), ("seq_b", [bt.MOTION_TARGET])):
+            t = read_tracks(out / name / "tracks.csv")
+            assert t.columns == track_columns(cfg.state.free)
+            assert t.columns[:15] == ("frame", "target", "candidate") + STATE_NAMES
+            assert "var_ry" in t.columns and "var_rx" not in t.columns
+            # one row per frame (1 .. T-1) x target x candidate slot
+            assert len(t) == (FRAMES - 1) * len(targets) * K
+            assert t.targets == targets
+            assert sorted(set(t["frame"].tolist())) == list(range(1, FRAMES))
+            assert sorted(set(t["candidate"].tolist())) == list(range(K))
+            # exactly one reported candidate per frame and target
+            for f in range(1, FRAMES):
+                assert t["reported"][t["frame"] == f].sum() == len(targets)
+            assert set(t["alive"].tolist()) <= {0, 1}
+            frames, states = t.reported(targets[0])
+            assert frames.tolist() == list(range(1, FRAMES)) and states.shape == (FRAMES - 1, 12)
+
+    def test_summary_complete(self, tracked):
+        _, data, out, _ = tracked
+        s = json.loads((out / "seq_a" / "summary.json").read_text())
+        for key in ("status", "sequence", "path", "size", "frames", "targets", "config", "timings", "fps",
+                    "batch", "failures", "flags", "outputs", "versions", "command", "created"):
+            assert key in s, key
+        assert s["status"] == "complete"
+        assert s["frames"] == {"total": FRAMES, "used": FRAMES, "rows": FRAMES - 1, "first_row": 1}
+        assert s["targets"][0]["id"] == 1 and s["targets"][0]["init"] == "box"
+        assert s["config"]["candidates"]["max_candidates"] == K
+        assert set(s["timings"]) == {"read_s", "track_s", "write_s", "plots_s", "total_s"}
+        assert s["batch"]["sequences"] == ["bad", "seq_a", "seq_b"]
+        assert sum(s["flags"]["1"].values()) >= FRAMES - 1
+        assert {"torchtrack", "torch", "numpy", "opencv"} <= set(s["versions"])
+        b = json.loads((out / "seq_b" / "summary.json").read_text())
+        assert b["targets"] == [{"id": bt.MOTION_TARGET, "init": "motion", "box": None}]
+
+    def test_pictures(self, tracked):
+        out = tracked[2]
+        d = out / "seq_a"
+        s = json.loads((d / "summary.json").read_text())
+        assert s["outputs"]["pictures"] == ["criterion", "overlay", "topview"]
+        pngs = sorted((d / "overlay").glob("*.png"))
+        assert [p.name for p in pngs] == [f"{t:06d}.png" for t in range(1, FRAMES)]
+        assert (d / s["outputs"]["video"]).stat().st_size > 0
+        assert (d / "topview.png").stat().st_size > 0 and (d / "criterion.png").stat().st_size > 0
+
+    def test_rerun_skips(self, tracked, capsys):
+        _, data, out, _ = tracked
+        before = (out / "seq_a" / "summary.json").stat().st_mtime_ns
+        assert bt.main([str(data), "--out", str(out), "--all-pictures", *FAST]) == 1  # bad fails again
+        assert (out / "seq_a" / "summary.json").stat().st_mtime_ns == before
+        assert "0 sequence(s) tracked, 2 skipped, 1 failed" in capsys.readouterr().out
+
+    def test_rerun_other_settings_warns_and_skips(self, tracked, capsys):
+        _, data, out, _ = tracked
+        assert bt.main([str(data / "seq_a"), "--out", str(out), *FAST, "--set", "ekf.acc_rot=0.02"]) == 0
+        captured = capsys.readouterr()
+        assert "another config" in captured.out and "use --force" in captured.out
+        assert json.loads((out / "seq_a" / "summary.json").read_text())["config"]["ekf"]["acc_rot"] == 0.01
+
+    def test_force_redoes(self, tracked):
+        _, data, out, _ = tracked
+        old = json.loads((out / "seq_a" / "summary.json").read_text())
+        assert bt.main([str(data / "seq_a"), "--out", str(out), "--force", "--frames", "2", *FAST]) == 0
+        new = json.loads((out / "seq_a" / "summary.json").read_text())
+        assert new["outputs"]["pictures"] == [] and old["outputs"]["pictures"]
+        assert new["frames"]["used"] == 2 and len(read_tracks(out / "seq_a" / "tracks.csv")) == K
+        assert not (out / "seq_a" / "overlay").exists()
+        assert _partials(out) == []
+
+
+def test_not_a_dataset_exit_2_writes_nothing(tmp_path, capsys):
+    (tmp_path / "empty" / "sub").mkdir(parents=True)
+    out = tmp_path / "out"
+    assert bt.main([str(tmp_path / "empty"), "--out", str(out), "--quiet"]) == 2
+    assert "no dataset folder found" in capsys.readouterr().err
+    assert not out.exists()
+    assert bt.main([str(tmp_path / "missing"), "--out", str(out), "--quiet"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_unwritable_output_exit_2(tmp_path, demo, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert bt.main([str(demo), "--out", str(blocker / "out"), "--quiet"]) == 2
+    assert "not writable" in capsys.readouterr().err
+    assert bt.main([str(demo), "--out", str(blocker), "--quiet"]) == 2
+    assert "not a folder" in capsys.readouterr().err
+    assert blocker.read_text() == ""
+
+
+def test_bad_arguments_exit_2(tmp_path, demo, capsys):
+    assert bt.main([str(demo), "--out", str(tmp_path / "o"), "--set", "ekf.acc_rt=1"]) == 2
+    assert "acc_rt" in capsys.readouterr().err
+    assert bt.main([str(demo), "--batch-size", "0"]) == 2
+    assert bt.main([str(demo), "--size", "64x48", "--out", str(tmp_path / "o")]) == 2
+    assert not (tmp_path / "o").exists()
+
+
+def _failing_update(monkeypatch, error: BaseException, at_call: int) -> None:
+    original = Tracker.update
+    calls = {"n": 0}
+
+    def update(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == at_call:
+            raise error
+        return original(self, *a, **k)
+
+    monkeypatch.setattr(Tracker, "update", update)
+
+
+def test_interrupt_leaves_no_half_written_folder(tmp_path, demo, monkeypatch):
+    out = tmp_path / "out"
+    _failing_update(monkeypatch, KeyboardInterrupt(), at_call=3)  # after frame 1's rows are written
+    assert bt.main([str(demo), "--out", str(out), "--overlay", *FAST]) == bt.EXIT_INTERRUPTED
+    assert [p.name for p in out.iterdir()] == ["failures.json"]
+
+
+def test_tracker_error_is_reported(tmp_path, demo, monkeypatch):
+    out = tmp_path / "out"
+    _failing_update(monkeypatch, RuntimeError("boom"), at_call=2)
+    assert bt.main([str(demo), "--out", str(out), *FAST]) == 1
+    (failure,) = json.loads((out / "failures.json").read_text())["failures"]
+    assert "tracker error at frame 1" in failure["error"] and "boom" in failure["error"]
+    assert str(demo) in failure["error"]
+    assert not (out / demo.name).exists() and _partials(out) == []
+
+
+def test_demo_without_arguments(tmp_path, cache, demo, monkeypatch, capsys):
+    monkeypatch.setenv("TORCHTRACK_CACHE", str(cache))
+    monkeypatch.chdir(tmp_path)
+    assert bt.main(["--size", f"{SIZE[0]}x{SIZE[1]}", "--frames", str(FRAMES), *FAST]) == 0
+    out = tmp_path / "out" / "tracks" / demo.name
+    assert json.loads((out / "summary.json").read_text())["outputs"]["pictures"] == ["criterion", "overlay",
+                                                                                    "topview"]
+    printed = capsys.readouterr().out
+    assert "topview.png" in printed and "tracks.csv" in printed
+
+
+def test_demo_cache_is_reused(cache, demo, monkeypatch):
+    import torchtrack.synth.cli as synth_cli
+
+    def no_render(*a, **k):
+        raise AssertionError("rendered again")
+
+    monkeypatch.setattr(synth_cli, "write_scenario", no_render)
+    assert bt.demo_dataset(cache, size=SIZE, frames=FRAMES, progress=False) == demo
+
+
+def test_tracker_boxes_are_inclusive():
+    boxes = bt._tracker_boxes([(10.0, 20.0, 30.0, 40.0), None, (1.5, 2.0, 7.5, 9.0)])
+    assert boxes[0].tolist() == [10.0, 20.0, 29.0, 39.0]
+    assert torch.isnan(boxes[1]).all()
+    assert boxes[2].tolist() == [1.5, 2.0, 7.0, 8.0]
+    assert bt._tracker_boxes([None]) is None
+
+
+def test_output_names_disambiguate():
+    paths = [Path("a/x/seq"), Path("a/y/seq"), Path("b/other")]
+    assert bt._output_names(paths) == ["x_seq", "y_seq", "other"]
+
+
+def test_tracks_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    path = tmp_path / "tracks.csv"
+    free = ("ry", "tx", "ty", "tz")
+    frames = {}
+    with TracksWriter(path, free) as w:
+        for f in (1, 2):
+            data = dict(state=rng.normal(size=(2, 3, 12)).astype(np.float32),
+                        cov=rng.random((2, 3, 8)).astype(np.float32), crit=rng.random((2, 3)),
+                        alive=rng.random((2, 3)) > 0.5, rep=np.array([2, 0]),
+                        n_obs=rng.integers(0, 500, (2, 3)), flags=["no_shape", ""])
+            w.write(f, [4, 9], data["state"], data["cov"], data["crit"], data["alive"], data["rep"],
+                    data["n_obs"], data["flags"])
+            frames[f] = data
+    t = read_tracks(path)
+    assert len(t) == 2 * 2 * 3
+    sel = (t["frame"] == 2) & (t["target"] == 9)
+    np.testing.assert_array_equal(t.state[sel].astype(np.float32), frames[2]["state"][1])
+    np.testing.assert_array_equal(t["var_tz_dot"][sel].astype(np.float32), frames[2]["cov"][1, :, 7])
+    np.testing.assert_array_equal(t["criterion"][sel], frames[2]["crit"][1])
+    np.testing.assert_array_equal(t["alive"][sel], frames[2]["alive"][1])
+    assert t["reported"][sel].tolist() == [1, 0, 0]
+    assert t["flags"][sel].tolist() == ["", "", ""]
+    assert t.targets == [4, 9]
+
+
+def test_tracks_reader_errors(tmp_path):
+    p = tmp_path / "tracks.csv"
+    p.write_text("frame,target\n1,2\n")
+    with pytest.raises(TracksError, match="missing columns"):
+        read_tracks(p)
+    with pytest.raises(TracksError, match="cannot read"):
+        read_tracks(tmp_path / "none.csv")
