@@ -249,7 +249,7 @@ def test_tracks_round_trip(tmp_path):
                         alive=rng.random((2, 3)) > 0.5, rep=np.array([2, 0]),
                         n_obs=rng.integers(0, 500, (2, 3)), flags=["no_shape", ""])
             w.write(f, [4, 9], data["state"], data["cov"], data["crit"], data["alive"], data["rep"],
-                    data["n_obs"], data["flags"])
+                    data["n_obs"], data["flags"], rng.integers(0, 4, (2, 3)))
             frames[f] = data
     t = read_tracks(path)
     assert len(t) == 2 * 2 * 3
@@ -260,6 +260,7 @@ def test_tracks_round_trip(tmp_path):
     np.testing.assert_array_equal(t["alive"][sel], frames[2]["alive"][1])
     assert t["reported"][sel].tolist() == [1, 0, 0]
     assert t["flags"][sel].tolist() == ["", "", ""]
+    assert set(t["shape_reason"].tolist()) <= {0, 1, 2, 3}
     assert t.targets == [4, 9]
 
 

@@ -476,6 +476,7 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
             alive = out.alive.cpu().numpy()
             rep = out.reported.cpu().numpy()
             n_obs = out.n_obs.cpu().numpy()
+            reason = out.shape_reason.cpu().numpy()
             names = describe_flags(out.flags.cpu())
             regions = out.region_mask((H, W)).cpu().numpy() if overlay else None
             for b, j in enumerate(jobs):
@@ -483,7 +484,7 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
                     continue
                 sl = slice(first[b], first[b] + len(j.targets))
                 j.writer.write(t, j.targets, state[sl], cov_diag[sl], crit[sl], alive[sl], rep[sl],
-                               n_obs[sl], names[sl])
+                               n_obs[sl], names[sl], reason[sl])
                 j.out_frames.append(t)
                 j.states.append(state[sl])
                 j.criterion.append(crit[sl])

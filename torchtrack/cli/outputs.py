@@ -6,7 +6,7 @@
     frame, target, candidate,
     rx, ry, rz, tx, ty, tz, rx_dot, ry_dot, rz_dot, tx_dot, ty_dot, tz_dot,
     var_<c> for each free component c (cfg.state.free, then their rates),
-    criterion, alive, reported, n_obs, flags
+    criterion, alive, reported, n_obs, shape_reason, flags
 
 Floats are written as the shortest decimal that reads back to the same value
 (float32 or float64, whichever the tracker ran in), so :func:`read_tracks`
@@ -47,7 +47,7 @@ __all__ = [
     "read_json",
 ]
 
-INT_COLUMNS = ("frame", "target", "candidate", "alive", "reported", "n_obs")
+INT_COLUMNS = ("frame", "target", "candidate", "alive", "reported", "n_obs", "shape_reason")
 
 
 class TracksError(ValueError):
@@ -62,7 +62,7 @@ def free_names(free: Sequence[str]) -> tuple[str, ...]:
 def track_columns(free: Sequence[str]) -> tuple[str, ...]:
     """The header of ``tracks.csv`` for the free components ``free`` (e.g. ``cfg.state.free``)."""
     return (("frame", "target", "candidate") + STATE_NAMES + tuple("var_" + n for n in free_names(free))
-            + ("criterion", "alive", "reported", "n_obs", "flags"))
+            + ("criterion", "alive", "reported", "n_obs", "shape_reason", "flags"))
 
 
 def _fmt(values: np.ndarray) -> list[str]:
@@ -89,9 +89,10 @@ class TracksWriter:
 
     def write(self, frame: int, targets: Sequence[int], state: np.ndarray, cov_diag: np.ndarray,
               criterion: np.ndarray, alive: np.ndarray, reported: np.ndarray, n_obs: np.ndarray,
-              flags: Sequence[str]) -> None:
+              flags: Sequence[str], shape_reason: np.ndarray | None = None) -> None:
         """One frame: ``state (N, K, 12)``, ``cov_diag (N, K, n)``, ``criterion``, ``alive``,
-        ``n_obs`` ``(N, K)``, ``reported (N,)`` slot, ``flags`` N names, for the ``N`` targets."""
+        ``n_obs``, ``shape_reason`` ``(N, K)``, ``reported (N,)`` slot, ``flags`` N names, for
+        the ``N`` targets (``shape_reason`` 0 when not given)."""
         N, K = alive.shape
         if cov_diag.shape[-1] != self.n_var:
             raise ValueError(f"cov_diag has {cov_diag.shape[-1]} components, the header {self.n_var}")
@@ -99,7 +100,8 @@ class TracksWriter:
             for k in range(K):
                 self._csv.writerow([frame, int(targets[i]), k, *_fmt(state[i, k]), *_fmt(cov_diag[i, k]),
                                     str(criterion[i, k]), int(bool(alive[i, k])),
-                                    int(k == int(reported[i])), int(n_obs[i, k]), flags[i]])
+                                    int(k == int(reported[i])), int(n_obs[i, k]),
+                                    0 if shape_reason is None else int(shape_reason[i, k]), flags[i]])
         self.rows += N * K
 
     def close(self) -> None:
