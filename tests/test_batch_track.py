@@ -155,6 +155,17 @@ def test_not_a_dataset_exit_2_writes_nothing(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_missing_calibration_fails_the_sequence(tmp_path, demo, capsys):
+    data = _layout(tmp_path / "data", demo, names=("nocalib",), no_init=())
+    (data / "nocalib" / "calib.yaml").unlink()
+    out = tmp_path / "out"
+    assert bt.main([str(data), "--out", str(out), "--quiet"]) == 1
+    assert "calib.yaml" in capsys.readouterr().err
+    (failure,) = json.loads((out / "failures.json").read_text())["failures"]
+    assert failure["sequence"] == "nocalib" and "calib.yaml" in failure["error"]
+    assert [p.name for p in out.iterdir()] == ["failures.json"]
+
+
 def test_unwritable_output_exit_2(tmp_path, demo, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("")

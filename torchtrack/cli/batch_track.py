@@ -240,7 +240,7 @@ def _versions() -> dict[str, str]:
 # ---------------------------------------------------------------- one batch
 
 
-@dataclass
+@dataclass(eq=False)
 class Job:
     """A sequence being tracked: where its results go and what has been gathered so far."""
 
@@ -442,6 +442,7 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
         _open(j, opts, cfg)
     bar = tqdm(total=sum(j.frames for j in jobs), unit="frame", desc="frames", leave=False,
                disable=not opts.progress, dynamic_ncols=True)
+    bar.set_postfix_str(f"{len(jobs)} sequences, {len(seq_index)} targets", refresh=False)
     t = -1
     try:
         trk = Tracker(cfg, cams, seq=torch.tensor(seq_index, device=device),
@@ -463,10 +464,7 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
             except Exception as e:  # the tracker is at fault, not one sequence's data
                 raise BatchFailed(e, t, [j for j in jobs if not j.done and not j.failed]) from e
             timing["track_s"] += time.perf_counter() - t0
-            n_valid = int(valid.sum())
-            bar.update(n_valid)
-            if bar.format_dict.get("rate"):
-                bar.set_postfix_str(f"{len(jobs)} seq x {len(seq_index)} targets")
+            bar.update(int(valid.sum()))
             if out is None:
                 continue
             t0 = time.perf_counter()
@@ -563,7 +561,7 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
 
     failures: list[dict[str, Any]] = []
     finished: list[Job] = []
-    skipped: list[str] = []
+    skipped: list[Job] = []
 
     def report(failure: dict | None = None, done: Job | None = None) -> None:
         if failure is not None:
@@ -592,7 +590,7 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
             continue
         previous = None if opts.force else _finished(job.out_dir)
         if previous is not None:
-            skipped.append(name)
+            skipped.append(job)
             why = _settings_differ(previous, cfg_dict, job.frames, opts.pictures)
             if why:
                 tqdm.write(f"skipped {name}: {job.out_dir} holds results made with {', '.join(why)}; "
@@ -630,13 +628,13 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
 
     print(f"{len(finished)} sequence(s) tracked, {len(skipped)} skipped, {len(failures)} failed; "
           f"results in {opts.out}")
-    for j in finished:
+    for j in finished + skipped:
         s = read_json(j.out_dir / SUMMARY) or {}
         outs = s.get("outputs", {})
         fps = s.get("fps")
-        line = f"  {j.out_dir}/tracks.csv ({j.frames} frames"
-        line += f", {fps:.2f} frames/s)" if fps else ")"
-        print(line)
+        line = f"  {j.out_dir}/tracks.csv ({(s.get('frames') or {}).get('used')} frames"
+        line += f", {fps:.2f} frames/s" if fps else ""
+        print(line + (", already finished)" if j in skipped else ")"))
         for key in ("video", "overlay", "topview", "criterion"):
             if key in outs and not (key == "overlay" and "video" in outs):
                 print(f"  {j.out_dir / outs[key]}")
