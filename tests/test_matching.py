@@ -291,14 +291,14 @@ def test_search_range_scales_with_width():
 
 
 def test_memory_stays_bounded_with_a_small_chunk():
-    """A full cost volume here would be 4 x 160 x 256 x 241 floats (158 MiB); chunks of 4 need about 3 MiB each."""
+    """A full cost volume here would be 2 x 160 x 256 x 241 floats (79 MiB); chunks of 4 need about 1.3 MiB each."""
     code = textwrap.dedent("""
         import resource, torch
         from torchtrack.config import Config
         from torchtrack.matching import disparity
         torch.set_num_threads(2)
         g = torch.Generator().manual_seed(0)
-        left = torch.randint(0, 256, (4, 160, 256), generator=g).float()
+        left = torch.randint(0, 256, (2, 160, 256), generator=g).float()
         right = torch.roll(left, -5, dims=-1)
         cfg = Config().replace(**{"matching.chunk": 4, "matching.scale_with_width": False, "matching.d_max": 240})
         disparity(left[:1, :32], right[:1, :32], cfg)
@@ -309,7 +309,7 @@ def test_memory_stays_bounded_with_a_small_chunk():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=str(__import__("pathlib").Path(__file__).resolve().parents[1]))
     grown_mib = float(out.stdout.split()[-1])
-    assert grown_mib < 80, f"peak memory grew by {grown_mib:.0f} MiB"
+    assert grown_mib < 40, f"peak memory grew by {grown_mib:.0f} MiB"
 
 
 def test_streaming_step_equals_the_chunk_step():
@@ -347,6 +347,9 @@ def test_torch_compile_gives_the_same_result():
         assert torch.equal(a, b)
     prev = torch.roll(left, (1, -1), dims=(1, 2))
     for a, b in zip(optical_flow(prev, left, make_cfg()), optical_flow(prev, left, make_cfg(compile=True))):
+        assert torch.equal(a, b)
+    roi = torch.tensor([[3, 2, 12, 11], [5, 4, 20, 16]])
+    for a, b in zip(disparity(left, right, make_cfg(), roi), disparity(left, right, make_cfg(compile=True), roi)):
         assert torch.equal(a, b)
 
 

@@ -357,14 +357,15 @@ def _disparity_step(ref: torch.Tensor, shifted: torch.Tensor, col: torch.Tensor,
 
 def _disparity_step_streaming(ref: torch.Tensor, slab: torch.Tensor, col: torch.Tensor, e: torch.Tensor, limit: int,
                               win: int, cost: torch.Tensor, index: torch.Tensor, far: torch.Tensor,
-                              prev: torch.Tensor, nxt: torch.Tensor, last: torch.Tensor, before: torch.Tensor):
+                              prev: torch.Tensor, nxt: torch.Tensor, last: torch.Tensor, before: torch.Tensor,
+                              d_last: torch.Tensor):
     """One chunk of the search written for ``torch.compile``: one displacement at a time.
 
     ``slab`` ``(B, hh, ww + n - 1)`` holds the other image's columns for ``d = e .. e+n-1``.
     The window sums are shifted-slice additions and the state is updated per
     displacement with a few element-wise operations, so the compiler fuses the
     chunk into a few loops without a cost volume in memory. ``before`` is the
-    smallest cost up to ``d - 2``. Equal to :func:`_disparity_step` on
+    smallest cost up to ``d - 2``; displacements above ``d_last`` are not candidates. Equal to :func:`_disparity_step` on
     integer-valued images (exact window sums either way).
     """
     hh, ww = ref.shape[-2:]
@@ -379,7 +380,7 @@ def _disparity_step_streaming(ref: torch.Tensor, slab: torch.Tensor, col: torch.
         for r in range(1, win):
             c = c + bx[:, r:r + hc]
         d = e + i
-        c = torch.where(col + d > limit, _INF, c)
+        c = torch.where((col + d > limit) | (d > d_last), _INF, c)
         adjacent = index == d - 1
         nxt = torch.where(adjacent, c, nxt)
         new = c < cost
@@ -411,14 +412,22 @@ def _disparity_search(ref: torch.Tensor, other: torch.Tensor, x_origin: torch.Te
     col = x_origin[:, None, None, None] + torch.arange(wc, device=dev)  # (B, 1, 1, Wc) absolute column
     inf = torch.full((b, hc, wc), _INF, device=dev)
     state = (inf, torch.full((b, hc, wc), -2, dtype=torch.long, device=dev), inf, inf, inf, inf)
-    for e in range(0, d_max + 1, chunk):
-        n = min(chunk, d_max + 1 - e)
-        if step is None:
+    if step is None:
+        for e in range(0, d_max + 1, chunk):
+            n = min(chunk, d_max + 1 - e)
             state = _disparity_step(ref, stack[:, e:e + n], col, torch.tensor(e, device=dev), width - win, win,
                                     *state)
-        else:
-            state = step(ref, other[..., e:e + ww + n - 1], col.squeeze(1), torch.tensor(e, device=dev),
-                         width - win, win, *(state if len(state) == 7 else state + (inf,)))
+    else:
+        # every chunk the same shape (one compiled graph): the range is padded to whole chunks (the extra
+        # displacements are masked by d_last), and the state tensors are distinct (aliasing is another graph)
+        n_chunks = -(-(d_max + 1) // chunk)
+        other = F.pad(other, (0, n_chunks * chunk - d_max - 1))
+        state = tuple(t.clone() for t in state) + (inf.clone(),)
+        d_last = torch.tensor(d_max, device=dev)
+        for k in range(n_chunks):
+            e = k * chunk
+            state = step(ref, other[..., e:e + ww + chunk - 1], col.squeeze(1), torch.tensor(e, device=dev),
+                         width - win, win, *state, d_last=d_last)
     cost, index, far, prev, nxt = state[:5]
     return _Best(cost, index, prev, nxt, inf, inf, far)
 
@@ -506,9 +515,9 @@ def _flow_search(ref: torch.Tensor, other: torch.Tensor, y_origin: torch.Tensor,
     last_row, last_min = None, inf
     if step is not None:
         slab_rows = other.unfold(1, hh, 1)  # (B, nb, ww + 2R, hh): [a] = other rows a .. a+hh-1
-        lim = torch.full((b, nb, hc, wc), _INF, device=dev)
-        st = (inf, torch.full((b, hc, wc), -2, dtype=torch.long, device=dev),
-              torch.zeros((b, hc, wc), dtype=torch.long, device=dev), inf, inf, inf, inf, inf, inf, lim)
+        st = (inf.clone(), torch.full((b, hc, wc), -2, dtype=torch.long, device=dev),
+              torch.zeros((b, hc, wc), dtype=torch.long, device=dev), *(inf.clone() for _ in range(6)),
+              torch.full((b, nb, hc, wc), _INF, device=dev))
         for a in range(nb):
             row_bad = (row + a - radius < 0) | (row + a - radius > height - win)
             st = step(ref, slab_rows[:, a].transpose(-1, -2), col, row_bad, torch.tensor(a, device=dev),
@@ -564,7 +573,7 @@ class _Crop(NamedTuple):
 
 
 def _crops(roi: torch.Tensor | None, b: int, h: int, w: int, win: int, flip_y: bool,
-           device: torch.device) -> _Crop:
+           device: torch.device, bucket: int = 1) -> _Crop:
     """Common crop of centres for every sequence, in the search's flipped coordinates."""
     r = win // 2
     ys = torch.arange(h, device=device)
@@ -583,6 +592,8 @@ def _crops(roi: torch.Tensor | None, b: int, h: int, w: int, win: int, flip_y: b
     inside = ((ys[:, None] >= y0[:, None, None]) & (ys[:, None] < y1[:, None, None])
               & (xs >= x0[:, None, None]) & (xs < x1[:, None, None]))
     hc, wc = int((y1 - y0).max()), int((x1 - x0).max())
+    if bucket > 1 and hc > 0 and wc > 0:  # a few crop sizes only: each is a compiled graph
+        hc, wc = min(-(-hc // bucket) * bucket, h - 2 * r), min(-(-wc // bucket) * bucket, w - 2 * r)
     y0 = torch.minimum(y0, torch.full_like(y0, h - r - hc))
     x0 = torch.minimum(x0, torch.full_like(x0, w - r - wc))
     return _Crop(y0, x0, hc, wc, inside)
@@ -624,7 +635,7 @@ def _disparity(left: torch.Tensor, right: torch.Tensor, cfg: Config,
     b, h, w = left.shape
     win, r = m.sad_window, m.sad_window // 2
     d_max, _ = search_range(cfg, w)
-    crop = _crops(roi, b, h, w, win, flip_y=False, device=left.device)
+    crop = _crops(roi, b, h, w, win, flip_y=False, device=left.device, bucket=32 if m.compile else 1)
     disp = torch.zeros((b, h, w), device=left.device)
     valid = torch.zeros((b, h, w), dtype=torch.bool, device=left.device)
     if crop.hc > 0 and crop.wc > 0:
@@ -655,7 +666,7 @@ def _flow(prev: torch.Tensor, cur: torch.Tensor, cfg: Config, roi: torch.Tensor 
     b, h, w = cur.shape
     win, r = m.sad_window, m.sad_window // 2
     _, radius = search_range(cfg, w)
-    crop = _crops(roi, b, h, w, win, flip_y=True, device=cur.device)
+    crop = _crops(roi, b, h, w, win, flip_y=True, device=cur.device, bucket=32 if m.compile else 1)
     flow = torch.zeros((b, h, w, 2), device=cur.device)
     valid = torch.zeros((b, h, w), dtype=torch.bool, device=cur.device)
     if crop.hc > 0 and crop.wc > 0:
