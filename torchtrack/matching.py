@@ -22,9 +22,14 @@ flow, in increasing ``(v, u)`` (row-major); the first smallest cost wins. To
 keep that order with plain forward ``unfold`` views, the search runs on images
 flipped in x (disparity) or in x and y (flow); outputs are flipped back.
 
+With ``cfg.matching.compile`` the search instead runs a step written for
+``torch.compile``: window sums by shifted-slice additions and the per-pixel
+state updated one displacement at a time, so no cost volume is kept.
+
 Exactness. On integer-valued images (8-bit input) every SAD cost is an exact
 integer in float32, so the integer disparities and flows, and the masks, do
-not depend on chunking, on the region of interest or on the batch.
+not depend on chunking, on the region of interest, on the batch or on
+``compile``.
 
 Example:
     >>> g = torch.Generator().manual_seed(0)
