@@ -62,6 +62,7 @@ __all__ = [
     "camera_to_body",
     "model_points",
     "cast_person",
+    "silhouette",
     "render_person",
     "shoulder",
     "shoulder_width",
@@ -336,6 +337,94 @@ def _cast(cam: Camera, q: Tensor, rays: Tensor, model: ModelConfig) -> PersonHit
     shape = (B, K) + inner
     return PersonHit(hit.reshape(shape), point_c[..., 2].reshape(shape), point_c.reshape(shape + (3,)),
                      point_b.reshape(shape + (3,)), part.reshape(shape))
+
+
+def _slab(o: Tensor, d: Tensor, half: float) -> tuple[Tensor, Tensor]:
+    """Interval ``[t0, t1]`` of ``|o + t d| <= half`` (empty as ``t0 > t1``)."""
+    inv = 1.0 / torch.where(d.abs() < _EPS, torch.full_like(d, _EPS), d)
+    ta, tb = (-half - o) * inv, (half - o) * inv
+    inside = o.abs() <= half
+    flat = d.abs() < _EPS
+    big = torch.full_like(o, 1e30)
+    t0 = torch.where(flat, torch.where(inside, -big, big), torch.minimum(ta, tb))
+    t1 = torch.where(flat, torch.where(inside, big, -big), torch.maximum(ta, tb))
+    return t0, t1
+
+
+def _circle(ox: Tensor, oz: Tensor, dx: Tensor, dz: Tensor, cx: float, r: float) -> tuple[Tensor, Tensor]:
+    """Interval of a 2-D line inside the circle of radius ``r`` about ``(cx, 0)`` (empty: ``t0 > t1``)."""
+    a = (dx * dx + dz * dz).clamp_min(_EPS)
+    t_mid = -((ox - cx) * dx + oz * dz) / a
+    mx, mz = ox - cx + t_mid * dx, oz + t_mid * dz
+    half2 = (r * r - (mx * mx + mz * mz)) / a
+    half = torch.sqrt(half2.clamp_min(0.0))
+    miss = half2 < 0
+    return torch.where(miss, torch.full_like(t_mid, 1e30), t_mid - half), \
+        torch.where(miss, torch.full_like(t_mid, -1e30), t_mid + half)
+
+
+def silhouette(cam: Camera, q: Tensor, rays: Tensor, model: ModelConfig) -> Tensor:
+    """Which rays hit the model at ``q``: the mask ``R(x)`` of :func:`cast_person`, computed faster.
+
+    Only the hit test: the head box by slabs, the torso as one convex prism of
+    stadium cross-section (the 2-D interval of the ray's ground-plane line in the
+    stadium, which is the union of its box and two discs, meets the height slab).
+    Used by the prior (6), where only silhouettes matter.
+
+    Args:
+        cam: ``(B,)`` cameras.
+        q: ``(B, K, 6)`` poses.
+        rays: ``(B, ..., 3)`` camera-frame ray directions.
+        model: the person model.
+
+    Returns:
+        ``(B, K, ...)`` bool.
+
+    Example:
+        >>> import torch
+        >>> from torchtrack.camera import Camera
+        >>> from torchtrack.config import ModelConfig
+        >>> cam = Camera.create(f=100.0, cx=0.0, cy=0.0, baseline=0.1, height=1.2, tilt=0.0)
+        >>> q = torch.tensor([[[0.0, 3.1416, 0.0, 0.0, 1.2, 4.0]]])
+        >>> rays = torch.tensor([[[0.0, 0.0, 1.0], [0.0, -0.1, 1.0], [1.0, 0.0, 1.0]]])
+        >>> silhouette(cam, q, rays, ModelConfig()).tolist()
+        [[[True, True, False]]]
+    """
+    _check_model(model)
+    _check_pose(q, cam)
+    B, K = q.shape[:2]
+    inner = rays.shape[1:-1]
+    flat = rays.reshape(B, -1, 3).to(q.dtype)
+    q_cb = rigid_inverse(body_to_camera(cam, q))                # (B,K,4,4)
+    o = q_cb[..., None, :3, 3]                                  # (B,K,1,3)
+    d = torch.einsum("bkij,bpj->bkpi", q_cb[..., :3, :3], flat)  # (B,K,P,3)
+    ox, oy, oz = o.unbind(-1)
+    dx, dy, dz = d.unbind(-1)
+    # Torso: stadium |x| <= a with |z| <= r, or within r of (+-a, 0); height |y| <= h.
+    a, r, h = model.torso_w / 2, model.r, model.torso_h / 2
+    bx0, bx1 = _slab(ox.expand_as(dx), dx, a)
+    bz0, bz1 = _slab(oz.expand_as(dz), dz, r)
+    box0, box1 = torch.maximum(bx0, bz0), torch.minimum(bx1, bz1)
+    l0, l1 = _circle(ox, oz, dx, dz, -a, r)
+    r0, r1 = _circle(ox, oz, dx, dz, a, r)
+    big = torch.full_like(box0, 1e30)
+    box_hit, l_hit, r_hit = box0 <= box1, l0 <= l1, r0 <= r1
+    t_in = torch.minimum(torch.where(box_hit, box0, big), torch.minimum(torch.where(l_hit, l0, big),
+                                                                       torch.where(r_hit, r0, big)))
+    t_out = torch.maximum(torch.where(box_hit, box1, -big), torch.maximum(torch.where(l_hit, l1, -big),
+                                                                          torch.where(r_hit, r1, -big)))
+    y0, y1 = _slab(oy.expand_as(dy), dy, h)
+    enter, leave = torch.maximum(t_in, y0), torch.minimum(t_out, y1)
+    torso = (enter <= leave) & (enter > 0)
+    # Head: a box by slabs.
+    hy = h + model.neck + model.head_h / 2
+    sx0, sx1 = _slab(ox.expand_as(dx), dx, model.head_w / 2)
+    sy0, sy1 = _slab((oy - hy).expand_as(dy), dy, model.head_h / 2)
+    sz0, sz1 = _slab(oz.expand_as(dz), dz, model.head_d / 2)
+    enter = torch.maximum(sx0, torch.maximum(sy0, sz0))
+    leave = torch.minimum(sx1, torch.minimum(sy1, sz1))
+    head = (enter <= leave) & (enter > 0)
+    return (torso | head).reshape((B, K) + inner)
 
 
 def render_person(cam: Camera, q: Tensor, model: ModelConfig, height: int, width: int) -> PersonHit:

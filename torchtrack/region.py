@@ -38,7 +38,7 @@ from torch import Tensor
 
 from torchtrack.camera import Camera, back_project
 from torchtrack.config import Config
-from torchtrack.person import cast_person
+from torchtrack.person import silhouette
 from torchtrack.rigid import to_full
 from torchtrack.window import Window, cubature_points
 
@@ -102,7 +102,7 @@ def prior(cam: Camera, mean: Tensor, cov: Tensor, window: Window, cfg: Config,
     P = points.shape[-2]
     cam_bk, rays = window_rays(cam, window)
     q = to_full(points, cfg.state.free)[..., :6].reshape(B * K, P, 6)
-    hit = cast_person(cam_bk, q, rays, cfg.model).hit  # (B*K, P, Hc, Wc)
+    hit = silhouette(cam_bk, q, rays, cfg.model)  # (B*K, P, Hc, Wc)
     hc, wc = window.size
     p = torch.einsum("p,bphw->bhw", weights, hit.to(mean.dtype)).reshape(B, K, hc, wc)
     return torch.where(window.inside, p.clamp(0.0, 1.0), torch.zeros_like(p))

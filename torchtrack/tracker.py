@@ -20,7 +20,7 @@ Example:
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import torch
 from torch import Tensor
@@ -44,6 +44,7 @@ __all__ = [
     "FrameOutput",
     "start",
     "step",
+    "sequence_roi",
     "Tracker",
     "check_images",
 ]
@@ -155,72 +156,93 @@ def _window_observations(m: MatchResult, seq: Tensor, window: Window):
     return g[..., 0:3], g[..., 6:9] > 0.5, g[..., 3:6]
 
 
-def step(state: TrackerState, cam: Camera, m: MatchResult, seq: Tensor, cfg: Config,
-         motion: tuple[Tensor, Tensor], active: Tensor | None = None) -> tuple[TrackerState, FrameOutput]:
+def sequence_roi(window: Window, alive: Tensor, seq: Tensor, num_sequences: int) -> Tensor:
+    """``(S, 4)`` half-open boxes ``x0, y0, x1, y1`` holding every alive hypothesis' window.
+
+    The matching of a sequence is only needed there (the prior is zero elsewhere).
+    A sequence with nothing to look at gets the one-pixel box ``(0, 0, 1, 1)``.
+    """
+    use = window.inside & alive[..., None, None]
+    u, v = window.uv[..., 0], window.uv[..., 1]
+    big = torch.full_like(u, 1e9)
+    per_target = torch.stack([
+        torch.where(use, u, big).flatten(1).amin(1), torch.where(use, v, big).flatten(1).amin(1),
+        torch.where(use, u + 1, -big).flatten(1).amax(1), torch.where(use, v + 1, -big).flatten(1).amax(1)], -1)
+    init = torch.tensor([1e9, 1e9, -1e9, -1e9], dtype=u.dtype, device=u.device).expand(num_sequences, 4)
+    lo = init[:, :2].scatter_reduce(0, seq[:, None].expand(-1, 2), per_target[:, :2], "amin")
+    hi = init[:, 2:].scatter_reduce(0, seq[:, None].expand(-1, 2), per_target[:, 2:], "amax")
+    roi = torch.cat([lo, hi], -1)
+    empty = (roi[:, 2] <= roi[:, 0]) | (roi[:, 3] <= roi[:, 1])
+    unit = torch.tensor([0.0, 0.0, 1.0, 1.0], dtype=u.dtype, device=u.device)
+    return torch.where(empty[:, None], unit, roi).long()
+
+
+def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], MatchResult],
+         image_size: tuple[int, int], seq: Tensor, cfg: Config, motion: tuple[Tensor, Tensor],
+         active: Tensor | None = None, num_sequences: int | None = None) -> tuple[TrackerState, FrameOutput]:
     """One frame of SPEC section 10 for all targets and candidates.
 
     Args:
         state: the previous frame's :class:`TrackerState`.
         cam: ``(B,)`` cameras, one per target.
-        m: matching of the frame for the ``S`` sequences (``(S, H, W, ...)``).
+        matcher: ``roi (S, 4) or None -> MatchResult`` of the frame for the ``S`` sequences
+            (:func:`torchtrack.matching.match` on the frame's images); it is called once, with
+            the boxes where the targets' priors can be non-zero.
+        image_size: ``(H, W)``.
         seq: ``(B,)`` long, the sequence of each target.
         cfg: configuration.
         motion: ``(F, U)`` of Eq. (9) (:func:`torchtrack.ekf.motion_model`).
         active: ``(B,)`` bool, targets whose sequence has this frame (others are frozen).
+        num_sequences: ``S`` (default ``seq.max() + 1``).
 
     Returns:
         the next :class:`TrackerState` and this frame's :class:`FrameOutput`.
     """
-    H, W = m.disp.shape[-2:]
+    H, W = image_size
     F, U = motion
-    alive = state.track.alive
+    B, K, n = state.est.mean.shape
     # (10) prediction.
     pred = ekf.predict(state.est, F, U)
-    # Windows, prior (6), predicted observations (A.1)-(A.5).
-    win = hypothesis_window(cam, pred.mean, pred.cov, cfg, (H, W))
-    pri = region.prior(cam, pred.mean, pred.cov, win, cfg)
-    pix = observation.predict_pixels(cam, pred.mean, win, cfg)
-    obs, obs_valid, obs_var = _window_observations(m, seq, win)
-    # (3)-(8) posterior and the region S_t.
-    a, b = region.uniform_ranges(cfg, W)
-    post = region.posterior(pri, obs, obs_valid, obs_var, pix.h, pix.jac, pred.cov,
-                            flow_range=a, disp_range=b, cues=cfg.region.cues)
-    reg = (post > cfg.region.t_T) & win.inside & alive[..., None, None]
-    # Section 6: shape observations.
-    sp = observation.predict_shape(cam, pred.mean, cfg)
-    disp_var_pred = torch.einsum("bkhwn,bknm,bkhwm->bkhw", pix.jac[..., 2, :], pred.cov, pix.jac[..., 2, :])
-    so = shape.observe_shape(reg, win, sp.shoulder_row, sp.shoulder_centre, sp.h[..., 0], sp.head_band,
-                             sp.d_tc, pix.on_model & win.inside, obs[..., 2], obs_valid[..., 2],
-                             pix.h[..., 2], disp_var_pred, cfg)
-    # (11): pixel observations on the stride grid inside S_t, then [W_s, p_B].
-    B, K, n = pred.mean.shape
-    use_pix = reg & _stride_mask(win, cfg.ekf.obs_stride)
-    pix_valid = (obs_valid & use_pix.unsqueeze(-1)).reshape(B, K, -1)
-    pix_H = pix.jac.reshape(B, K, -1, n)
-    pix_r = (obs - pix.h).reshape(B, K, -1)
-    pix_W = obs_var.reshape(B, K, -1)
-    shape_used = so.used & cfg.ekf.use_shape
-    H_all = torch.cat([pix_H, sp.jac], -2)
-    r_all = torch.cat([pix_r, so.y - sp.h], -1)
-    W_all = torch.cat([pix_W, so.var], -1)
-    v_all = torch.cat([pix_valid, shape_used.unsqueeze(-1).expand(B, K, 3)], -1) & alive[..., None]
-    v_all = ekf.gate(pred, H_all, W_all, r_all, v_all, cfg.ekf.gate_sigma)
-    upd = ekf.update_information(pred, H_all, W_all, r_all, v_all)
-    est = upd.state
+    # Only alive candidates of running sequences are observed: gather them into a batch of
+    # N hypotheses (one host sync per frame), then scatter the results back into the K slots.
+    work = state.track.alive if active is None else state.track.alive & active[:, None]
+    idx = work.flatten().nonzero().squeeze(1)
+    S = int(seq.max()) + 1 if num_sequences is None else num_sequences
+    mean = pred.mean.reshape(B * K, n).clone()
+    cov = pred.cov.reshape(B * K, n, n).clone()
+    criterion = torch.zeros(B * K, dtype=mean.dtype, device=mean.device)
+    n_obs = torch.zeros(B * K, dtype=torch.long, device=mean.device)
+    reason = torch.zeros(B * K, dtype=torch.int8, device=mean.device)
+    shape_obs = torch.zeros(B * K, 3, dtype=mean.dtype, device=mean.device)
+    shape_used = torch.zeros(B * K, dtype=torch.bool, device=mean.device)
+    in_image = torch.zeros(B * K, dtype=torch.bool, device=mean.device)
+    x0 = torch.zeros(B * K, dtype=torch.long, device=mean.device)
+    y0 = torch.zeros_like(x0)
+    region_out = torch.zeros(B * K, 1, 1, dtype=torch.bool, device=mean.device)
+    if idx.numel():
+        b_of = idx // K
+        got = _observe_and_update(
+            ekf.GaussianState(mean[idx, None], cov[idx, None]), cam.index(b_of), seq[b_of], matcher,
+            (H, W), S, cfg)
+        mean[idx], cov[idx] = got.est.mean[:, 0], got.est.cov[:, 0]
+        criterion[idx], n_obs[idx] = got.criterion[:, 0], got.n_obs[:, 0]
+        reason[idx], shape_obs[idx], shape_used[idx] = got.reason[:, 0], got.shape_obs[:, 0], got.shape_used[:, 0]
+        in_image[idx], x0[idx], y0[idx] = got.in_image[:, 0], got.x0[:, 0], got.y0[:, 0]
+        region_out = torch.zeros((B * K,) + got.region.shape[2:], dtype=torch.bool, device=mean.device)
+        region_out[idx] = got.region[:, 0]
+    est = ekf.GaussianState(mean.reshape(B, K, n), cov.reshape(B, K, n, n))
+    criterion, n_obs = criterion.reshape(B, K), n_obs.reshape(B, K)
+    shape_used, in_image = shape_used.reshape(B, K), in_image.reshape(B, K)
     ry = _ry_slot(cfg)
-    if ry is not None:
-        mean = est.mean.clone()
-        mean[..., ry] = cand.wrap_angle(mean[..., ry])
-        est = ekf.GaussianState(mean, est.cov)
     # (14), (15): candidates.
-    observed = upd.n_obs > 0
+    observed = n_obs > 0
     if ry is not None:
         grid = torch.linspace(-math.pi, math.pi, 73, dtype=est.mean.dtype, device=est.mean.device)[:-1]
         extrema = cand.extrema_of_width(observation.ry_width_curve(cam, est.mean, cfg, grid), grid)
-        cs = cand.step_candidates(est, state.track, extrema, upd.criterion, observed, cfg)
+        cs = cand.step_candidates(est, state.track, extrema, criterion, observed, cfg)
         est, track, reported = cs.state, cs.track, cs.reported
     else:
-        track = cand.update_elimination(state.track, upd.criterion, observed & alive, cfg).track
+        track = cand.update_elimination(state.track, criterion, observed & state.track.alive, cfg).track
         reported = cand.reported_candidate(track)[0]
     # Targets whose sequence has ended keep their last state.
     if active is not None:
@@ -231,17 +253,77 @@ def step(state: TrackerState, cam: Camera, m: MatchResult, seq: Tensor, cfg: Con
                                       for old, new in zip(state.track, track)))
         reported = torch.where(keep, state.reported, reported)
     b_idx = torch.arange(B, device=reported.device)
-    in_image = win.inside.flatten(2).any(-1)
-    flags = torch.where(upd.n_obs[b_idx, reported] == 0, FLAG_NO_OBSERVATION, 0)
+    flags = torch.where(n_obs[b_idx, reported] == 0, FLAG_NO_OBSERVATION, 0)
     flags = flags | torch.where(~in_image[b_idx, reported], FLAG_OUT_OF_IMAGE, 0)
     flags = flags | torch.where(~shape_used[b_idx, reported], FLAG_NO_SHAPE, 0)
     if active is not None:
         flags = flags | torch.where(~active, FLAG_ENDED, 0)
     out = FrameOutput(
-        state=to_full(est.mean, cfg.state.free), cov=est.cov, criterion=upd.criterion,
-        alive=track.alive, reported=reported, flags=flags, shape_reason=so.reason,
-        n_obs=upd.n_obs, region=reg, window_x0=win.x0, window_y0=win.y0, shape_obs=so.y)
+        state=to_full(est.mean, cfg.state.free), cov=est.cov, criterion=criterion,
+        alive=track.alive, reported=reported, flags=flags, shape_reason=reason.reshape(B, K),
+        n_obs=n_obs, region=region_out.reshape((B, K) + region_out.shape[1:]),
+        window_x0=x0.reshape(B, K), window_y0=y0.reshape(B, K), shape_obs=shape_obs.reshape(B, K, 3))
     return TrackerState(est, track, reported), out
+
+
+class _Observed(NamedTuple):
+    """Per-hypothesis results of one frame's observation and update, leading dims ``(N, 1)``."""
+
+    est: ekf.GaussianState
+    criterion: Tensor
+    n_obs: Tensor
+    region: Tensor
+    x0: Tensor
+    y0: Tensor
+    reason: Tensor
+    shape_obs: Tensor
+    shape_used: Tensor
+    in_image: Tensor
+
+
+def _observe_and_update(pred: ekf.GaussianState, cam: Camera, seq: Tensor,
+                        matcher: Callable[[Tensor | None], MatchResult], image_size: tuple[int, int],
+                        num_sequences: int, cfg: Config) -> _Observed:
+    """Window, matching, prior, predicted observations, region, shape and EKF update of hypotheses."""
+    H, W = image_size
+    # Windows; the matching (once per sequence) only where some prior can be > 0.
+    win = hypothesis_window(cam, pred.mean, pred.cov, cfg, (H, W))
+    everyone = torch.ones(pred.mean.shape[:2], dtype=torch.bool, device=pred.mean.device)
+    m = matcher(sequence_roi(win, everyone, seq, num_sequences))
+    # Prior (6), predicted observations (A.1)-(A.5).
+    pri = region.prior(cam, pred.mean, pred.cov, win, cfg)
+    pix = observation.predict_pixels(cam, pred.mean, win, cfg)
+    obs, obs_valid, obs_var = _window_observations(m, seq, win)
+    # (3)-(8) posterior and the region S_t.
+    a, b = region.uniform_ranges(cfg, W)
+    post = region.posterior(pri, obs, obs_valid, obs_var, pix.h, pix.jac, pred.cov,
+                            flow_range=a, disp_range=b, cues=cfg.region.cues)
+    reg = (post > cfg.region.t_T) & win.inside
+    # Section 6: shape observations.
+    sp = observation.predict_shape(cam, pred.mean, cfg)
+    disp_var_pred = torch.einsum("bkhwn,bknm,bkhwm->bkhw", pix.jac[..., 2, :], pred.cov, pix.jac[..., 2, :])
+    so = shape.observe_shape(reg, win, sp.shoulder_row, sp.shoulder_centre, sp.h[..., 0], sp.head_band,
+                             sp.d_tc, pix.on_model & win.inside, obs[..., 2], obs_valid[..., 2],
+                             pix.h[..., 2], disp_var_pred, cfg)
+    # (11): pixel observations on the stride grid inside S_t, then [W_s, p_B].
+    N, K, n = pred.mean.shape
+    use_pix = reg & _stride_mask(win, cfg.ekf.obs_stride)
+    pix_valid = (obs_valid & use_pix.unsqueeze(-1)).reshape(N, K, -1)
+    shape_used = so.used & cfg.ekf.use_shape
+    H_all = torch.cat([pix.jac.reshape(N, K, -1, n), sp.jac], -2)
+    r_all = torch.cat([(obs - pix.h).reshape(N, K, -1), so.y - sp.h], -1)
+    W_all = torch.cat([obs_var.reshape(N, K, -1), so.var], -1)
+    v_all = torch.cat([pix_valid, shape_used.unsqueeze(-1).expand(N, K, 3)], -1)
+    v_all = ekf.gate(pred, H_all, W_all, r_all, v_all, cfg.ekf.gate_sigma)
+    upd = ekf.update_information(pred, H_all, W_all, r_all, v_all)
+    est = upd.state
+    ry = _ry_slot(cfg)
+    if ry is not None:
+        wrapped = est.mean.clone()
+        wrapped[..., ry] = cand.wrap_angle(wrapped[..., ry])
+        est = ekf.GaussianState(wrapped, est.cov)
+    return _Observed(est, upd.criterion, upd.n_obs, reg, win.x0, win.y0, so.reason, so.y, shape_used,
+                     win.inside.flatten(2).any(-1))
 
 
 def start(cam: Camera, m: MatchResult, seq: Tensor, cfg: Config,
@@ -310,9 +392,9 @@ class Tracker:
         self._prev: Tensor | None = None
         self.frame_index = -1
 
-    def match(self, left: Tensor, right: Tensor) -> MatchResult:
+    def match(self, left: Tensor, right: Tensor, roi: Tensor | None = None) -> MatchResult:
         """The frame's flow (from the previous left image) and disparity, per sequence."""
-        return match(self._prev, left, right, self.cfg)
+        return match(self._prev, left, right, self.cfg, roi)
 
     def update(self, left: Tensor, right: Tensor, active: Tensor | None = None) -> FrameOutput | None:
         """Feed frame ``t``; returns its output (``None`` for frame 0; frame 1 gives the initial state)."""
@@ -321,11 +403,14 @@ class Tracker:
         if self._prev is None:
             self._prev = left
             return None
-        m = self.match(left, right)
-        self._prev = left
         if self.state is None:
+            m = self.match(left, right)
+            self._prev = left
             self.state, out = start(self.cam, m, self.seq, self.cfg, self.boxes)
             return out
         act = None if active is None else active.to(self.seq.device)[self.seq]
-        self.state, out = step(self.state, self.cam, m, self.seq, self.cfg, self.motion, act)
+        self.state, out = step(self.state, self.cam, lambda roi: self.match(left, right, roi),
+                               tuple(left.shape[-2:]), self.seq, self.cfg, self.motion, act,
+                               num_sequences=self.cameras.f.shape[0])
+        self._prev = left
         return out

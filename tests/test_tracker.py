@@ -1,0 +1,171 @@
+"""The per-frame step (SPEC 10) on short synthetic clips: accuracy, batch invariance, bad frames.
+
+The long scenario runs of the paper's experiments are in ``test_scenarios.py`` (slow).
+"""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchtrack.camera import Camera
+from torchtrack.config import Config
+from torchtrack.evaluation import heading_error_deg, position_error_m
+from torchtrack.synth.scenarios import load_scenario
+from torchtrack.synth.sequence import init_box, iter_frames
+from torchtrack.tracker import (FLAG_NO_OBSERVATION, FLAG_OUT_OF_IMAGE, FrameOutput, Tracker,
+                                describe_flags)
+
+CFG = Config()
+FRAMES = 8
+
+
+@pytest.fixture(scope="module")
+def demo():
+    """The demo scenario at 160x120, a few frames: images, truth of the target, its first rectangle."""
+    sc = load_scenario("demo", frames=FRAMES, size=(160, 120))
+    frames = list(iter_frames(sc))
+    b = init_box(frames[0].mask, sc.target)
+    box = torch.tensor([b[0], b[1], b[2] + 1, b[3] + 1], dtype=torch.float32)
+    return {
+        "camera": sc.camera(),
+        "left": torch.stack([f.left for f in frames]),
+        "right": torch.stack([f.right for f in frames]),
+        "truth": np.stack([f.states[sc.target] for f in frames]),
+        "box": box,
+    }
+
+
+def _run(tracker: Tracker, left: torch.Tensor, right: torch.Tensor) -> list[FrameOutput]:
+    outs = []
+    for t in range(left.shape[1]):
+        out = tracker.update(left[:, t], right[:, t])
+        if out is not None:
+            outs.append(out)
+    return outs
+
+
+@pytest.fixture(scope="module")
+def alone(demo):
+    trk = Tracker(CFG, demo["camera"], boxes=demo["box"][None])
+    return _run(trk, demo["left"][None], demo["right"][None])
+
+
+def test_follows_the_target(demo, alone):
+    assert len(alone) == FRAMES - 1  # frame 1 gives the initial state
+    truth = demo["truth"][1:]
+    est = np.stack([o.state[0, int(o.reported[0])].numpy() for o in alone])
+    err = position_error_m(est, truth)
+    assert err.max() < 0.15, err
+    # After a few frames the velocity is learnt: the error stays small.
+    assert err[3:].mean() < 0.08, err
+    # A reported candidate's heading is within reach of the truth (the model is front/back
+    # symmetric, so this also checks that the walking direction picked the right twin).
+    head = heading_error_deg(est[3:, 1], truth[3:, 1])
+    assert np.median(head) < 30, head
+    for o in alone:
+        assert torch.isfinite(o.state).all() and torch.isfinite(o.cov).all()
+        assert o.alive[0, o.reported[0]]
+
+
+def test_outputs_have_their_shapes(alone):
+    o = alone[-1]
+    K = CFG.candidates.max_candidates
+    n = 2 * len(CFG.state.free)
+    assert o.state.shape == (1, K, 12) and o.cov.shape == (1, K, n, n)
+    assert o.criterion.shape == o.alive.shape == o.n_obs.shape == (1, K)
+    assert o.reported.shape == o.flags.shape == (1,)
+    assert o.region.shape[:2] == (1, K) and o.region.dtype == torch.bool
+    assert o.region_mask((120, 160)).shape == (1, 120, 160)
+    assert o.region_mask((120, 160)).any()
+
+
+def test_batch_invariance(demo, alone):
+    """The target tracked among 7 others gives the same numbers as alone."""
+    g = torch.Generator().manual_seed(0)
+    left, right = demo["left"], demo["right"]
+    others_l, others_r, boxes = [left], [right], [demo["box"]]
+    for i in range(7):
+        if i % 2 == 0:  # the same person walking the other way (time reversed)
+            others_l.append(left.flip(0)), others_r.append(right.flip(0))
+        else:  # the scene with a brightness change and noise
+            noise = torch.randn(left.shape, generator=g) * 3
+            others_l.append((left * 0.9 + noise + 10).clamp(0, 255))
+            others_r.append((right * 0.9 + noise + 10).clamp(0, 255))
+        boxes.append(demo["box"] + torch.tensor([i - 3.0, 1.0, i - 3.0, 1.0]))
+    cams = Camera.cat([demo["camera"]] * 8)
+    trk = Tracker(CFG, cams, boxes=torch.stack(boxes))
+    batch = _run(trk, torch.stack(others_l), torch.stack(others_r))
+    for a, b in zip(alone, batch):
+        torch.testing.assert_close(b.state[:1], a.state, rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(b.cov[:1], a.cov, rtol=1e-3, atol=1e-7)
+        torch.testing.assert_close(b.criterion[:1], a.criterion, rtol=1e-3, atol=1e-4)
+        assert torch.equal(b.alive[:1], a.alive) and torch.equal(b.reported[:1], a.reported)
+
+
+def _started(demo, frames=4):
+    trk = Tracker(CFG, demo["camera"], boxes=demo["box"][None])
+    for t in range(frames):
+        trk.update(demo["left"][None, t], demo["right"][None, t])
+    return trk
+
+
+@pytest.mark.parametrize("kind", ["textureless", "noise"])
+def test_bad_frame_is_prediction_only(demo, kind):
+    trk = _started(demo)
+    before = trk.state.est
+    F, _ = trk.motion
+    if kind == "textureless":
+        left = right = torch.full((1, 120, 160), 128.0)
+    else:  # unrelated random images: no SAD match is valid
+        g = torch.Generator().manual_seed(1)
+        left = torch.rand((1, 120, 160), generator=g) * 255
+        right = torch.rand((1, 120, 160), generator=g) * 255
+    out = trk.update(left, right)
+    assert out.flags[0] & FLAG_NO_OBSERVATION, describe_flags(out.flags)
+    r = int(out.reported[0])
+    torch.testing.assert_close(trk.state.est.mean[0, r], (F @ before.mean[0, r].unsqueeze(-1)).squeeze(-1))
+    assert torch.isfinite(trk.state.est.cov).all()
+    # and the track goes on with the next real frame
+    nxt = trk.update(demo["left"][None, 4], demo["right"][None, 4])
+    assert torch.isfinite(nxt.state).all()
+
+
+def test_target_leaving_the_image(demo):
+    trk = _started(demo)
+    mean = trk.state.est.mean.clone()
+    mean[..., 1] += 30.0  # t_x: 30 m to the right, far outside the view
+    trk.state = trk.state._replace(est=trk.state.est._replace(mean=mean))
+    out = trk.update(demo["left"][None, 4], demo["right"][None, 4])
+    assert out.flags[0] & FLAG_OUT_OF_IMAGE and out.flags[0] & FLAG_NO_OBSERVATION
+    assert torch.isfinite(out.state).all() and torch.isfinite(out.cov).all()
+    assert out.n_obs[0].sum() == 0
+
+
+def test_nan_image_is_an_error_before_any_state_changes(demo):
+    trk = _started(demo)
+    before = trk.state
+    bad = demo["left"][None, 4].clone()
+    bad[0, 3, 5] = math.nan
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        trk.update(bad, demo["right"][None, 4])
+    assert trk.state is before
+    with pytest.raises(ValueError, match="float tensors"):
+        trk.update(demo["left"][4], demo["right"][4])
+
+
+def test_bad_calibration_is_an_error(demo):
+    cam = demo["camera"]
+    bad = cam._replace(f=torch.tensor([math.nan]))
+    with pytest.raises(ValueError, match="f must be finite"):
+        Tracker(CFG, bad)
+    with pytest.raises(ValueError, match="seq must index"):
+        Tracker(CFG, cam, seq=torch.tensor([1]))
+
+
+def test_static_target_without_rectangle_is_an_error(demo):
+    trk = Tracker(CFG, demo["camera"])
+    still_l, still_r = demo["left"][None, 0], demo["right"][None, 0]
+    trk.update(still_l, still_r)
+    with pytest.raises(ValueError, match="shows no motion"):
+        trk.update(still_l, still_r)

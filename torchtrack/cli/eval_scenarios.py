@@ -1,0 +1,214 @@
+"""Track the synthetic scenarios and score them against the renderer's ground truth.
+
+    python scripts/eval_scenarios.py                       # the five scenarios of the paper
+    python scripts/eval_scenarios.py --scenario rotate --json out/rotate.json
+    python scripts/eval_scenarios.py --scenario my_scene.yaml --no-ablations
+
+For each scenario: position RMSE of the body origin, median heading error,
+survival (share of frames within 30 cm) and the share of frames after the
+elimination window where the reported candidate is the correct one; then the
+paper's ablations (SPEC section 11): without ``W_s`` and ``p_B`` in (11)
+(``no_shape``), and the region from flow only (``flow_only``) or from disparity
+only (``depth_only``). Scenarios of one image size are tracked as one batch.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from torchtrack.camera import Camera
+from torchtrack.config import Config, ConfigError, load_config, resolve_device
+from torchtrack.evaluation import track_metrics
+from torchtrack.tracker import Tracker
+
+PAPER_SCENARIOS = ("rotate", "cross", "overlap", "approach", "occlude")
+VARIANTS = {
+    "full": {},
+    "no_shape": {"ekf.use_shape": False},
+    "flow_only": {"region.cues": "flow"},
+    "depth_only": {"region.cues": "disparity"},
+}
+
+
+class Rendered:
+    """All frames of one scenario, rendered once and kept in memory."""
+
+    def __init__(self, scenario, device) -> None:
+        from torchtrack.synth.sequence import init_box, iter_frames
+
+        self.name = scenario.name
+        self.camera = scenario.camera(device=device)
+        lefts, rights, truth = [], [], []
+        box = None
+        for fr in tqdm(iter_frames(scenario, device=device), total=scenario.frames,
+                       desc=f"render {scenario.name}", unit="frame", leave=False):
+            lefts.append(fr.left)
+            rights.append(fr.right)
+            state = fr.states.get(scenario.target)
+            truth.append(np.full(12, np.nan) if state is None else np.asarray(state, dtype=np.float64))
+            if box is None:
+                b = init_box(fr.mask, scenario.target)
+                # init_box is inclusive; rectangles are [x0, x1) x [y0, y1).
+                box = (b[0], b[1], b[2] + 1, b[3] + 1) if b is not None else (math.nan,) * 4
+        self.left = torch.stack(lefts)
+        self.right = torch.stack(rights)
+        self.truth = np.stack(truth)
+        self.box = torch.tensor(box, dtype=torch.float32, device=device)
+
+    @property
+    def frames(self) -> int:
+        return self.left.shape[0]
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return tuple(self.left.shape[-2:])
+
+
+def track_batch(seqs: Sequence[Rendered], cfg: Config, desc: str = "track") -> list[dict[str, np.ndarray]]:
+    """Track the target of every rendered scenario (one batch); per-frame arrays per scenario."""
+    cams = Camera.cat([s.camera for s in seqs])
+    boxes = torch.stack([s.box for s in seqs])
+    trk = Tracker(cfg, cams, boxes=boxes)
+    T = max(s.frames for s in seqs)
+    S = len(seqs)
+    H, W = seqs[0].size
+    dev = cams.f.device
+    rec = [{"state": [], "cand": [], "alive": [], "reported": [], "flags": [], "frame": []} for _ in seqs]
+    start = time.perf_counter()
+    for t in tqdm(range(T), desc=desc, unit="frame", leave=False):
+        active = torch.tensor([t < s.frames for s in seqs], device=dev)
+        left = torch.stack([s.left[min(t, s.frames - 1)] for s in seqs])
+        right = torch.stack([s.right[min(t, s.frames - 1)] for s in seqs])
+        out = trk.update(left, right, active=active)
+        if out is None:
+            continue
+        b = torch.arange(S, device=dev)
+        rep = out.state[b, out.reported].cpu().numpy()
+        for i, s in enumerate(seqs):
+            if t >= s.frames:
+                continue
+            r = rec[i]
+            r["frame"].append(t)
+            r["state"].append(rep[i])
+            r["cand"].append(out.state[i].cpu().numpy())
+            r["alive"].append(out.alive[i].cpu().numpy())
+            r["reported"].append(int(out.reported[i]))
+            r["flags"].append(int(out.flags[i]))
+    elapsed = time.perf_counter() - start
+    result = []
+    for i, s in enumerate(seqs):
+        r = {k: np.asarray(v) for k, v in rec[i].items()}
+        r["seconds"] = elapsed
+        r["truth"] = s.truth[r["frame"]]
+        result.append(r)
+    return result
+
+
+def score(run: dict[str, np.ndarray], cfg: Config) -> dict[str, Any]:
+    """Figures of one tracked scenario (the elimination window after initialisation is skipped)."""
+    return track_metrics(run["state"], run["truth"], candidates=run["cand"], alive=run["alive"],
+                         reported=run["reported"], skip=cfg.candidates.elim_frames)
+
+
+def evaluate(scenarios: Sequence, cfg: Config, *, ablations: bool = True, device=None) -> dict[str, Any]:
+    """Render, track and score; returns the JSON layout of ``--json``."""
+    device = device or resolve_device(cfg)
+    rendered = [Rendered(sc, device) for sc in scenarios]
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i, r in enumerate(rendered):
+        groups.setdefault(r.size, []).append(i)
+    variants = VARIANTS if ablations else {"full": {}}
+    runs: dict[str, list] = {v: [None] * len(rendered) for v in variants}
+    for name, change in variants.items():
+        vcfg = cfg.replace(**change) if change else cfg
+        for idx in groups.values():
+            out = track_batch([rendered[i] for i in idx], vcfg, desc=f"{name}")
+            for i, run in zip(idx, out):
+                runs[name][i] = run
+    report: dict[str, Any] = {}
+    for i, r in enumerate(rendered):
+        full = score(runs["full"][i], cfg)
+        entry = {**full, "seconds": runs["full"][i]["seconds"]}
+        if ablations:
+            entry["ablations"] = {
+                "no_shape": score(runs["no_shape"][i], cfg),
+                "flow_only": score(runs["flow_only"][i], cfg),
+                "depth_only": score(runs["depth_only"][i], cfg),
+            }
+        entry["errors_m"] = np.linalg.norm(runs["full"][i]["state"][:, 3:6] - runs["full"][i]["truth"][:, 3:6],
+                                           axis=-1).round(4).tolist()
+        report[r.name] = entry
+    return report
+
+
+def format_table(report: dict[str, Any]) -> str:
+    """The scenario table (Markdown)."""
+    head = ("| scenario | RMSE (cm) | heading median (deg) | max error (cm) | survival | reported share "
+            "| no shape RMSE (cm) | flow-only survival | depth-only survival |")
+    rows = [head, "|" + "---|" * 9]
+    for name, e in report.items():
+        ab = e.get("ablations")
+        rows.append(
+            f"| {name} | {100 * e['rmse_m']:.1f} | {e['heading_median_deg']:.1f} | {100 * e['max_error_m']:.1f} "
+            f"| {e['survival']:.2f} | {e.get('reported_share', float('nan')):.2f} | "
+            + (f"{100 * ab['no_shape']['rmse_m']:.1f} | {ab['flow_only']['survival']:.2f} | "
+               f"{ab['depth_only']['survival']:.2f} |" if ab else "- | - | - |"))
+    return "\n".join(rows)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="eval_scenarios.py", description=__doc__.split("\n\n")[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", nargs="+", default=list(PAPER_SCENARIOS),
+                   help="scenario names or YAML files (default: %(default)s)")
+    p.add_argument("--json", type=Path, help="write the figures as JSON here")
+    p.add_argument("--markdown", type=Path, help="write the table as Markdown here")
+    p.add_argument("--frames", type=int, help="override every scenario's frame count")
+    p.add_argument("--size", help="override the image size, WxH")
+    p.add_argument("--no-ablations", action="store_true", help="only the full method")
+    p.add_argument("--config", action="append", default=[], type=Path, help="config YAML (repeatable)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
+    p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="overrides the config's device")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from torchtrack.synth.scenarios import ScenarioError, load_scenario
+
+    try:
+        overrides = list(args.set) + ([f"device={args.device}"] if args.device else [])
+        cfg = load_config(args.config, overrides)
+        size = None
+        if args.size:
+            w, h = args.size.lower().split("x")
+            size = (int(w), int(h))
+        scenarios = [load_scenario(s, frames=args.frames, size=size) for s in args.scenario]
+    except (ConfigError, ScenarioError, ValueError) as e:
+        print(f"eval_scenarios: {e}", file=sys.stderr)
+        return 2
+    report = evaluate(scenarios, cfg, ablations=not args.no_ablations)
+    table = format_table(report)
+    print(table)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.json.with_suffix(args.json.suffix + ".tmp")
+        tmp.write_text(json.dumps(report, indent=2))
+        tmp.replace(args.json)
+    if args.markdown:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(table + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
