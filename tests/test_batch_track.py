@@ -136,10 +136,16 @@ class TestOutputs:
     def test_force_redoes(self, tracked):
         _, data, out, _ = tracked
         old = json.loads((out / "seq_a" / "summary.json").read_text())
+        old_rows = read_tracks(out / "seq_a" / "tracks.csv")
         assert bt.main([str(data / "seq_a"), "--out", str(out), "--force", "--frames", "2", *FAST]) == 0
         new = json.loads((out / "seq_a" / "summary.json").read_text())
         assert new["outputs"]["pictures"] == [] and old["outputs"]["pictures"]
-        assert new["frames"]["used"] == 2 and len(read_tracks(out / "seq_a" / "tracks.csv")) == K
+        new_rows = read_tracks(out / "seq_a" / "tracks.csv")
+        assert new["frames"]["used"] == 2 and len(new_rows) == K
+        # alone, the sequence gives the rows it gave in the batch of three (batch invariance)
+        first = old_rows["frame"] == 1
+        np.testing.assert_allclose(new_rows.state, old_rows.state[first], atol=1e-5)
+        np.testing.assert_array_equal(new_rows["alive"], old_rows["alive"][first])
         assert not (out / "seq_a" / "overlay").exists()
         assert _partials(out) == []
 

@@ -344,10 +344,11 @@ def _pictures(job: Job, cfg: Config, cam_xz: tuple[float, float], opts: Options)
         written["topview"] = "topview.png"
     if "criterion" in opts.pictures:
         crit, alive = np.stack(job.criterion), np.stack(job.alive)
-        plots.criterion_plot(job.tmp / "criterion.png", frames,
-                             {tid: crit[:, i] for i, tid in enumerate(job.targets)},
-                             {tid: alive[:, i] for i, tid in enumerate(job.targets)},
-                             {tid: reported[:, i] for i, tid in enumerate(job.targets)},
+        s = slice(1, None) if len(frames) > 1 else slice(None)  # the initial state has no criterion
+        plots.criterion_plot(job.tmp / "criterion.png", frames[s],
+                             {tid: crit[s, i] for i, tid in enumerate(job.targets)},
+                             {tid: alive[s, i] for i, tid in enumerate(job.targets)},
+                             {tid: reported[s, i] for i, tid in enumerate(job.targets)},
                              title=f"{job.name}: criterion (15) of the candidates")
         written["criterion"] = "criterion.png"
     return written
@@ -436,6 +437,8 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
     W = jobs[0].seq.size[0]
     overlay = "overlay" in opts.pictures
     if overlay:
+        import cv2
+
         from torchtrack import plots
         scale = plots.overlay_scale((W, H))
     for j in jobs:
@@ -496,7 +499,6 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
                                               cfg.model, labels=[f"#{tid}" for tid in j.targets], scale=scale,
                                               title=f"{j.name}  frame {t}")
                     path = j.tmp / "overlay" / f"{t:06d}.png"
-                    import cv2
                     if not cv2.imwrite(str(path), pic[..., ::-1]):
                         raise OSError(f"{path}: could not write the overlay frame")
                     j.overlays.append(path)
@@ -557,7 +559,11 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
             raise UsageError(str(e)) from None
     _check_writable(opts.out)
     if demo:
-        paths = [demo_dataset(size=args.size, frames=args.frames, progress=opts.progress)]
+        try:
+            paths = [demo_dataset(size=args.size, frames=args.frames, progress=opts.progress)]
+        except (OSError, DatasetError) as e:
+            raise UsageError(f"cannot render the demo into the cache folder {default_cache()}: {e} "
+                             f"(set TORCHTRACK_CACHE to a writable folder)") from None
 
     failures: list[dict[str, Any]] = []
     finished: list[Job] = []
