@@ -26,7 +26,7 @@ def demo():
     sc = load_scenario("demo", frames=FRAMES, size=(160, 120))
     frames = list(iter_frames(sc))
     b = init_box(frames[0].mask, sc.target)
-    box = torch.tensor([b[0], b[1], b[2] + 1, b[3] + 1], dtype=torch.float32)
+    box = torch.tensor(b, dtype=torch.float32)  # inclusive pixel rectangle
     return {
         "camera": sc.camera(),
         "left": torch.stack([f.left for f in frames]),

@@ -56,9 +56,8 @@ class Rendered:
             state = fr.states.get(scenario.target)
             truth.append(np.full(12, np.nan) if state is None else np.asarray(state, dtype=np.float64))
             if box is None:
-                b = init_box(fr.mask, scenario.target)
-                # init_box is inclusive; rectangles are [x0, x1) x [y0, y1).
-                box = (b[0], b[1], b[2] + 1, b[3] + 1) if b is not None else (math.nan,) * 4
+                b = init_box(fr.mask, scenario.target)  # inclusive pixels, as the tracker takes them
+                box = b if b is not None else (math.nan,) * 4
         self.left = torch.stack(lefts)
         self.right = torch.stack(rights)
         self.truth = np.stack(truth)
