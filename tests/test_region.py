@@ -165,6 +165,16 @@ class TestPosterior:
                                           cov[bb, k].numpy(), a, b, cues)
                 np.testing.assert_allclose(got[bb, k].numpy(), expect, atol=1e-12, rtol=1e-9)
 
+    def test_invalid_components_may_hold_anything(self):
+        """The matcher gives invalid components infinite variance; NaN must not leak either."""
+        prior_, obs, valid, var, h, jac, cov = self._random(4)
+        ref = posterior(prior_, obs, valid, var, h, jac, cov, flow_range=10.0, disp_range=130.0)
+        bad_obs = torch.where(valid, obs, torch.full_like(obs, math.nan))
+        bad_var = torch.where(valid, var, torch.full_like(var, math.inf))
+        got = posterior(prior_, bad_obs, valid, bad_var, h, jac, cov, flow_range=10.0, disp_range=130.0)
+        torch.testing.assert_close(got, ref)
+        assert torch.isfinite(got).all()
+
     def test_missing_components_leave_the_prior(self):
         prior_, obs, valid, var, h, jac, cov = self._random(2)
         got = posterior(prior_, obs, torch.zeros_like(valid), var, h, jac, cov, flow_range=10.0, disp_range=130.0)

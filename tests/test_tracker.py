@@ -20,10 +20,8 @@ CFG = Config()
 FRAMES = 8
 
 
-@pytest.fixture(scope="module")
-def demo():
-    """The demo scenario at 160x120, a few frames: images, truth of the target, its first rectangle."""
-    sc = load_scenario("demo", frames=FRAMES, size=(160, 120))
+def _render(size):
+    sc = load_scenario("demo", frames=FRAMES, size=size)
     frames = list(iter_frames(sc))
     b = init_box(frames[0].mask, sc.target)
     box = torch.tensor(b, dtype=torch.float32)  # inclusive pixel rectangle
@@ -34,6 +32,18 @@ def demo():
         "truth": np.stack([f.states[sc.target] for f in frames]),
         "box": box,
     }
+
+
+@pytest.fixture(scope="module")
+def demo():
+    """The demo scenario at 160x120, a few frames: images, truth of the target, its first rectangle."""
+    return _render((160, 120))
+
+
+@pytest.fixture(scope="module")
+def demo_full():
+    """The same at the method's reference size, 320x240."""
+    return _render((320, 240))
 
 
 def _run(tracker: Tracker, left: torch.Tensor, right: torch.Tensor) -> list[FrameOutput]:
@@ -51,9 +61,11 @@ def alone(demo):
     return _run(trk, demo["left"][None], demo["right"][None])
 
 
-def test_follows_the_target(demo, alone):
+def test_follows_the_target(demo_full):
+    trk = Tracker(CFG, demo_full["camera"], boxes=demo_full["box"][None])
+    alone = _run(trk, demo_full["left"][None], demo_full["right"][None])
     assert len(alone) == FRAMES - 1  # frame 1 gives the initial state
-    truth = demo["truth"][1:]
+    truth = demo_full["truth"][1:]
     est = np.stack([o.state[0, int(o.reported[0])].numpy() for o in alone])
     err = position_error_m(est, truth)
     assert err.max() < 0.15, err
@@ -110,24 +122,31 @@ def _started(demo, frames=4):
     return trk
 
 
-@pytest.mark.parametrize("kind", ["textureless", "noise"])
+@pytest.mark.parametrize("kind", ["textureless", "all_invalid"])
 def test_bad_frame_is_prediction_only(demo, kind):
     trk = _started(demo)
     before = trk.state.est
     F, _ = trk.motion
+    left, right = demo["left"][None, 4], demo["right"][None, 4]
     if kind == "textureless":
         left = right = torch.full((1, 120, 160), 128.0)
-    else:  # unrelated random images: no SAD match is valid
-        g = torch.Generator().manual_seed(1)
-        left = torch.rand((1, 120, 160), generator=g) * 255
-        right = torch.rand((1, 120, 160), generator=g) * 255
+    else:  # the matcher finds nothing valid (and leaves garbage in the invalid values)
+        real = trk.match
+
+        def invalid(left_, right_, roi=None):
+            m = real(left_, right_, roi)
+            return m._replace(flow=m.flow + 1e6, flow_valid=torch.zeros_like(m.flow_valid),
+                              disp=m.disp * math.nan, disp_valid=torch.zeros_like(m.disp_valid))
+
+        trk.match = invalid
     out = trk.update(left, right)
     assert out.flags[0] & FLAG_NO_OBSERVATION, describe_flags(out.flags)
     r = int(out.reported[0])
     torch.testing.assert_close(trk.state.est.mean[0, r], (F @ before.mean[0, r].unsqueeze(-1)).squeeze(-1))
     assert torch.isfinite(trk.state.est.cov).all()
     # and the track goes on with the next real frame
-    nxt = trk.update(demo["left"][None, 4], demo["right"][None, 4])
+    trk.match = Tracker.match.__get__(trk)
+    nxt = trk.update(demo["left"][None, 5], demo["right"][None, 5])
     assert torch.isfinite(nxt.state).all()
 
 

@@ -130,11 +130,14 @@ def posterior(prior: Tensor, obs: Tensor, obs_valid: Tensor, obs_var: Tensor, h:
     valid = obs_valid & cue_mask(cues, device=obs.device)
     m = valid.to(obs.dtype)
     # (5): O_i = H X~ H^T + W, restricted to the valid components (identity elsewhere).
-    o = torch.einsum("bkhwin,bknm,bkhwjm->bkhwij", jac, cov, jac) + torch.diag_embed(obs_var)
-    mm = m.unsqueeze(-1) * m.unsqueeze(-2)
-    eye = torch.eye(3, dtype=obs.dtype, device=obs.device)
-    o = o * mm + eye * (1.0 - m).unsqueeze(-1)
-    r = (obs - h) * m
+    # Invalid components may hold anything (the matcher gives them infinite variance): select,
+    # never multiply by the mask.
+    var = torch.where(valid, obs_var, torch.ones_like(obs_var))
+    o = torch.einsum("bkhwin,bknm,bkhwjm->bkhwij", jac, cov, jac) + torch.diag_embed(var)
+    both = valid.unsqueeze(-1) & valid.unsqueeze(-2)
+    eye = torch.eye(3, dtype=obs.dtype, device=obs.device).expand_as(o)
+    o = torch.where(both, o, eye)
+    r = torch.where(valid, obs - h, torch.zeros_like(obs))
     chol, info = torch.linalg.cholesky_ex(o)
     sol = torch.cholesky_solve(r.unsqueeze(-1), chol).squeeze(-1)
     maha = (r * sol).sum(-1)

@@ -19,8 +19,9 @@ Example:
 """
 from __future__ import annotations
 
+import contextlib
 import math
-from typing import Callable, NamedTuple
+from typing import Callable, ContextManager, NamedTuple
 
 import torch
 from torch import Tensor
@@ -46,6 +47,7 @@ __all__ = [
     "step",
     "sequence_roi",
     "Tracker",
+    "StageTimer",
     "check_images",
 ]
 
@@ -133,6 +135,21 @@ def check_images(where: str, *images: Tensor) -> None:
             raise ValueError(f"{where}: an input image holds NaN or infinite values")
 
 
+StageTimer = Callable[[str], ContextManager]
+"""``name -> context manager`` wrapped around each stage of a frame (for profiling).
+
+The names are ``matching``, ``prior`` (window and prior (6)), ``observation``
+(predicted ``h_i``, ``H_i``), ``region`` (posterior (3) and ``S_t``), ``features``
+(shape observations, section 6) and ``ekf`` (gate, update (11)-(13), candidates (14)-(15)).
+"""
+
+_NO_TIMER = contextlib.nullcontext()
+
+
+def _stage(timer: StageTimer | None, name: str) -> ContextManager:
+    return _NO_TIMER if timer is None else timer(name)
+
+
 def _ry_slot(cfg: Config) -> int | None:
     """Index of ``r_y`` in the free state, or ``None`` when it is not free."""
     idx = free_indices(cfg.state.free)
@@ -179,7 +196,8 @@ def sequence_roi(window: Window, alive: Tensor, seq: Tensor, num_sequences: int)
 
 def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], MatchResult],
          image_size: tuple[int, int], seq: Tensor, cfg: Config, motion: tuple[Tensor, Tensor],
-         active: Tensor | None = None, num_sequences: int | None = None) -> tuple[TrackerState, FrameOutput]:
+         active: Tensor | None = None, num_sequences: int | None = None,
+         timer: StageTimer | None = None) -> tuple[TrackerState, FrameOutput]:
     """One frame of SPEC section 10 for all targets and candidates.
 
     Args:
@@ -194,6 +212,7 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         motion: ``(F, U)`` of Eq. (9) (:func:`torchtrack.ekf.motion_model`).
         active: ``(B,)`` bool, targets whose sequence has this frame (others are frozen).
         num_sequences: ``S`` (default ``seq.max() + 1``).
+        timer: optional :data:`StageTimer` around each stage (``None``: no cost).
 
     Returns:
         the next :class:`TrackerState` and this frame's :class:`FrameOutput`.
@@ -223,7 +242,7 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         b_of = idx // K
         got = _observe_and_update(
             ekf.GaussianState(mean[idx, None], cov[idx, None]), cam.index(b_of), seq[b_of], matcher,
-            (H, W), S, cfg)
+            (H, W), S, cfg, timer)
         mean[idx], cov[idx] = got.est.mean[:, 0], got.est.cov[:, 0]
         criterion[idx], n_obs[idx] = got.criterion[:, 0], got.n_obs[:, 0]
         reason[idx], shape_obs[idx], shape_used[idx] = got.reason[:, 0], got.shape_obs[:, 0], got.shape_used[:, 0]
@@ -236,14 +255,15 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
     ry = _ry_slot(cfg)
     # (14), (15): candidates.
     observed = n_obs > 0
-    if ry is not None:
-        grid = torch.linspace(-math.pi, math.pi, 73, dtype=est.mean.dtype, device=est.mean.device)[:-1]
-        extrema = cand.extrema_of_width(observation.ry_width_curve(cam, est.mean, cfg, grid), grid)
-        cs = cand.step_candidates(est, state.track, extrema, criterion, observed, cfg)
-        est, track, reported = cs.state, cs.track, cs.reported
-    else:
-        track = cand.update_elimination(state.track, criterion, observed & state.track.alive, cfg).track
-        reported = cand.reported_candidate(track)[0]
+    with _stage(timer, "ekf"):
+        if ry is not None:
+            grid = torch.linspace(-math.pi, math.pi, 73, dtype=est.mean.dtype, device=est.mean.device)[:-1]
+            extrema = cand.extrema_of_width(observation.ry_width_curve(cam, est.mean, cfg, grid), grid)
+            cs = cand.step_candidates(est, state.track, extrema, criterion, observed, cfg)
+            est, track, reported = cs.state, cs.track, cs.reported
+        else:
+            track = cand.update_elimination(state.track, criterion, observed & state.track.alive, cfg).track
+            reported = cand.reported_candidate(track)[0]
     # Targets whose sequence has ended keep their last state.
     if active is not None:
         keep = ~active
@@ -283,33 +303,48 @@ class _Observed(NamedTuple):
 
 def _observe_and_update(pred: ekf.GaussianState, cam: Camera, seq: Tensor,
                         matcher: Callable[[Tensor | None], MatchResult], image_size: tuple[int, int],
-                        num_sequences: int, cfg: Config) -> _Observed:
+                        num_sequences: int, cfg: Config, timer: StageTimer | None = None) -> _Observed:
     """Window, matching, prior, predicted observations, region, shape and EKF update of hypotheses."""
     H, W = image_size
     # Windows; the matching (once per sequence) only where some prior can be > 0.
-    win = hypothesis_window(cam, pred.mean, pred.cov, cfg, (H, W))
+    with _stage(timer, "prior"):
+        win = hypothesis_window(cam, pred.mean, pred.cov, cfg, (H, W))
     everyone = torch.ones(pred.mean.shape[:2], dtype=torch.bool, device=pred.mean.device)
-    m = matcher(sequence_roi(win, everyone, seq, num_sequences))
+    with _stage(timer, "matching"):
+        m = matcher(sequence_roi(win, everyone, seq, num_sequences))
     # Prior (6), predicted observations (A.1)-(A.5).
-    pri = region.prior(cam, pred.mean, pred.cov, win, cfg)
-    pix = observation.predict_pixels(cam, pred.mean, win, cfg)
-    obs, obs_valid, obs_var = _window_observations(m, seq, win)
+    with _stage(timer, "prior"):
+        pri = region.prior(cam, pred.mean, pred.cov, win, cfg)
+    with _stage(timer, "observation"):
+        pix = observation.predict_pixels(cam, pred.mean, win, cfg)
     # (3)-(8) posterior and the region S_t.
-    a, b = region.uniform_ranges(cfg, W)
-    post = region.posterior(pri, obs, obs_valid, obs_var, pix.h, pix.jac, pred.cov,
-                            flow_range=a, disp_range=b, cues=cfg.region.cues)
-    reg = (post > cfg.region.t_T) & win.inside
+    with _stage(timer, "region"):
+        obs, obs_valid, obs_var = _window_observations(m, seq, win)
+        a, b = region.uniform_ranges(cfg, W)
+        post = region.posterior(pri, obs, obs_valid, obs_var, pix.h, pix.jac, pred.cov,
+                                flow_range=a, disp_range=b, cues=cfg.region.cues)
+        reg = (post > cfg.region.t_T) & win.inside
     # Section 6: shape observations.
-    sp = observation.predict_shape(cam, pred.mean, cfg)
-    disp_var_pred = torch.einsum("bkhwn,bknm,bkhwm->bkhw", pix.jac[..., 2, :], pred.cov, pix.jac[..., 2, :])
-    so = shape.observe_shape(reg, win, sp.shoulder_row, sp.shoulder_centre, sp.h[..., 0], sp.head_band,
-                             sp.d_tc, pix.on_model & win.inside, obs[..., 2], obs_valid[..., 2],
-                             pix.h[..., 2], disp_var_pred, cfg)
+    with _stage(timer, "features"):
+        sp = observation.predict_shape(cam, pred.mean, cfg)
+        disp_var_pred = torch.einsum("bkhwn,bknm,bkhwm->bkhw", pix.jac[..., 2, :], pred.cov,
+                                     pix.jac[..., 2, :])
+        so = shape.observe_shape(reg, win, sp.shoulder_row, sp.shoulder_centre, sp.h[..., 0], sp.head_band,
+                                 sp.d_tc, pix.on_model & win.inside, obs[..., 2], obs_valid[..., 2],
+                                 pix.h[..., 2], disp_var_pred, cfg)
     # (11): pixel observations on the stride grid inside S_t, then [W_s, p_B].
+    with _stage(timer, "ekf"):
+        return _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg)
+
+
+def _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) -> _Observed:
+    """Gate and information update (11)-(13) of the hypotheses from their pixel and shape observations."""
     N, K, n = pred.mean.shape
     use_pix = reg & _stride_mask(win, cfg.ekf.obs_stride)
     pix_valid = (obs_valid & use_pix.unsqueeze(-1)).reshape(N, K, -1)
-    shape_used = so.used & cfg.ekf.use_shape
+    # A region nothing was observed in is the prior's own silhouette: its shape says nothing.
+    seen = (obs_valid.any(-1) & reg).flatten(2).any(-1)
+    shape_used = so.used & seen & cfg.ekf.use_shape
     H_all = torch.cat([pix.jac.reshape(N, K, -1, n), sp.jac], -2)
     r_all = torch.cat([(obs - pix.h).reshape(N, K, -1), so.y - sp.h], -1)
     W_all = torch.cat([obs_var.reshape(N, K, -1), so.var], -1)
@@ -391,6 +426,7 @@ class Tracker:
         self.state: TrackerState | None = None
         self._prev: Tensor | None = None
         self.frame_index = -1
+        self.timer: StageTimer | None = None  # optional per-stage timing hook (see StageTimer)
 
     def match(self, left: Tensor, right: Tensor, roi: Tensor | None = None) -> MatchResult:
         """The frame's flow (from the previous left image) and disparity, per sequence."""
@@ -411,6 +447,6 @@ class Tracker:
         act = None if active is None else active.to(self.seq.device)[self.seq]
         self.state, out = step(self.state, self.cam, lambda roi: self.match(left, right, roi),
                                tuple(left.shape[-2:]), self.seq, self.cfg, self.motion, act,
-                               num_sequences=self.cameras.f.shape[0])
+                               num_sequences=self.cameras.f.shape[0], timer=self.timer)
         self._prev = left
         return out
