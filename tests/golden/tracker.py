@@ -1,0 +1,309 @@
+"""NumPy golden of one tracker frame (SPEC section 10), composed from the per-stage goldens.
+
+Plain on purpose: one target at a time, one hypothesis at a time, one pixel at a
+time, float64, the stages called in the order of SPEC section 10:
+
+matching (``golden.matching``) -> prediction (10) (``golden.ekf``) -> window (the
+union of the model's image boxes at the cubature points) -> prior (6)
+(``golden.region``) -> predicted observations (A.1)-(A.5) with finite-difference
+Jacobians (``golden.observation``) -> posterior (3) and ``S_t`` (``golden.region``)
+-> shape observations (``golden.shape``) -> validation gate and the literal gain
+update (12)-(13) (``golden.ekf``) -> extrema of ``W_s(r_y)``, mirrored candidates
+(14), elimination and the reported candidate (``golden.ekf``).
+
+A hypothesis' pixels are those of its own box (the torch tracker's window is
+that box rounded up; the extra pixels take no part). The walking-direction rule
+of ``torchtrack.candidates.walking_backwards`` is written out here, the golden
+candidate rules having no such rule.
+
+State of one target (a dict): ``mean (K, n)``, ``cov (K, n, n)``, ``alive``,
+``was_inside``, ``over_count`` (lists of ``K``) and ``history`` (``K`` lists of
+the last criteria, ``None`` where a frame had none, oldest first).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+try:
+    from tests.golden import ekf as gekf
+    from tests.golden import matching as gmatch
+    from tests.golden import observation as gobs
+    from tests.golden import person as gp
+    from tests.golden import region as gregion
+    from tests.golden import shape as gshape
+except ImportError:  # tests/ is not a package: pytest puts it on sys.path
+    from golden import ekf as gekf
+    from golden import matching as gmatch
+    from golden import observation as gobs
+    from golden import person as gp
+    from golden import region as gregion
+    from golden import shape as gshape
+
+WINDOW_PAD = 2
+RY_GRID = 72
+
+
+class Camera:
+    """One camera: intrinsics, baseline and ``Q_cw`` (4x4)."""
+
+    def __init__(self, f, cx, cy, baseline, Q_cw):
+        self.f, self.cx, self.cy, self.b = float(f), float(cx), float(cy), float(baseline)
+        self.Q_cw = np.asarray(Q_cw, dtype=np.float64)
+
+
+def model_corners(model):
+    """Eight body-frame corners of a box holding the whole model."""
+    hx = model.torso_w / 2 + model.r
+    hz = max(model.r, model.head_d / 2)
+    ys = (-model.torso_h / 2, model.torso_h / 2 + model.neck + model.head_h)
+    return [np.array([x, y, z]) for x in (-hx, hx) for y in ys for z in (-hz, hz)]
+
+
+def hypothesis_box(cam, points, free, model, H, W):
+    """``(x0, y0, x1, y1)`` inclusive pixel box of the model at the cubature points, or None."""
+    us, vs = [], []
+    for p in points:
+        q = gobs.full_state(p, free)[:6]
+        for c in model_corners(model):
+            pc = gp.to_camera(cam.Q_cw, q, c)
+            z = max(pc[2], 1e-3)
+            us.append(cam.f * pc[0] / z + cam.cx)
+            vs.append(cam.f * pc[1] / z + cam.cy)
+    x0 = math.floor(min(us)) - WINDOW_PAD
+    y0 = math.floor(min(vs)) - WINDOW_PAD
+    x1 = math.ceil(max(us)) + WINDOW_PAD
+    y1 = math.ceil(max(vs)) + WINDOW_PAD
+    if x1 < 0 or x0 > W - 1 or y1 < 0 or y0 > H - 1:
+        return None
+    return (int(min(max(x0, 0), W - 1)), int(min(max(y0, 0), H - 1)),
+            int(min(max(x1, 0), W - 1)), int(min(max(y1, 0), H - 1)))
+
+
+def match(prev, left, right, cfg, roi):
+    """Golden flow and disparity inside ``roi`` (half-open ``x0, y0, x1, y1``)."""
+    p = dataclasses.asdict(cfg.matching)
+    flow, flow_valid, var_flow = gmatch.optical_flow(prev, left, p, roi)
+    disp, disp_valid, var_disp = gmatch.disparity(left, right, p, roi)
+    return {"flow": flow, "flow_valid": flow_valid, "var_flow": var_flow,
+            "disp": disp, "disp_valid": disp_valid, "var_disp": var_disp}
+
+
+def uniform_ranges(cfg, width):
+    s = width / cfg.matching.reference_width if cfg.matching.scale_with_width else 1.0
+    return cfg.region.uniform_flow * s, cfg.region.uniform_disp * s
+
+
+def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
+    """Prior, posterior, shape and the update of one predicted hypothesis inside its box.
+
+    Returns a dict: ``mean``, ``cov``, ``criterion``, ``n_obs``, ``reason``, ``region``
+    (a set of image pixels ``(u, v)``), ``shape_used``.
+    """
+    free, model = cfg.state.free, cfg.model
+    n = len(mean)
+    mdim = n // 2
+    x0, y0, x1, y1 = box
+    pixels = [(u, v) for v in range(y0, y1 + 1) for u in range(x0, x1 + 1)]
+    # Prior (6) by the cubature rule.
+    points, weights = gregion.cubature(mean, cov, mdim, cfg.region.cubature_w0)
+    prior = gregion.prior(cam.f, cam.cx, cam.cy, cam.Q_cw, points, weights,
+                          lambda p: gobs.full_state(p, free)[:6], model, pixels)
+    # Predicted observations (A.1)-(A.3) and their Jacobians.
+    h, jac, hit, _ = gobs.predict_pixels(cam.f, cam.cx, cam.cy, cam.b, cam.Q_cw, mean, free, pixels, model)
+    # Posterior (3) and S_t.
+    a, b = uniform_ranges(cfg, W)
+    hc, wc = y1 - y0 + 1, x1 - x0 + 1
+    region = np.zeros((hc, wc), dtype=bool)
+    sil = np.zeros((hc, wc), dtype=bool)
+    d_obs, d_valid, d_pred, d_var = (np.zeros((hc, wc)) for _ in range(4))
+    d_valid = d_valid.astype(bool)
+    obs_at = []
+    for i, (u, v) in enumerate(pixels):
+        o = np.array([m["flow"][v, u, 0], m["flow"][v, u, 1], m["disp"][v, u]])
+        valid = np.array([m["flow_valid"][v, u], m["flow_valid"][v, u], m["disp_valid"][v, u]])
+        var = np.array([m["var_flow"][v, u, 0], m["var_flow"][v, u, 1], m["var_disp"][v, u]])
+        post = gregion.pixel_posterior(min(max(prior[i], 0.0), 1.0), o, valid, var, h[i], jac[i], cov, a, b,
+                                       cfg.region.cues)
+        region[v - y0, u - x0] = post > cfg.region.t_T
+        sil[v - y0, u - x0] = hit[i]
+        d_obs[v - y0, u - x0], d_valid[v - y0, u - x0] = o[2], valid[2]
+        d_pred[v - y0, u - x0] = h[i][2]
+        d_var[v - y0, u - x0] = jac[i][2] @ cov @ jac[i][2]
+        obs_at.append((o, valid, var))
+    # Section 6: shape observations.
+    sh, sJ, s_row, s_centre, band, d_tc = gobs.predict_shape(cam.f, cam.cx, cam.cy, cam.Q_cw, mean, free, model)
+    sc = cfg.shape
+    y_s, var_s, reason = gshape.observe_shape(
+        region, x0, y0, s_row, s_centre, sh[0], band, d_tc, sil, d_obs, d_valid, d_pred, d_var,
+        n_rows=sc.n_shoulder_rows, gap=sc.gap, var_floor=sc.var_floor, n_top=sc.n_top,
+        occl_ratio=sc.occl_ratio, occl_front_ratio=sc.occl_front_ratio, occl_sigma=sc.occl_sigma,
+        merge_ratio=sc.merge_ratio)
+    shape_used = reason == 0 and cfg.ekf.use_shape
+    # (11): pixel observations of S_t on the stride grid, then [W_s, p_B]; the gate; (12)-(13).
+    rows, w_diag, resid = [], [], []
+    stride = cfg.ekf.obs_stride
+    for i, (u, v) in enumerate(pixels):
+        if not region[v - y0, u - x0] or u % stride or v % stride:
+            continue
+        o, valid, var = obs_at[i]
+        for c in range(3):  # every valid component: the cues restrict only the region
+            if valid[c]:
+                rows.append(jac[i][c])
+                w_diag.append(var[c])
+                resid.append(o[c] - h[i][c])
+    if shape_used:
+        for c in range(3):
+            rows.append(sJ[c])
+            w_diag.append(var_s[c])
+            resid.append(y_s[c] - sh[c])
+    keep = []
+    sigma = cfg.ekf.gate_sigma
+    for r_i, H_i, W_i in zip(resid, rows, w_diag):
+        keep.append(sigma <= 0 or r_i * r_i <= sigma * sigma * (H_i @ cov @ H_i + W_i))
+    Hm = np.array(rows).reshape(-1, n)
+    x_new, X_new, C, n_obs = gekf.update_gain(mean, cov, Hm, np.array(w_diag), np.array(resid), keep)
+    if n_obs:
+        i_ry = _ry_slot(cfg)
+        if i_ry is not None:
+            x_new = x_new.copy()
+            x_new[i_ry] = gekf.wrap(x_new[i_ry])
+    reg_pixels = {(u, v) for (u, v) in pixels if region[v - y0, u - x0]}
+    return {"mean": x_new, "cov": X_new, "criterion": C, "n_obs": n_obs, "reason": reason,
+            "region": reg_pixels, "shape_used": bool(shape_used)}
+
+
+def _ry_slot(cfg):
+    names = gekf.free_names(cfg.state.free)
+    return names.index("ry") if "ry" in names else None
+
+
+def walking_backwards(mean, cfg):
+    """The chest faces away from the horizontal velocity at a speed above ``facing_speed``."""
+    names = gekf.free_names(cfg.state.free)
+    if cfg.candidates.facing_speed <= 0 or not {"ry", "tx", "tz"} <= set(names):
+        return False
+    m = len(names)
+    ry, vx, vz = mean[names.index("ry")], mean[m + names.index("tx")], mean[m + names.index("tz")]
+    return math.hypot(vx, vz) > cfg.candidates.facing_speed and math.sin(ry) * vx + math.cos(ry) * vz < 0
+
+
+def width_extrema(cam, mean, cfg):
+    """Extrema of ``W_s(r_y)`` (A.4) over a 72-point grid at the state's other components."""
+    grid = [-math.pi + 2 * math.pi * g / RY_GRID for g in range(RY_GRID)]
+    q = gobs.full_state(mean, cfg.state.free)[:6]
+    width = []
+    for ry in grid:
+        qq = q.copy()
+        qq[1] = ry
+        width.append(gp.shoulder(cam.f, cam.cx, cam.cy, cam.Q_cw, qq, cfg.model)[0])
+    return gekf.extrema(width, grid)
+
+
+def step(state, cam, m, H, W, cfg):
+    """One frame for one target: ``(new state, output)``.
+
+    ``m`` is the frame's matching (:func:`match`) covering every alive hypothesis'
+    box. The output holds per slot ``criterion``, ``n_obs``, ``reason``, ``region``
+    (set of pixels), ``box`` and the ``reported`` slot.
+    """
+    free = cfg.state.free
+    F, U = gekf.motion_model(free, cfg.ekf.acc_rot, cfg.ekf.acc_trans)
+    K = len(state["alive"])
+    n = F.shape[0]
+    means, covs = [], []
+    for k in range(K):
+        x, X = gekf.predict(state["mean"][k], state["cov"][k], F, U)
+        means.append(x)
+        covs.append(X)
+    crit, n_obs, reason, regions, boxes = [0.0] * K, [0] * K, [0] * K, [set()] * K, [None] * K
+    for k in range(K):
+        if not state["alive"][k]:
+            continue
+        points, _ = gregion.cubature(means[k], covs[k], n // 2, cfg.region.cubature_w0)
+        box = hypothesis_box(cam, points, free, cfg.model, H, W)
+        boxes[k] = box
+        if box is None:
+            reason[k] = 1
+            continue
+        got = observe_hypothesis(cam, means[k], covs[k], box, m, cfg, W)
+        means[k], covs[k] = got["mean"], got["cov"]
+        crit[k], n_obs[k], reason[k], regions[k] = got["criterion"], got["n_obs"], got["reason"], got["region"]
+    # (14), (15): candidates.
+    observed = [n_obs[k] > 0 for k in range(K)]
+    i_ry = _ry_slot(cfg)
+    alive, over, hist = list(state["alive"]), list(state["over_count"]), [list(h) for h in state["history"]]
+    inside = list(state["was_inside"])
+    if i_ry is not None:
+        ext = [width_extrema(cam, means[k], cfg) for k in range(K)]
+        means, covs, alive, inside, added, _ = gekf.mirror(means, covs, state["alive"], ext, state["was_inside"],
+                                                          cfg.candidates.vicinity_deg, i_ry, i_ry + n // 2)
+        for k in range(K):
+            if added[k]:
+                over[k], hist[k] = 0, []
+    back = [walking_backwards(means[k], cfg) for k in range(K)]
+    plausible_exists = any(alive[k] and not back[k] for k in range(K))
+    # Elimination with the walking-direction rule: an implausible candidate counts as over the ratio.
+    obs = [alive[k] and observed[k] and state["alive"][k] for k in range(K)]
+    vals = [crit[k] for k in range(K) if obs[k]]
+    best = min(vals) if vals else None
+    removed = [False] * K
+    for k in range(K):
+        if not alive[k]:
+            hist[k] = []
+            continue
+        if obs[k]:
+            is_over = crit[k] > cfg.candidates.elim_ratio * best or (back[k] and plausible_exists)
+            over[k] = over[k] + 1 if is_over else 0
+            hist[k].append(crit[k])
+        else:
+            hist[k].append(None)
+        hist[k] = hist[k][-cfg.candidates.elim_frames:]
+        if over[k] >= cfg.candidates.elim_frames:
+            removed[k], alive[k], over[k], hist[k] = True, False, 0, []
+    inside = [inside[k] and alive[k] for k in range(K)]
+    plausible_exists = any(alive[k] and not back[k] for k in range(K))
+    eligible = [alive[k] and not (back[k] and plausible_exists) for k in range(K)]
+    reported = gekf.reported(eligible, hist)
+    new = {"mean": means, "cov": covs, "alive": alive, "was_inside": inside, "over_count": over, "history": hist}
+    out = {"criterion": crit, "n_obs": n_obs, "reason": reason, "region": regions, "box": boxes,
+           "reported": reported, "removed": removed}
+    return new, out
+
+
+def roi_of(state, cam, cfg, H, W):
+    """Half-open box holding every alive hypothesis' box at the prediction (where matching is needed)."""
+    F, U = gekf.motion_model(cfg.state.free, cfg.ekf.acc_rot, cfg.ekf.acc_trans)
+    n = F.shape[0]
+    boxes = []
+    for k in range(len(state["alive"])):
+        if state["alive"][k]:
+            x, X = gekf.predict(state["mean"][k], state["cov"][k], F, U)
+            points, _ = gregion.cubature(x, X, n // 2, cfg.region.cubature_w0)
+            b = hypothesis_box(cam, points, cfg.state.free, cfg.model, H, W)
+            if b is not None:
+                boxes.append(b)
+    if not boxes:
+        return (0, 0, 1, 1)
+    return (min(b[0] for b in boxes), min(b[1] for b in boxes), max(b[2] for b in boxes) + 1,
+            max(b[3] for b in boxes) + 1)
+
+
+def track_frame(state, cam, prev, left, right, cfg):
+    """Golden matching inside the hypotheses' boxes, then :func:`step`."""
+    H, W = left.shape
+    m = match(prev, left, right, cfg, roi_of(state, cam, cfg, H, W))
+    return step(state, cam, m, H, W, cfg)
+
+
+def state_of(mean, cov, alive, was_inside, over_count, history, history_valid):
+    """A target's state dict from per-slot arrays (e.g. one target of the torch tracker's state)."""
+    K = len(alive)
+    return {"mean": [np.asarray(mean[k], dtype=np.float64) for k in range(K)],
+            "cov": [np.asarray(cov[k], dtype=np.float64) for k in range(K)],
+            "alive": [bool(a) for a in alive], "was_inside": [bool(a) for a in was_inside],
+            "over_count": [int(c) for c in over_count],
+            "history": [[float(h) if ok else None for h, ok in zip(history[k], history_valid[k])]
+                        if alive[k] else [] for k in range(K)]}

@@ -1,0 +1,83 @@
+"""The torch tracker's frame (SPEC 10) against the NumPy golden of one frame (``tests/golden/tracker.py``).
+
+A tiny clip of the demo scene; for each of two frames both start from the torch
+tracker's previous state and use the same matching (the matching has its own
+golden tests), so the comparison covers the composition of the stages: window,
+prior, predicted observations, posterior, shape, gate, update and candidates.
+"""
+import numpy as np
+import pytest
+import torch
+
+from torchtrack.config import Config
+from torchtrack.matching import match
+from torchtrack.synth.scenarios import load_scenario
+from torchtrack.synth.sequence import init_box, iter_frames
+from torchtrack.tracker import Tracker
+
+try:
+    from tests.golden import tracker as golden
+except ImportError:  # tests/ is not a package: pytest puts it on sys.path
+    from golden import tracker as golden
+
+CFG = Config().replace(**{"candidates.max_candidates": 4})
+SIZE = (120, 90)
+FRAMES = 4
+
+
+@pytest.fixture(scope="module")
+def frames():
+    sc = load_scenario("demo", frames=FRAMES, size=SIZE)
+    fr = list(iter_frames(sc))
+    b = init_box(fr[0].mask, sc.target)
+    box = torch.tensor([b[0], b[1], b[2] + 1, b[3] + 1], dtype=torch.float32)
+    return sc.camera(), torch.stack([f.left for f in fr]), torch.stack([f.right for f in fr]), box
+
+
+def _golden_state(trk):
+    est, track = trk.state.est, trk.state.track
+    return golden.state_of(est.mean[0].double().numpy(), est.cov[0].double().numpy(),
+                           *(t[0].numpy() for t in track))
+
+
+def _numpy_match(m):
+    return {k: getattr(m, k)[0].double().numpy() for k in m._fields}
+
+
+@pytest.mark.slow
+def test_tracker_frame_agrees_with_the_golden(frames):
+    cam_t, left, right, box = frames
+    trk = Tracker(CFG, cam_t, boxes=box[None])
+    trk.update(left[0][None], right[0][None])
+    trk.update(left[1][None], right[1][None])
+    cam = golden.Camera(cam_t.f[0], cam_t.cx[0], cam_t.cy[0], cam_t.baseline[0], cam_t.Q_cw[0].double().numpy())
+    H, W = SIZE[1], SIZE[0]
+    compared = 0
+    for t in (2, 3):
+        state = _golden_state(trk)
+        m = _numpy_match(match(left[t - 1][None], left[t][None], right[t][None], CFG))
+        g_state, g_out = golden.step(state, cam, m, H, W, CFG)
+        out = trk.update(left[t][None], right[t][None])
+        alive = out.alive[0].tolist()
+        assert alive == g_state["alive"]
+        assert int(out.reported[0]) == g_out["reported"]
+        for k in range(len(alive)):
+            if not state["alive"][k]:
+                continue
+            compared += 1
+            n_t, n_g = int(out.n_obs[0, k]), g_out["n_obs"][k]
+            # Thresholds (S_t, the gate) may flip for a pixel or two between float32 and float64.
+            assert abs(n_t - n_g) <= max(3, 0.02 * n_g), (t, k, n_t, n_g)
+            reg_t = out.region_mask((H, W), torch.tensor([k]))[0].nonzero().flip(-1).tolist()
+            reg_t = {tuple(p) for p in reg_t}
+            reg_g = g_out["region"][k]
+            union = reg_t | reg_g
+            assert len(reg_t ^ reg_g) <= max(2, 0.02 * len(union)), (t, k, len(reg_t ^ reg_g), len(union))
+            assert int(out.shape_reason[0, k]) == g_out["reason"][k]
+            if n_g:
+                assert float(out.criterion[0, k]) == pytest.approx(g_out["criterion"][k], rel=0.03, abs=1e-3)
+            mean_t = trk.state.est.mean[0, k].double().numpy()
+            cov_t = trk.state.est.cov[0, k].double().numpy()
+            np.testing.assert_allclose(mean_t, g_state["mean"][k], atol=2e-3, rtol=1e-2)
+            np.testing.assert_allclose(cov_t, g_state["cov"][k], atol=1e-5, rtol=2e-2)
+    assert compared >= 2

@@ -1,0 +1,300 @@
+"""End-to-end speed of the tracker: frames per second, stage shares, peak memory, the NumPy golden.
+
+    python scripts/bench.py                              # B = 1, 8, 32, eager and compiled
+    python scripts/bench.py --batches 1 8 --frames 6 --no-compile --json out/bench.json
+
+Every scenario of the synthetic set is rendered once at 320x240 (``--size``);
+a batch of ``B`` sequences, one target each, cycles through them. Frames 0 and
+1 initialise (SPEC section 9); the figures are over the tracked frames 2..T-1:
+``fps = B x frames / seconds`` in aggregate. ``compiled`` runs the matching
+through ``torch.compile`` (``matching.compile=true``); its first pass over the
+clip (the compilation) is timed apart and left out of the fps. The NumPy golden
+(``tests/golden/tracker.py``, plain loops) tracks a short clip at a small size in
+the same run, and the torch tracker tracks the same clip for the ratio. Peak
+memory is the resident set size (VmHWM, reset before each batch size where the
+kernel allows it).
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import resource
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Iterator, NamedTuple, Sequence
+
+import torch
+
+from torchtrack.camera import Camera
+from torchtrack.config import Config, ConfigError, load_config
+
+STAGES = ("matching", "prior", "observation", "region", "features", "ekf")
+
+
+class Clip(NamedTuple):
+    """One rendered sequence: camera ``(1,)``, images ``(T, H, W)``, first rectangle ``(4,)`` half-open."""
+
+    name: str
+    camera: Camera
+    left: torch.Tensor
+    right: torch.Tensor
+    box: torch.Tensor
+
+
+class StageClock:
+    """A :data:`torchtrack.tracker.StageTimer` that adds up wall-clock seconds per stage name."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+
+    @contextlib.contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] += time.perf_counter() - t0
+
+
+def render_clips(names: Sequence[str], frames: int, size: tuple[int, int],
+                 cache: Path | None = None) -> list[Clip]:
+    """Render ``frames`` frames of each named scenario at ``size = (W, H)``, kept in ``cache`` (a folder).
+
+    A cached clip with at least ``frames`` frames is reused (rendering is slow on a CPU).
+    """
+    from torchtrack.synth.scenarios import load_scenario
+    from torchtrack.synth.sequence import init_box, iter_frames
+
+    clips = []
+    for name in names:
+        path = None if cache is None else cache / f"{name}_{size[0]}x{size[1]}.pt"
+        if path is not None and path.exists():
+            saved = torch.load(path)
+            if saved["left"].shape[0] >= frames:
+                clips.append(Clip(name, Camera(*saved["camera"]), saved["left"][:frames],
+                                  saved["right"][:frames], saved["box"]))
+                continue
+        sc = load_scenario(name, frames=frames, size=size)
+        rendered = list(iter_frames(sc))
+        b = init_box(rendered[0].mask, sc.target)
+        # init_box is inclusive; the tracker takes [x0, x1) x [y0, y1).
+        box = torch.tensor([b[0], b[1], b[2] + 1, b[3] + 1], dtype=torch.float32)
+        clip = Clip(name, sc.camera(), torch.stack([f.left for f in rendered]),
+                    torch.stack([f.right for f in rendered]), box)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp")
+            torch.save({"camera": tuple(clip.camera), "left": clip.left, "right": clip.right, "box": box}, tmp)
+            os.replace(tmp, path)
+        clips.append(clip)
+    return clips
+
+
+def _batch(clips: Sequence[Clip], B: int) -> tuple[Camera, list[int], torch.Tensor]:
+    pick = [i % len(clips) for i in range(B)]
+    cams = Camera(*(torch.cat([getattr(clips[i].camera, f) for i in pick]) for f in Camera._fields))
+    return cams, pick, torch.stack([clips[i].box for i in pick])
+
+
+def track_batch(cfg: Config, clips: Sequence[Clip], B: int, timer: StageClock | None = None) -> tuple[float, int]:
+    """Track ``B`` cycled clips; ``(seconds of the tracked frames, number of tracked frames)``."""
+    from torchtrack.tracker import Tracker
+
+    cams, pick, boxes = _batch(clips, B)
+    trk = Tracker(cfg, cams, boxes=boxes)
+    T = min(c.left.shape[0] for c in clips)
+    seconds, steps = 0.0, 0
+    for t in range(T):
+        left = torch.stack([clips[i].left[t] for i in pick])
+        right = torch.stack([clips[i].right[t] for i in pick])
+        if t >= 2:
+            trk.timer = timer
+        t0 = time.perf_counter()
+        trk.update(left, right)
+        if t >= 2:
+            seconds += time.perf_counter() - t0
+            steps += 1
+    return seconds, steps
+
+
+def _reset_peak_rss() -> bool:
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def peak_rss_gib() -> float:
+    """Peak resident set size of this process since the last reset, GiB."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 2 ** 20
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
+
+
+def golden_fps(cfg: Config, clip: Clip) -> tuple[float, int]:
+    """Frames per second of the NumPy golden tracker frame on ``clip`` (tracked frames 2..T-1).
+
+    The golden covers the per-frame step; frames 0 and 1 are initialised by the
+    torch tracker and its state handed over.
+    """
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    from tests.golden import tracker as golden
+    from torchtrack.tracker import Tracker
+
+    trk = Tracker(cfg, clip.camera, boxes=clip.box[None])
+    trk.update(clip.left[0][None], clip.right[0][None])
+    trk.update(clip.left[1][None], clip.right[1][None])
+    est, track = trk.state.est, trk.state.track
+    state = golden.state_of(est.mean[0].double().numpy(), est.cov[0].double().numpy(),
+                            *(t[0].numpy() for t in track))
+    c = clip.camera
+    cam = golden.Camera(c.f[0], c.cx[0], c.cy[0], c.baseline[0], c.Q_cw[0].double().numpy())
+    seconds, steps = 0.0, 0
+    for t in range(2, clip.left.shape[0]):
+        t0 = time.perf_counter()
+        state, _ = golden.track_frame(state, cam, clip.left[t - 1].double().numpy(),
+                                      clip.left[t].double().numpy(), clip.right[t].double().numpy(), cfg)
+        seconds += time.perf_counter() - t0
+        steps += 1
+    return steps / seconds, steps
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="bench", description=__doc__.split("\n")[0])
+    p.add_argument("--batches", type=int, nargs="+", default=[1, 8, 32], help="batch sizes B (default 1 8 32)")
+    p.add_argument("--frames", type=int, default=8, help="frames per clip, the first two initialise (default 8)")
+    p.add_argument("--size", type=int, nargs=2, default=[320, 240], metavar=("W", "H"), help="image size")
+    p.add_argument("--scenario", nargs="+", default=None, help="scenarios (default: the whole set)")
+    p.add_argument("--no-compile", action="store_true", help="eager only")
+    p.add_argument("--repeats", type=int, default=2, help="timed runs per setting; the best counts (default 2)")
+    p.add_argument("--golden-frames", type=int, default=3, help="golden clip length, >= 3 (default 3)")
+    p.add_argument("--golden-size", type=int, nargs=2, default=[120, 90], metavar=("W", "H"),
+                   help="golden clip image size (default 120 90)")
+    p.add_argument("--no-golden", action="store_true", help="skip the golden")
+    p.add_argument("--config", action="append", default=[], help="YAML config file(s)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override (default candidates.max_candidates=4)")
+    p.add_argument("--cache", type=Path, default=None,
+                   help="folder of rendered clips (default: the torchtrack cache folder, bench/)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--json", type=Path, default=None, help="write the figures here")
+    return p
+
+
+def _fmt(x: float | None, nd: int = 2) -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        cfg = load_config(args.config, ["candidates.max_candidates=4"] + list(args.set))
+    except ConfigError as e:
+        print(f"bench: {e}", file=sys.stderr)
+        return 2
+    if args.frames < 3 or args.golden_frames < 3:
+        print("bench: --frames and --golden-frames must be at least 3 (two frames initialise)", file=sys.stderr)
+        return 2
+    from torchtrack.synth.scenarios import scenario_names
+
+    names = args.scenario or scenario_names()
+    size = (int(args.size[0]), int(args.size[1]))
+    t0 = time.perf_counter()
+    if args.cache is None:
+        from torchtrack.cli.batch_track import default_cache
+
+        args.cache = default_cache() / "bench"
+    clips = render_clips(names, args.frames, size, args.cache)
+    print(f"rendered {len(clips)} scenarios x {args.frames} frames at {size[0]}x{size[1]} "
+          f"in {time.perf_counter() - t0:.1f} s; torch threads {torch.get_num_threads()}, "
+          f"load average {os.getloadavg()[0]:.1f}")
+    modes = ["eager"] if args.no_compile else ["eager", "compiled"]
+    fps: dict[int, dict[str, float]] = {}
+    compile_s: dict[int, float] = {}
+    rss: dict[int, float] = {}
+    shares: dict[str, float] = {}
+    stage_seconds: dict[int, dict[str, float]] = {}
+    for B in args.batches:
+        _reset_peak_rss()
+        fps[B] = {}
+        for mode in modes:
+            mcfg = cfg.replace(**{"matching.compile": mode == "compiled"})
+            if mode == "compiled":
+                first, steps = track_batch(mcfg, clips, B)  # compiles on first use
+            best = math.inf
+            for _ in range(max(1, args.repeats)):
+                sec, steps = track_batch(mcfg, clips, B)
+                best = min(best, sec)
+            fps[B][mode] = B * steps / best
+            if mode == "compiled":
+                compile_s[B] = max(0.0, first - best)
+        # Stage shares from one more eager run with the clock on.
+        clock = StageClock()
+        track_batch(cfg, clips, B, clock)
+        stage_seconds[B] = dict(clock.seconds)
+        rss[B] = peak_rss_gib()
+        line = "  ".join(f"{m} {fps[B][m]:7.2f} fps" for m in modes)
+        print(f"B={B:3d}  {line}  peak RSS {rss[B]:.2f} GiB", flush=True)
+    big = max(args.batches)
+    total = sum(stage_seconds[big].values())
+    shares = {k: stage_seconds[big].get(k, 0.0) / total for k in STAGES}
+
+    g_fps = None
+    ref_fps = None
+    if not args.no_golden:
+        gsize = (int(args.golden_size[0]), int(args.golden_size[1]))
+        gclip = render_clips([names[0]], args.golden_frames, gsize, args.cache)[0]
+        g_fps, _ = golden_fps(cfg, gclip)
+        best = math.inf
+        for _ in range(max(1, args.repeats)):
+            best = min(best, track_batch(cfg, [gclip], 1)[0])
+        ref_fps = (args.golden_frames - 2) / best
+    ratio = None if g_fps is None else ref_fps / g_fps
+
+    print()
+    print(f"frames/s in aggregate (B x frames / s), {size[0]}x{size[1]}, "
+          f"{cfg.candidates.max_candidates} candidate slots, {args.frames - 2} tracked frames")
+    head = "| B | " + " | ".join(modes) + (" | compile s" if "compiled" in modes else "") + " | peak RSS GiB |"
+    print(head)
+    print("|" + "---|" * (head.count("|") - 1))
+    for B in args.batches:
+        cells = [f"{fps[B][m]:.2f}" for m in modes]
+        if "compiled" in modes:
+            cells.append(f"{compile_s[B]:.1f}")
+        print(f"| {B} | " + " | ".join(cells) + f" | {rss[B]:.2f} |")
+    print()
+    print(f"stage shares at B={big} (eager): " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in shares.items()))
+    if g_fps is not None:
+        print(f"golden {gsize[0]}x{gsize[1]} '{names[0]}': {g_fps:.3f} fps; torch eager B=1 on the same clip "
+              f"{ref_fps:.2f} fps: ratio {ratio:.0f}x")
+    if len(args.batches) > 1:
+        lo = min(args.batches)
+        print(f"speed-up of B={big} over B={lo} (eager, aggregate): {fps[big]['eager'] / fps[lo]['eager']:.2f}x; "
+              f"peak RSS ratio {rss[big] / rss[lo]:.2f} for a batch ratio {big / lo:.0f}")
+    print(f"load average now {os.getloadavg()[0]:.1f}")
+    if args.json:
+        out = {"fps": {str(B): fps[B] for B in args.batches}, "golden_fps": g_fps, "ratio_golden": ratio,
+               "peak_rss_gib": max(rss.values()), "peak_rss_gib_per_batch": {str(B): rss[B] for B in args.batches},
+               "compile_s": {str(B): s for B, s in compile_s.items()}, "stage_shares": shares,
+               "stage_seconds": {str(B): s for B, s in stage_seconds.items()},
+               "golden_ref_fps": ref_fps, "size": list(size), "frames": args.frames,
+               "scenarios": list(names), "threads": torch.get_num_threads(),
+               "load_average": os.getloadavg()[0]}
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
