@@ -96,6 +96,9 @@ class FrameOutput(NamedTuple):
         region: ``(B, K, Hc, Wc)`` bool ``S_t`` in window coordinates.
         window_x0, window_y0: ``(B, K)`` where each window sits in the image.
         shape_obs: ``(B, K, 3)`` the observed ``[W_s, p_B]`` (valid where ``shape_reason == 0``).
+        posterior: ``(B, K, Hc, Wc)`` float posterior (3) in window coordinates like ``region``
+            (``region == posterior > t_T``); NaN where it was not evaluated (outside the
+            hypothesis' window in the image, dead slots, the initial frame).
     """
 
     state: Tensor
@@ -110,6 +113,7 @@ class FrameOutput(NamedTuple):
     window_x0: Tensor
     window_y0: Tensor
     shape_obs: Tensor
+    posterior: Tensor | None = None
 
     def region_mask(self, image_size: tuple[int, int], slot: Tensor | None = None) -> Tensor:
         """``(B, H, W)`` bool region of the reported (or given) candidate in image coordinates."""
@@ -238,6 +242,7 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
     x0 = torch.zeros(B * K, dtype=torch.long, device=mean.device)
     y0 = torch.zeros_like(x0)
     region_out = torch.zeros(B * K, 1, 1, dtype=torch.bool, device=mean.device)
+    posterior = torch.full((B * K, 1, 1), math.nan, dtype=mean.dtype, device=mean.device)
     if idx.numel():
         b_of = idx // K
         got = _observe_and_update(
@@ -249,6 +254,8 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         in_image[idx], x0[idx], y0[idx] = got.in_image[:, 0], got.x0[:, 0], got.y0[:, 0]
         region_out = torch.zeros((B * K,) + got.region.shape[2:], dtype=torch.bool, device=mean.device)
         region_out[idx] = got.region[:, 0]
+        posterior = torch.full((B * K,) + got.region.shape[2:], math.nan, dtype=mean.dtype, device=mean.device)
+        posterior[idx] = got.posterior[:, 0]
     est = ekf.GaussianState(mean.reshape(B, K, n), cov.reshape(B, K, n, n))
     criterion, n_obs = criterion.reshape(B, K), n_obs.reshape(B, K)
     shape_used, in_image = shape_used.reshape(B, K), in_image.reshape(B, K)
@@ -282,7 +289,8 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         state=to_full(est.mean, cfg.state.free), cov=est.cov, criterion=criterion,
         alive=track.alive, reported=reported, flags=flags, shape_reason=reason.reshape(B, K),
         n_obs=n_obs, region=region_out.reshape((B, K) + region_out.shape[1:]),
-        window_x0=x0.reshape(B, K), window_y0=y0.reshape(B, K), shape_obs=shape_obs.reshape(B, K, 3))
+        window_x0=x0.reshape(B, K), window_y0=y0.reshape(B, K), shape_obs=shape_obs.reshape(B, K, 3),
+        posterior=posterior.reshape((B, K) + posterior.shape[1:]))
     return TrackerState(est, track, reported), out
 
 
@@ -299,6 +307,7 @@ class _Observed(NamedTuple):
     shape_obs: Tensor
     shape_used: Tensor
     in_image: Tensor
+    posterior: Tensor | None = None
 
 
 def _observe_and_update(pred: ekf.GaussianState, cam: Camera, seq: Tensor,
@@ -334,7 +343,8 @@ def _observe_and_update(pred: ekf.GaussianState, cam: Camera, seq: Tensor,
                                  pix.h[..., 2], disp_var_pred, cfg)
     # (11): pixel observations on the stride grid inside S_t, then [W_s, p_B].
     with _stage(timer, "ekf"):
-        return _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg)
+        got = _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg)
+    return got._replace(posterior=torch.where(win.inside, post, torch.full_like(post, math.nan)))
 
 
 def _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) -> _Observed:
@@ -392,7 +402,8 @@ def start(cam: Camera, m: MatchResult, seq: Tensor, cfg: Config,
         reported=reported, flags=flags | FLAG_NO_SHAPE, shape_reason=torch.zeros(B, K, dtype=torch.int8,
                                                                                  device=zeros.device),
         n_obs=izeros, region=region0, window_x0=izeros, window_y0=izeros,
-        shape_obs=torch.zeros(B, K, 3, dtype=est.mean.dtype, device=est.mean.device))
+        shape_obs=torch.zeros(B, K, 3, dtype=est.mean.dtype, device=est.mean.device),
+        posterior=torch.full(region0.shape, math.nan, dtype=est.mean.dtype, device=est.mean.device))
     return TrackerState(est, track, reported), out
 
 
