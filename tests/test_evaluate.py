@@ -1,4 +1,4 @@
-"""evaluate on a tiny synthetic dataset (the demo scene, 4 frames at 96x72) tracked by batch_track.
+"""evaluate on a tiny synthetic dataset (the demo scene, 4 frames at 160x120) tracked by batch_track.
 
 The dataset is rendered and tracked once per module; the sweep (one more tracking pass)
 once; the ablations (three more) only in the slow test.
@@ -23,7 +23,7 @@ from torchtrack.evaluation import track_metrics
 from torchtrack.rigid import STATE_NAMES
 from torchtrack.tracker import FrameOutput
 
-SIZE = (96, 72)
+SIZE = (160, 120)  # the smallest where the demo person initialises
 FRAMES = 4
 K = 4
 FAST = ["--quiet", "--set", f"candidates.max_candidates={K}"]
