@@ -250,6 +250,13 @@ def region_errors(posterior: np.ndarray, target: np.ndarray, thresholds: Seq[flo
 
     Returns:
         ``fp (M,)``, ``background ()``, ``fn (M,)``, ``target ()`` counts.
+
+    Example:
+        >>> post = np.array([[np.nan, 0.9, 0.6], [0.1, 0.4, np.nan]])
+        >>> target = np.array([[True, True, False], [False, True, True]])
+        >>> c = region_errors(post, target, [0.3, 0.5])
+        >>> c["fp"].tolist(), int(c["background"]), c["fn"].tolist(), int(c["target"])
+        ([1, 1], 2, [2, 3], 4)
     """
     window = np.isfinite(posterior)
     p = np.where(window, posterior, -np.inf)
@@ -428,7 +435,9 @@ def evaluate(results_dir: Path, data: Seq[Path], *, sweep: bool = False, ablatio
     if sweep:
         again, counts = _retrack(names, results, datasets, runs_by_seq, {}, device, batch_size, thresholds,
                                  progress, "sweep")
-        total = {k: sum(counts[n][k] for n in counts) for k in ("fp", "background", "fn", "target")}
+        zero = {"fp": np.zeros(len(thresholds), np.int64), "background": 0, "fn": np.zeros(len(thresholds), np.int64),
+                "target": 0}  # no frame after the initial one
+        total = {k: sum((counts[n][k] for n in counts), zero[k]) for k in zero}
         e_n, e_p = _rates(total)
         report["sweep"] = {
             "t_T": list(thresholds), "E_n": e_n, "E_p": e_p,
@@ -492,6 +501,9 @@ def _save(fig, path: Path) -> Path:
     os.close(fd)
     try:
         fig.savefig(tmp)
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # mkstemp made it private
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -508,7 +520,9 @@ def plot_errors(path: Path, runs_by_variant: dict[str, list[TargetRun]], title: 
     styles = {"results": "-", "no_shape": "--", "flow_only": ":", "depth_only": "-."}
     for variant, runs in runs_by_variant.items():
         for r in runs:
-            label = f"{r.sequence} #{r.target}" + ("" if variant == "results" else f" ({LABELS.get(variant, variant)})")
+            label = f"{r.sequence} #{r.target}"
+            if len(runs_by_variant) > 1:
+                label += f" ({LABELS.get('full' if variant == 'results' else variant, variant)})"
             ls = styles.get(variant, "-")
             line, = ax_p.plot(r.frames, 100 * position_error_m(r.state, r.truth), ls, marker=".", ms=3, lw=1.2,
                               label=label)
