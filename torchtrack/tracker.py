@@ -154,6 +154,25 @@ def _stage(timer: StageTimer | None, name: str) -> ContextManager:
     return _NO_TIMER if timer is None else timer(name)
 
 
+_COMPILED_STAGES: dict[str, Callable] = {}  # torch.compile'd stages, made on first use
+
+
+def _stages(compiled: bool) -> tuple[Callable, Callable]:
+    """``(prior, posterior)``: the region stages, eager or through ``torch.compile``.
+
+    Both are elementwise maths over ``(N, P, Hc, Wc)``, which the compiler fuses
+    (one pass instead of dozens of full-size temporaries); ``dynamic=True`` keeps
+    one graph over batch and window sizes. The compiled ones agree to float32
+    rounding (about 1e-7), not bit for bit.
+    """
+    if not compiled:
+        return region.prior, region.posterior
+    if not _COMPILED_STAGES:
+        _COMPILED_STAGES["prior"] = torch.compile(region.prior, dynamic=True)
+        _COMPILED_STAGES["posterior"] = torch.compile(region.posterior, dynamic=True)
+    return _COMPILED_STAGES["prior"], _COMPILED_STAGES["posterior"]
+
+
 def _ry_slot(cfg: Config) -> int | None:
     """Index of ``r_y`` in the free state, or ``None`` when it is not free."""
     idx = free_indices(cfg.state.free)
@@ -201,7 +220,7 @@ def sequence_roi(window: Window, alive: Tensor, seq: Tensor, num_sequences: int)
 def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], MatchResult],
          image_size: tuple[int, int], seq: Tensor, cfg: Config, motion: tuple[Tensor, Tensor],
          active: Tensor | None = None, num_sequences: int | None = None,
-         timer: StageTimer | None = None) -> tuple[TrackerState, FrameOutput]:
+         timer: StageTimer | None = None, compiled: bool = False) -> tuple[TrackerState, FrameOutput]:
     """One frame of SPEC section 10 for all targets and candidates.
 
     Args:
@@ -217,6 +236,7 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         active: ``(B,)`` bool, targets whose sequence has this frame (others are frozen).
         num_sequences: ``S`` (default ``seq.max() + 1``).
         timer: optional :data:`StageTimer` around each stage (``None``: no cost).
+        compiled: run the prior and the posterior through ``torch.compile`` (see :func:`_stages`).
 
     Returns:
         the next :class:`TrackerState` and this frame's :class:`FrameOutput`.
@@ -247,7 +267,7 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         b_of = idx // K
         got = _observe_and_update(
             ekf.GaussianState(mean[idx, None], cov[idx, None]), cam.index(b_of), seq[b_of], matcher,
-            (H, W), S, cfg, timer)
+            (H, W), S, cfg, timer, compiled)
         mean[idx], cov[idx] = got.est.mean[:, 0], got.est.cov[:, 0]
         criterion[idx], n_obs[idx] = got.criterion[:, 0], got.n_obs[:, 0]
         reason[idx], shape_obs[idx], shape_used[idx] = got.reason[:, 0], got.shape_obs[:, 0], got.shape_used[:, 0]
@@ -312,7 +332,8 @@ class _Observed(NamedTuple):
 
 def _observe_and_update(pred: ekf.GaussianState, cam: Camera, seq: Tensor,
                         matcher: Callable[[Tensor | None], MatchResult], image_size: tuple[int, int],
-                        num_sequences: int, cfg: Config, timer: StageTimer | None = None) -> _Observed:
+                        num_sequences: int, cfg: Config, timer: StageTimer | None = None,
+                        compiled: bool = False) -> _Observed:
     """Window, matching, prior, predicted observations, region, shape and EKF update of hypotheses."""
     H, W = image_size
     # Windows; the matching (once per sequence) only where some prior can be > 0.
@@ -322,15 +343,16 @@ def _observe_and_update(pred: ekf.GaussianState, cam: Camera, seq: Tensor,
     with _stage(timer, "matching"):
         m = matcher(sequence_roi(win, everyone, seq, num_sequences))
     # Prior (6), predicted observations (A.1)-(A.5).
+    prior_fn, posterior_fn = _stages(compiled)
     with _stage(timer, "prior"):
-        pri = region.prior(cam, pred.mean, pred.cov, win, cfg)
+        pri = prior_fn(cam, pred.mean, pred.cov, win, cfg)
     with _stage(timer, "observation"):
         pix = observation.predict_pixels(cam, pred.mean, win, cfg)
     # (3)-(8) posterior and the region S_t.
     with _stage(timer, "region"):
         obs, obs_valid, obs_var = _window_observations(m, seq, win)
         a, b = region.uniform_ranges(cfg, W)
-        post = region.posterior(pri, obs, obs_valid, obs_var, pix.h, pix.jac, pred.cov,
+        post = posterior_fn(pri, obs, obs_valid, obs_var, pix.h, pix.jac, pred.cov,
                                 flow_range=a, disp_range=b, cues=cfg.region.cues)
         reg = (post > cfg.region.t_T) & win.inside
     # Section 6: shape observations.
@@ -415,6 +437,8 @@ class Tracker:
         cameras: ``(S,)`` cameras, one per sequence.
         seq: ``(B,)`` long, the sequence of each target (default: one target per sequence).
         boxes: optional ``(B, 4)`` first-frame rectangles (NaN rows: none).
+        compiled: run the region stages through ``torch.compile`` (the matching has its
+            own switch, ``matching.compile``); the first frames compile (tens of seconds).
 
     Feed frames with :meth:`update` ``(left, right)`` of shape ``(S, H, W)``; the
     first two calls initialise (the camera is static in the first pair): frame 0
@@ -422,7 +446,7 @@ class Tracker:
     """
 
     def __init__(self, cfg: Config, cameras: Camera, seq: Tensor | None = None,
-                 boxes: Tensor | None = None) -> None:
+                 boxes: Tensor | None = None, compiled: bool = False) -> None:
         check_camera(cameras, "tracker cameras")
         S = cameras.f.shape[0]
         self.cfg = cfg
@@ -438,6 +462,7 @@ class Tracker:
         self._prev: Tensor | None = None
         self.frame_index = -1
         self.timer: StageTimer | None = None  # optional per-stage timing hook (see StageTimer)
+        self.compiled = compiled
 
     def match(self, left: Tensor, right: Tensor, roi: Tensor | None = None) -> MatchResult:
         """The frame's flow (from the previous left image) and disparity, per sequence."""
@@ -458,6 +483,7 @@ class Tracker:
         act = None if active is None else active.to(self.seq.device)[self.seq]
         self.state, out = step(self.state, self.cam, lambda roi: self.match(left, right, roi),
                                tuple(left.shape[-2:]), self.seq, self.cfg, self.motion, act,
-                               num_sequences=self.cameras.f.shape[0], timer=self.timer)
+                               num_sequences=self.cameras.f.shape[0], timer=self.timer,
+                               compiled=self.compiled)
         self._prev = left
         return out

@@ -7,7 +7,8 @@ Every scenario of the synthetic set is rendered once at 320x240 (``--size``);
 a batch of ``B`` sequences, one target each, cycles through them. Frames 0 and
 1 initialise (SPEC section 9); the figures are over the tracked frames 2..T-1:
 ``fps = B x frames / seconds`` in aggregate. ``compiled`` runs the matching
-through ``torch.compile`` (``matching.compile=true``); its first pass over the
+(``matching.compile=true``) and the region stages (prior and posterior,
+``Tracker(compiled=True)``) through ``torch.compile``; its first pass over the
 clip (the compilation) is timed apart and left out of the fps. The NumPy golden
 (``tests/golden/tracker.py``, plain loops) tracks a short clip at a small size in
 the same run, and the torch tracker tracks the same clip for the ratio. Peak
@@ -101,12 +102,13 @@ def _batch(clips: Sequence[Clip], B: int) -> tuple[Camera, list[int], torch.Tens
     return cams, pick, torch.stack([clips[i].box for i in pick])
 
 
-def track_batch(cfg: Config, clips: Sequence[Clip], B: int, timer: StageClock | None = None) -> tuple[float, int]:
+def track_batch(cfg: Config, clips: Sequence[Clip], B: int, timer: StageClock | None = None,
+                compiled: bool = False) -> tuple[float, int]:
     """Track ``B`` cycled clips; ``(seconds of the tracked frames, number of tracked frames)``."""
     from torchtrack.tracker import Tracker
 
     cams, pick, boxes = _batch(clips, B)
-    trk = Tracker(cfg, cams, boxes=boxes)
+    trk = Tracker(cfg, cams, boxes=boxes, compiled=compiled)
     T = min(c.left.shape[0] for c in clips)
     seconds, steps = 0.0, 0
     for t in range(T):
@@ -234,24 +236,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         for mode in modes:
             mcfg = cfg.replace(**{"matching.compile": mode == "compiled"})
             if mode == "compiled":
-                first, steps = track_batch(mcfg, clips, B)  # compiles on first use
+                first, steps = track_batch(mcfg, clips, B, compiled=True)  # compiles on first use
             best = math.inf
             for _ in range(max(1, args.repeats)):
-                sec, steps = track_batch(mcfg, clips, B)
-                best = min(best, sec)
+                # The clock costs two perf_counter calls per stage: it stays on.
+                clock = StageClock()
+                sec, steps = track_batch(mcfg, clips, B, clock, compiled=mode == "compiled")
+                if sec < best:
+                    best = sec
+                    stage_seconds.setdefault(B, {})[mode] = dict(clock.seconds)
             fps[B][mode] = B * steps / best
             if mode == "compiled":
                 compile_s[B] = max(0.0, first - best)
-        # Stage shares from one more eager run with the clock on.
-        clock = StageClock()
-        track_batch(cfg, clips, B, clock)
-        stage_seconds[B] = dict(clock.seconds)
         rss[B] = peak_rss_gib()
         line = "  ".join(f"{m} {fps[B][m]:7.2f} fps" for m in modes)
         print(f"B={B:3d}  {line}  peak RSS {rss[B]:.2f} GiB", flush=True)
     big = max(args.batches)
-    total = sum(stage_seconds[big].values())
-    shares = {k: stage_seconds[big].get(k, 0.0) / total for k in STAGES}
+    shares = {}
+    for mode in modes:
+        spent = stage_seconds[big][mode]
+        shares[mode] = {k: spent.get(k, 0.0) / max(sum(spent.values()), 1e-12) for k in STAGES}
 
     g_fps = None
     ref_fps = None
@@ -277,7 +281,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             cells.append(f"{compile_s[B]:.1f}")
         print(f"| {B} | " + " | ".join(cells) + f" | {rss[B]:.2f} |")
     print()
-    print(f"stage shares at B={big} (eager): " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in shares.items()))
+    for mode in modes:
+        print(f"stage shares at B={big} ({mode}): "
+              + ", ".join(f"{k} {100 * v:.1f}%" for k, v in shares[mode].items()))
     if g_fps is not None:
         print(f"golden {gsize[0]}x{gsize[1]} '{names[0]}': {g_fps:.3f} fps; torch eager B=1 on the same clip "
               f"{ref_fps:.2f} fps: ratio {ratio:.0f}x")
@@ -289,7 +295,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         out = {"fps": {str(B): fps[B] for B in args.batches}, "golden_fps": g_fps, "ratio_golden": ratio,
                "peak_rss_gib": max(rss.values()), "peak_rss_gib_per_batch": {str(B): rss[B] for B in args.batches},
-               "compile_s": {str(B): s for B, s in compile_s.items()}, "stage_shares": shares,
+               "compile_s": {str(B): s for B, s in compile_s.items()}, "stage_shares": shares["eager"],
+               "stage_shares_by_mode": shares,
                "stage_seconds": {str(B): s for B, s in stage_seconds.items()},
                "golden_ref_fps": ref_fps, "size": list(size), "frames": args.frames,
                "scenarios": list(names), "threads": torch.get_num_threads(),
