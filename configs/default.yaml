@@ -50,6 +50,7 @@ region:                # SPEC 5, (3)-(8)
   uniform_disp: 130.0  # px at reference_width
   t_T: 0.5
   cues: both           # both | flow | disparity
+  partial: prior       # prior | marginal: pixels with some invalid components
 
 shape:                 # SPEC 6
   n_shoulder_rows: 5

@@ -126,6 +126,8 @@ class RegionConfig:
     t_T: float = _f(0.5, lo=0, hi=1, doc="posterior threshold for S_t")
     cues: str = _f("both", choices=("both", "flow", "disparity"),
                    doc="which observations make the likelihood (ablations)")
+    partial: str = _f("prior", choices=("prior", "marginal"),
+                      doc="a pixel with some components invalid: keeps its prior, or uses the valid ones")
 
 
 @dataclass(frozen=True)

@@ -110,7 +110,7 @@ def prior(cam: Camera, mean: Tensor, cov: Tensor, window: Window, cfg: Config,
 
 def posterior(prior: Tensor, obs: Tensor, obs_valid: Tensor, obs_var: Tensor, h: Tensor,
               jac: Tensor, cov: Tensor, *, flow_range: float, disp_range: float,
-              cues: str = "both") -> Tensor:
+              cues: str = "both", partial: str = "marginal") -> Tensor:
     """Posterior (3) that each window pixel belongs to the target.
 
     Args:
@@ -123,11 +123,19 @@ def posterior(prior: Tensor, obs: Tensor, obs_valid: Tensor, obs_var: Tensor, h:
         cov: ``(B, K, n, n)`` predicted covariance ``X~``.
         flow_range, disp_range: ``a`` and ``b`` of the uniform (8).
         cues: ``both``, ``flow`` or ``disparity``.
+        partial: a pixel with some of the cues' components invalid: ``marginal`` uses the
+            valid ones (SPEC 5), ``prior`` keeps its prior (**[choice]**, the default of
+            ``cfg.region.partial``: see docs/tracking.md for the evidence).
 
     Returns:
         ``(B, K, Hc, Wc)`` posterior in ``[0, 1]``.
     """
-    valid = obs_valid & cue_mask(cues, device=obs.device)
+    used = cue_mask(cues, device=obs.device)
+    valid = obs_valid & used
+    if partial == "prior":  # all of the cues' components, or none
+        valid = valid & (valid | ~used).all(-1, keepdim=True)
+    elif partial != "marginal":
+        raise ValueError(f"partial must be 'prior' or 'marginal', got {partial!r}")
     m = valid.to(obs.dtype)
     # (5): O_i = H X~ H^T + W, restricted to the valid components (identity elsewhere).
     # Invalid components may hold anything (the matcher gives them infinite variance): select,

@@ -353,7 +353,7 @@ def _observe_and_update(pred: ekf.GaussianState, cam: Camera, seq: Tensor,
         obs, obs_valid, obs_var = _window_observations(m, seq, win)
         a, b = region.uniform_ranges(cfg, W)
         post = posterior_fn(pri, obs, obs_valid, obs_var, pix.h, pix.jac, pred.cov,
-                                flow_range=a, disp_range=b, cues=cfg.region.cues)
+                                flow_range=a, disp_range=b, cues=cfg.region.cues, partial=cfg.region.partial)
         reg = (post > cfg.region.t_T) & win.inside
     # Section 6: shape observations.
     with _stage(timer, "features"):

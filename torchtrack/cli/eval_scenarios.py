@@ -118,16 +118,26 @@ def score(run: dict[str, np.ndarray], cfg: Config) -> dict[str, Any]:
                          reported=run["reported"], skip=cfg.candidates.elim_frames)
 
 
-def evaluate(scenarios: Sequence, cfg: Config, *, ablations: bool = True, device=None) -> dict[str, Any]:
-    """Render, track and score; returns the JSON layout of ``--json``."""
+def evaluate(scenarios: Sequence, cfg: Config, *, ablations: bool = True, device=None,
+             variants: Sequence[str] | None = None) -> dict[str, Any]:
+    """Render, track and score; returns the JSON layout of ``--json``.
+
+    ``variants`` (default: all, or only ``full`` without ``ablations``) picks which of
+    :data:`VARIANTS` run; the report holds the full method's figures when ``full`` ran
+    and an ``ablations`` entry with whichever ablations ran.
+    """
     device = device or resolve_device(cfg)
     rendered = [Rendered(sc, device) for sc in scenarios]
     groups: dict[tuple[int, int], list[int]] = {}
     for i, r in enumerate(rendered):
         groups.setdefault(r.size, []).append(i)
-    variants = VARIANTS if ablations else {"full": {}}
-    runs: dict[str, list] = {v: [None] * len(rendered) for v in variants}
-    for name, change in variants.items():
+    chosen = list(variants) if variants else (list(VARIANTS) if ablations else ["full"])
+    unknown = [v for v in chosen if v not in VARIANTS]
+    if unknown:
+        raise ValueError(f"unknown variants {unknown}; valid: {list(VARIANTS)}")
+    runs: dict[str, list] = {v: [None] * len(rendered) for v in chosen}
+    for name in chosen:
+        change = VARIANTS[name]
         vcfg = cfg.replace(**change) if change else cfg
         for idx in groups.values():
             out = track_batch([rendered[i] for i in idx], vcfg, desc=f"{name}")
@@ -135,16 +145,15 @@ def evaluate(scenarios: Sequence, cfg: Config, *, ablations: bool = True, device
                 runs[name][i] = run
     report: dict[str, Any] = {}
     for i, r in enumerate(rendered):
-        full = score(runs["full"][i], cfg)
-        entry = {**full, "seconds": runs["full"][i]["seconds"]}
-        if ablations:
-            entry["ablations"] = {
-                "no_shape": score(runs["no_shape"][i], cfg),
-                "flow_only": score(runs["flow_only"][i], cfg),
-                "depth_only": score(runs["depth_only"][i], cfg),
-            }
-        entry["errors_m"] = np.linalg.norm(runs["full"][i]["state"][:, 3:6] - runs["full"][i]["truth"][:, 3:6],
-                                           axis=-1).round(4).tolist()
+        entry: dict[str, Any] = {}
+        if "full" in runs:
+            run = runs["full"][i]
+            entry.update(score(run, cfg), seconds=run["seconds"])
+            entry["errors_m"] = np.linalg.norm(run["state"][:, 3:6] - run["truth"][:, 3:6],
+                                               axis=-1).round(4).tolist()
+        abl = {name: score(runs[name][i], cfg) for name in chosen if name != "full"}
+        if abl:
+            entry["ablations"] = abl
         report[r.name] = entry
     return report
 
@@ -154,13 +163,16 @@ def format_table(report: dict[str, Any]) -> str:
     head = ("| scenario | RMSE (cm) | heading median (deg) | max error (cm) | survival | reported share "
             "| no shape RMSE (cm) | flow-only survival | depth-only survival |")
     rows = [head, "|" + "---|" * 9]
+    def cell(entry: dict | None, key: str, scale: float = 1.0, digits: int = 2) -> str:
+        return "-" if not entry or key not in entry else f"{scale * entry[key]:.{digits}f}"
+
     for name, e in report.items():
-        ab = e.get("ablations")
+        ab = e.get("ablations", {})
         rows.append(
-            f"| {name} | {100 * e['rmse_m']:.1f} | {e['heading_median_deg']:.1f} | {100 * e['max_error_m']:.1f} "
-            f"| {e['survival']:.2f} | {e.get('reported_share', float('nan')):.2f} | "
-            + (f"{100 * ab['no_shape']['rmse_m']:.1f} | {ab['flow_only']['survival']:.2f} | "
-               f"{ab['depth_only']['survival']:.2f} |" if ab else "- | - | - |"))
+            f"| {name} | {cell(e, 'rmse_m', 100, 1)} | {cell(e, 'heading_median_deg', 1, 1)} "
+            f"| {cell(e, 'max_error_m', 100, 1)} | {cell(e, 'survival')} | {cell(e, 'reported_share')} "
+            f"| {cell(ab.get('no_shape'), 'rmse_m', 100, 1)} | {cell(ab.get('flow_only'), 'survival')} "
+            f"| {cell(ab.get('depth_only'), 'survival')} |")
     return "\n".join(rows)
 
 
@@ -174,6 +186,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, help="override every scenario's frame count")
     p.add_argument("--size", help="override the image size, WxH")
     p.add_argument("--no-ablations", action="store_true", help="only the full method")
+    p.add_argument("--variants", nargs="+", choices=list(VARIANTS),
+                   help="which runs to make (default: all; with --no-ablations: full)")
+    p.add_argument("--merge", type=Path, help="a JSON of an earlier run to merge into (--json is then written "
+                                              "with both; this run's figures win)")
     p.add_argument("--config", action="append", default=[], type=Path, help="config YAML (repeatable)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
     p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="overrides the config's device")
@@ -195,7 +211,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, ScenarioError, ValueError) as e:
         print(f"eval_scenarios: {e}", file=sys.stderr)
         return 2
-    report = evaluate(scenarios, cfg, ablations=not args.no_ablations)
+    report = evaluate(scenarios, cfg, ablations=not args.no_ablations, variants=args.variants)
+    if args.merge:
+        try:
+            earlier = json.loads(args.merge.read_text())
+        except (OSError, ValueError) as e:
+            print(f"eval_scenarios: {args.merge}: cannot read it ({e})", file=sys.stderr)
+            return 2
+        for name, entry in report.items():
+            old = earlier.setdefault(name, {})
+            ablations = {**old.get("ablations", {}), **entry.pop("ablations", {})}
+            old.update(entry)
+            if ablations:
+                old["ablations"] = ablations
+        report = earlier
     table = format_table(report)
     print(table)
     if args.json:
