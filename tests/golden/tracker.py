@@ -14,7 +14,8 @@ update (12)-(13) (``golden.ekf``) -> extrema of ``W_s(r_y)``, mirrored candidate
 A hypothesis' pixels are those of its own box (the torch tracker's window is
 that box rounded up; the extra pixels take no part). The walking-direction rule
 of ``torchtrack.candidates.walking_backwards`` is written out here, the golden
-candidate rules having no such rule.
+candidate rules having no such rule, and so is ``region.partial = "prior"`` (a
+pixel with some of the cues' components invalid keeps its prior).
 
 State of one target (a dict): ``mean (K, n)``, ``cov (K, n, n)``, ``alive``,
 ``was_inside``, ``over_count`` (lists of ``K``) and ``history`` (``K`` lists of
@@ -125,7 +126,11 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
         o = np.array([m["flow"][v, u, 0], m["flow"][v, u, 1], m["disp"][v, u]])
         valid = np.array([m["flow_valid"][v, u], m["flow_valid"][v, u], m["disp_valid"][v, u]])
         var = np.array([m["var_flow"][v, u, 0], m["var_flow"][v, u, 1], m["var_disp"][v, u]])
-        post = gregion.pixel_posterior(min(max(prior[i], 0.0), 1.0), o, valid, var, h[i], jac[i], cov, a, b,
+        used = gregion.CUES[cfg.region.cues]
+        seen = valid
+        if cfg.region.partial == "prior" and not all(valid[c] for c in range(3) if used[c]):
+            seen = np.zeros(3, dtype=bool)  # some of the cues' components invalid: the prior stays
+        post = gregion.pixel_posterior(min(max(prior[i], 0.0), 1.0), o, seen, var, h[i], jac[i], cov, a, b,
                                        cfg.region.cues)
         region[v - y0, u - x0] = post > cfg.region.t_T
         sil[v - y0, u - x0] = hit[i]

@@ -184,6 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--golden-frames", type=int, default=3, help="golden clip length, >= 3 (default 3)")
     p.add_argument("--golden-size", type=int, nargs=2, default=[120, 90], metavar=("W", "H"),
                    help="golden clip image size (default 120 90)")
+    p.add_argument("--golden-scenario", default="demo", help="golden clip scenario (default demo)")
     p.add_argument("--no-golden", action="store_true", help="skip the golden")
     p.add_argument("--config", action="append", default=[], help="YAML config file(s)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -230,6 +231,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     rss: dict[int, float] = {}
     shares: dict[str, float] = {}
     stage_seconds: dict[int, dict[str, float]] = {}
+    track_batch(cfg, clips[:1], 1)  # warm-up: one-time initialisation stays out of the first timing
     for B in args.batches:
         _reset_peak_rss()
         fps[B] = {}
@@ -261,7 +263,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ref_fps = None
     if not args.no_golden:
         gsize = (int(args.golden_size[0]), int(args.golden_size[1]))
-        gclip = render_clips([names[0]], args.golden_frames, gsize, args.cache)[0]
+        gclip = render_clips([args.golden_scenario], args.golden_frames, gsize, args.cache)[0]
         g_fps, _ = golden_fps(cfg, gclip)
         best = math.inf
         for _ in range(max(1, args.repeats)):
@@ -285,7 +287,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"stage shares at B={big} ({mode}): "
               + ", ".join(f"{k} {100 * v:.1f}%" for k, v in shares[mode].items()))
     if g_fps is not None:
-        print(f"golden {gsize[0]}x{gsize[1]} '{names[0]}': {g_fps:.3f} fps; torch eager B=1 on the same clip "
+        print(f"golden {gsize[0]}x{gsize[1]} '{args.golden_scenario}': {g_fps:.3f} fps; torch eager B=1 on the same clip "
               f"{ref_fps:.2f} fps: ratio {ratio:.0f}x")
     if len(args.batches) > 1:
         lo = min(args.batches)
