@@ -55,7 +55,7 @@ region:                # SPEC 5, (3)-(8)
 shape:                 # SPEC 6
   n_shoulder_rows: 5
   gap: 2
-  var_floor: 0.25
+  var_floor: 4.0        # px^2; SPEC 0.25, raised: see docs/tracking.md
   n_top: 3
   occl_ratio: 0.5
   occl_front_ratio: 0.3

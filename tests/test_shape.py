@@ -140,7 +140,7 @@ class TestObserveShape:
         assert obs.reason.tolist() == [[REASON_USED]]
         # torso columns 5..18: W_s = 14, centre 11.5 (+x0); head top row 3 (+y0) + d_tc.
         assert obs.y[0, 0].tolist() == [14.0, 51.5, 53.0]
-        assert obs.var[0, 0].tolist() == [0.25, 0.25, 0.25]
+        assert obs.var[0, 0].tolist() == [cfg.shape.var_floor] * 3  # the floor
         assert obs.reason.dtype == torch.int8
 
     def test_runs_with_gaps_missing_rows_and_ragged_vertex(self):

@@ -136,7 +136,7 @@ class ShapeConfig:
 
     n_shoulder_rows: int = _f(5, lo=2, doc="N_S rows around the shoulder line")
     gap: int = _f(2, lo=0, doc="largest gap bridged in a run, px")
-    var_floor: float = _f(0.25, lo=0, lo_open=True, doc="variance floor, px^2")
+    var_floor: float = _f(4.0, lo=0, lo_open=True, doc="variance floor, px^2 (about the SAD outline fattening)")
     n_top: int = _f(3, lo=1, doc="N_t: pixels needed on the vertex row")
     occl_ratio: float = _f(0.5, lo=0, hi=1, doc="occluded if fewer of the silhouette are in S_t")
     occl_front_ratio: float = _f(0.3, lo=0, hi=1, doc="occluded if more see a nearer disparity")
