@@ -1,0 +1,59 @@
+"""The paper's experiments on the synthetic scenarios (SPEC 11), against the renderer's truth.
+
+Slow (each scenario is 90-100 frames at 320x240): ``make test-all`` runs them,
+``scripts/eval_scenarios.py`` prints the same figures as a table. Targets that
+the tracker does not reach today are marked ``xfail`` with the figure measured,
+so that a regression and an improvement both show.
+"""
+import pytest
+
+from torchtrack.cli.eval_scenarios import evaluate
+from torchtrack.config import Config
+from torchtrack.synth.scenarios import load_scenario
+
+pytestmark = pytest.mark.slow
+
+SCENARIOS = ("rotate", "cross", "overlap", "approach", "occlude")
+# Measured with today's defaults (docs/tracking.md); a target listed here is not reached yet.
+NOT_YET = {
+    ("rotate", "rmse"), ("cross", "rmse"), ("approach", "rmse"),
+    ("cross", "reported"), ("overlap", "reported"), ("approach", "reported"),
+    ("occlude", "rmse"), ("occlude", "heading"), ("occlude", "survival"), ("occlude", "reported"),
+    ("rotate", "no_shape"), ("overlap", "flow_only"), ("cross", "depth_only"),
+}
+
+
+@pytest.fixture(scope="module")
+def report():
+    cfg = Config()
+    return evaluate([load_scenario(s) for s in SCENARIOS], cfg, ablations=True)
+
+
+def _check(name, what, ok, figure):
+    if (name, what) in NOT_YET and not ok:
+        pytest.xfail(f"{name}: {what} target not reached yet ({figure}); see docs/tracking.md")
+    assert ok, f"{name}: {what} = {figure}"
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_targets(report, name):
+    e = report[name]
+    _check(name, "survival", e["survival"] == 1.0, f"survival {e['survival']:.2f}")
+    _check(name, "rmse", e["rmse_m"] <= 0.05, f"RMSE {100 * e['rmse_m']:.1f} cm")
+    _check(name, "heading", e["heading_median_deg"] <= 10.0, f"heading {e['heading_median_deg']:.1f} deg")
+    _check(name, "reported", e["reported_share"] >= 0.95, f"reported share {e['reported_share']:.2f}")
+
+
+def test_without_shape_rotate_drifts(report):
+    full, ablated = report["rotate"]["rmse_m"], report["rotate"]["ablations"]["no_shape"]["rmse_m"]
+    _check("rotate", "no_shape", ablated >= 2 * full, f"{100 * ablated:.1f} vs {100 * full:.1f} cm")
+
+
+def test_flow_only_fails_on_overlap(report):
+    s = report["overlap"]["ablations"]["flow_only"]["survival"]
+    _check("overlap", "flow_only", s < 1.0 and report["overlap"]["survival"] == 1.0, f"survival {s:.2f}")
+
+
+def test_depth_only_fails_on_cross(report):
+    s = report["cross"]["ablations"]["depth_only"]["survival"]
+    _check("cross", "depth_only", s < 1.0 and report["cross"]["survival"] == 1.0, f"survival {s:.2f}")
