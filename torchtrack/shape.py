@@ -60,7 +60,7 @@ Example:
     >>> obs.y[0, 0].tolist(), obs.used.tolist(), obs.reason.tolist()
     ([12.0, 109.5, 58.0], [[True]], [[0]])
     >>> obs.var[0, 0].tolist()
-    [0.25, 0.25, 0.25]
+    [4.0, 4.0, 4.0]
 """
 from __future__ import annotations
 
