@@ -402,7 +402,7 @@ def start(cam: Camera, m: MatchResult, seq: Tensor, cfg: Config,
         m: matching of frame 1 (flow 0 -> 1, disparity of frame 1) for the ``S`` sequences.
         seq: ``(B,)`` sequence of each target.
         cfg: configuration.
-        boxes: optional ``(B, 4)`` first-frame rectangles ``(x0, y0, x1, y1)``; rows of NaN
+        boxes: optional ``(B, 4)`` first-frame rectangles ``(x0, y0, x1, y1)``, inclusive pixels; rows of NaN
             mean "no rectangle" for that target.
     """
     has_box = None
@@ -436,7 +436,8 @@ class Tracker:
         cfg: configuration.
         cameras: ``(S,)`` cameras, one per sequence.
         seq: ``(B,)`` long, the sequence of each target (default: one target per sequence).
-        boxes: optional ``(B, 4)`` first-frame rectangles (NaN rows: none).
+        boxes: optional ``(B, 4)`` first-frame rectangles ``(x0, y0, x1, y1)`` in inclusive
+            pixels (a dataset's ``init.yaml`` box ends before ``x1, y1``); NaN rows: none.
         compiled: run the region stages through ``torch.compile`` (the matching has its
             own switch, ``matching.compile``); the first frames compile (tens of seconds).
 
