@@ -39,6 +39,9 @@ matching:              # SPEC 3, (16)-(18)
   c_corner: 5.0        # Shi-Tomasi, 0..255 images, tuned
   uniqueness: 0.3      # tuned (docs/matching.md)
   chunk: 16            # displacements per cost-volume chunk
+  tile_rows: 39        # the search runs on tiles of 39 x 64 pixel centres (240 rows: 6 tiles),
+  tile_cols: 64        #   tile_batch of them at a time (cache-sized working set)
+  tile_batch: 32
   prefilter_cap: 31.0  # disparity SAD on the x-derivative clipped to +-31 (0: raw images)
   compile: false       # torch.compile the per-chunk search (slow first call, faster after)
 

@@ -114,6 +114,8 @@ class TestDisparity:
         {"sad_window": 3, "d_max": 9, "chunk": 4},
         {"prefilter_cap": 0.0, "c_sad": 6.0},
         {"prefilter_cap": 8.0, "uniqueness": 0.0},
+        {"tile_rows": 4, "tile_cols": 5, "tile_batch": 3},  # many overlapping tiles, a short last group
+        {"tile_rows": 1, "tile_cols": 1, "tile_batch": 1000},
     ])
     def test_golden(self, kw):
         cfg = make_cfg(**kw)
@@ -134,8 +136,8 @@ class TestDisparity:
     def test_batch_and_chunk_invariance(self):
         left, right = stereo_batch(3, 4, 19, 31)
         full = disparity(left, right, make_cfg(chunk=2))
-        for chunk in (1, 7, 64):
-            for a, b in zip(disparity(left, right, make_cfg(chunk=chunk)), full):
+        for kw in ({"chunk": 1}, {"chunk": 7}, {"chunk": 64}, {"tile_rows": 5, "tile_cols": 6, "tile_batch": 4}):
+            for a, b in zip(disparity(left, right, make_cfg(**kw)), full):
                 assert torch.equal(a, b)
         for i in range(4):
             alone = disparity(left[i:i + 1], right[i:i + 1], make_cfg(chunk=2))
@@ -156,9 +158,10 @@ class TestDisparity:
             assert torch.equal(res.var_disp[b][res.disp_valid[b]], full.var_disp[b][res.disp_valid[b]])
         assert not res.disp_valid[3].any()
 
-    def test_roi_against_golden(self):
+    @pytest.mark.parametrize("tiles", [{}, {"tile_rows": 4, "tile_cols": 3, "tile_batch": 2}])
+    def test_roi_against_golden(self, tiles):
         left, right = stereo_batch(5, 2, 17, 25)
-        cfg = make_cfg()
+        cfg = make_cfg(**tiles)
         roi = torch.tensor([[2, 3, 14, 12], [9, 5, 25, 17]])
         res = disparity(left, right, cfg, roi=roi)
         for b in range(2):
@@ -223,6 +226,7 @@ class TestFlow:
         {"subpixel": False, "uniqueness": -1.0, "c_corner": 0.0},
         {"chunk": 1, "uniqueness": 0.3, "c_v": 100.0},
         {"chunk": 40, "sad_window": 5, "c_corner": 2000.0, "c_sad": 10.0, "k_v": 7.0},
+        {"tile_rows": 3, "tile_cols": 4, "tile_batch": 5},
     ])
     def test_golden(self, kw):
         cfg = make_cfg(**kw)
@@ -248,6 +252,9 @@ class TestFlow:
         full = optical_flow(prev, cur, cfg)
         roi = torch.tensor([[4.2, 3.0, 19.0, 16.5], [0, 0, 27, 21], [20, 1, 30, 9]])
         res = optical_flow(prev, cur, cfg, roi=roi)
+        small = optical_flow(prev, cur, make_cfg(tile_rows=4, tile_cols=5, tile_batch=3), roi=roi)
+        for a, b in zip(small, res):
+            assert torch.equal(a, b)
         for b, (x0, y0, x1, y1) in enumerate(roi.tolist()):
             inside = torch.zeros(21, 27, dtype=torch.bool)
             inside[int(np.floor(y0)):int(np.ceil(y1)), int(np.floor(x0)):int(np.ceil(x1))] = True
@@ -312,17 +319,24 @@ def test_memory_stays_bounded_with_a_small_chunk():
     assert grown_mib < 40, f"peak memory grew by {grown_mib:.0f} MiB"
 
 
+def _padding_as_inf(best):
+    """The streaming steps leave costs of windows reaching into the padding at >= _FAR / 2; the chunk steps, inf."""
+    from torchtrack import matching as m
+
+    return [torch.where(x >= m._FAR / 2, float("inf"), x) if x.is_floating_point() else x for x in best]
+
+
 def test_streaming_step_equals_the_chunk_step():
     """The search step written for torch.compile, run eagerly here, gives the eager step's results."""
     from torchtrack import matching as m
 
     left, right = stereo_batch(9, 2, 17, 23)
-    lf, rf = left.flip(-1), torch.nn.functional.pad(right.flip(-1), (0, 6))
+    lf, rf = left.flip(-1), torch.nn.functional.pad(right.flip(-1), (0, 6), value=m._FAR)
     x0 = torch.zeros(2, dtype=torch.long)
     for chunk in (1, 4, 7):
         a = m._disparity_search(lf, rf, x0, 23, 6, 7, chunk)
         b = m._disparity_search(lf, rf, x0, 23, 6, 7, chunk, step=m._disparity_step_streaming)
-        for x, y in zip(a, b):
+        for x, y in zip(a, _padding_as_inf(b)):
             assert torch.equal(x, y)
 
 
@@ -330,11 +344,11 @@ def test_streaming_flow_row_equals_the_chunk_step():
     from torchtrack import matching as m
 
     prev, cur = flow_batch(2, 3, 19, 23)
-    cf, pf = cur.flip(-1, -2), torch.nn.functional.pad(prev.flip(-1, -2), (2, 2, 2, 2))
+    cf, pf = cur.flip(-1, -2), torch.nn.functional.pad(prev.flip(-1, -2), (2, 2, 2, 2), value=m._FAR)
     z = torch.zeros(3, dtype=torch.long)
     a = m._flow_search(cf, pf, z, z, 19, 23, 2, 7, 5)
     b = m._flow_search(cf, pf, z, z, 19, 23, 2, 7, 5, step=m._flow_row_streaming)
-    for x, y in zip(a, b):
+    for x, y in zip(a, _padding_as_inf(b)):
         assert torch.equal(x, y)
 
 
@@ -350,6 +364,13 @@ def test_torch_compile_gives_the_same_result():
         assert torch.equal(a, b)
     roi = torch.tensor([[3, 2, 12, 11], [5, 4, 20, 16]])
     for a, b in zip(disparity(left, right, make_cfg(), roi), disparity(left, right, make_cfg(compile=True), roi)):
+        assert torch.equal(a, b)
+    small = {"tile_rows": 4, "tile_cols": 6, "tile_batch": 3}  # the last group padded to the compiled shape
+    for a, b in zip(disparity(left, right, make_cfg(), roi), disparity(left, right, make_cfg(compile=True, **small),
+                                                                       roi)):
+        assert torch.equal(a, b)
+    for a, b in zip(optical_flow(prev, left, make_cfg(), roi),
+                    optical_flow(prev, left, make_cfg(compile=True, **small), roi)):
         assert torch.equal(a, b)
 
 

@@ -110,6 +110,9 @@ class MatchingConfig:
     c_corner: float = _f(5.0, lo=0, doc="Shi-Tomasi response threshold for flow")
     uniqueness: float = _f(0.3, doc="ambiguity ratio (negative: off)")
     chunk: int = _f(16, lo=1, doc="displacements per chunk of the cost volume")
+    tile_rows: int = _f(39, lo=1, doc="rows of pixel centres per search tile")
+    tile_cols: int = _f(64, lo=1, doc="columns of pixel centres per search tile")
+    tile_batch: int = _f(32, lo=1, doc="tiles searched together (bounds memory, keeps the planes in cache)")
     prefilter_cap: float = _f(31.0, lo=0, doc="disparity SAD on the x-derivative clipped to this (0: raw images)")
     compile: bool = _f(False, doc="run the per-chunk search through torch.compile (slow first call)")
 

@@ -42,6 +42,7 @@ Example:
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import NamedTuple
 
@@ -67,6 +68,9 @@ __all__ = [
 ]
 
 _INF = float("inf")
+# Grey level of the padding beyond the image: a window reaching into it costs at least _FAR - 255 >= _FAR / 2,
+# above any real SAD (at most W^2 * 255 < _FAR / 2 for W <= 45), so it is never a best cost.
+_FAR = 2.0 ** 20
 _COMPILED: dict[str, object] = {}  # torch.compile'd search steps, made on first use
 
 
@@ -163,9 +167,46 @@ def contrast(image: torch.Tensor, window: int) -> tuple[torch.Tensor, torch.Tens
         >>> s_x[0, 8, 8].item(), s_y[0, 8, 8].item()
         (100.0, 0.0)
     """
-    grad = spatial_gradient(image[:, None], mode="sobel", normalized=True)[:, 0]  # (B, 2, H, W)
-    s = F.avg_pool2d(grad * grad, window, stride=1, padding=window // 2, count_include_pad=True)
+    s = _box_mean(_gradient(image) ** 2, window)
     return s[:, 0], s[:, 1]
+
+
+def _gradient(image: torch.Tensor) -> torch.Tensor:
+    """kornia's normalised Sobel derivatives ``(B, 2, H, W)`` (``f_x``, ``f_y``), replicated border."""
+    with _plain_conv():
+        return spatial_gradient(image[:, None], mode="sobel", normalized=True)[:, 0]
+
+
+@contextlib.contextmanager
+def _plain_conv():
+    """Context for kornia's small single-channel filters: ATen's own convolution, not oneDNN's.
+
+    On CPU oneDNN runs these 3x3 / 1-channel convolutions 2.5x slower than
+    the native kernel (56 ms against 22 ms for 32 images of 320x240, 2 threads).
+    """
+    before = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = False
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = before
+
+
+def _box_mean(x: torch.Tensor, window: int) -> torch.Tensor:
+    """Mean over the ``window x window`` window centred on each pixel of ``(..., H, W)``, zeros beyond the image.
+
+    Separable shifted-slice sums (``avg_pool2d`` with ``count_include_pad``, 3x faster on CPU).
+    """
+    r = window // 2
+    h, w = x.shape[-2:]
+    p = F.pad(x, (r, r, r, r))
+    sx = p[..., 0:w]
+    for j in range(1, window):
+        sx = sx + p[..., j:j + w]
+    s = sx[..., 0:h, :]
+    for i in range(1, window):
+        s = s + sx[..., i:i + h, :]
+    return s / (window * window)
 
 
 def prefilter(image: torch.Tensor, cap: float) -> torch.Tensor:
@@ -188,8 +229,12 @@ def prefilter(image: torch.Tensor, cap: float) -> torch.Tensor:
         >>> prefilter(ramp, 31.)[0, 2, 1:-1].tolist()
         [39.0, 39.0, 39.0, 39.0, 39.0, 39.0]
     """
-    gx = spatial_gradient(image[:, None], mode="sobel", normalized=False)[:, 0, 0]
-    return gx.clamp(-cap, cap) + cap
+    return _clip(_gradient(image)[:, 0], cap)
+
+
+def _clip(f_x: torch.Tensor, cap: float) -> torch.Tensor:
+    """:func:`prefilter` from the normalised derivative: the raw Sobel is ``8 f_x`` exactly (a power of two)."""
+    return (8 * f_x).clamp(-cap, cap) + cap
 
 
 def corner_strength(image: torch.Tensor, window: int) -> torch.Tensor:
@@ -209,7 +254,8 @@ def corner_strength(image: torch.Tensor, window: int) -> torch.Tensor:
         >>> bool(corner_strength(img, 7)[0, 10, 10] > 100), bool(corner_strength(img, 7)[0, 3, 3] > 0)
         (True, False)
     """
-    r = gftt_response(image[:, None], grads_mode="sobel")
+    with _plain_conv():
+        r = gftt_response(image[:, None], grads_mode="sobel")
     return F.max_pool2d(r, window, stride=1, padding=window // 2)[:, 0]
 
 
@@ -360,18 +406,20 @@ def _disparity_step(ref: torch.Tensor, shifted: torch.Tensor, col: torch.Tensor,
     return cost, index, far, prev, nxt, last
 
 
-def _disparity_step_streaming(ref: torch.Tensor, slab: torch.Tensor, col: torch.Tensor, e: torch.Tensor, limit: int,
-                              win: int, cost: torch.Tensor, index: torch.Tensor, far: torch.Tensor,
-                              prev: torch.Tensor, nxt: torch.Tensor, last: torch.Tensor, before: torch.Tensor,
-                              d_last: torch.Tensor):
+def _disparity_step_streaming(ref: torch.Tensor, slab: torch.Tensor, e: torch.Tensor, win: int, cost: torch.Tensor,
+                              index: torch.Tensor, far: torch.Tensor, prev: torch.Tensor, nxt: torch.Tensor,
+                              last: torch.Tensor, before: torch.Tensor):
     """One chunk of the search written for ``torch.compile``: one displacement at a time.
 
-    ``slab`` ``(B, hh, ww + n - 1)`` holds the other image's columns for ``d = e .. e+n-1``.
-    The window sums are shifted-slice additions and the state is updated per
-    displacement with a few element-wise operations, so the compiler fuses the
-    chunk into a few loops without a cost volume in memory. ``before`` is the
-    smallest cost up to ``d - 2``; displacements above ``d_last`` are not candidates. Equal to :func:`_disparity_step` on
-    integer-valued images (exact window sums either way).
+    ``slab`` ``(B, hh, ww + n - 1)`` holds the other image's columns for ``d = e .. e+n-1``,
+    :data:`_FAR` beyond the image, so a displacement whose window leaves the
+    image costs at least ``_FAR / 2`` without a mask (the results treat such
+    costs as missing, like ``inf``). The window sums are
+    shifted-slice additions and the state is updated per displacement with a
+    few element-wise operations, so the compiler fuses the chunk into a few
+    loops without a cost volume in memory. ``before`` is the smallest cost up
+    to ``d - 2``. Equal to :func:`_disparity_step` on integer-valued images
+    (exact window sums either way).
     """
     hh, ww = ref.shape[-2:]
     n = slab.shape[-1] - ww + 1
@@ -385,7 +433,6 @@ def _disparity_step_streaming(ref: torch.Tensor, slab: torch.Tensor, col: torch.
         for r in range(1, win):
             c = c + bx[:, r:r + hc]
         d = e + i
-        c = torch.where((col + d > limit) | (d > d_last), _INF, c)
         adjacent = index == d - 1
         nxt = torch.where(adjacent, c, nxt)
         new = c < cost
@@ -405,7 +452,7 @@ def _disparity_search(ref: torch.Tensor, other: torch.Tensor, x_origin: torch.Te
 
     ``ref`` ``(B, Hc+win-1, Wc+win-1)`` holds the windows of the ``Hc x Wc``
     centres; ``other`` ``(B, Hc+win-1, Wc+win-1+d_max)`` the same rows and
-    columns extended by ``d_max`` (zeros beyond the image). In flipped
+    columns extended by ``d_max`` (:data:`_FAR` beyond the image). In flipped
     coordinates ``ref(x') ~ other(x' + d)``; the displacement is valid when the
     window at ``x' + d`` ends inside the image: ``x_origin + j + d <= width - win``
     for centre column ``j``.
@@ -423,29 +470,29 @@ def _disparity_search(ref: torch.Tensor, other: torch.Tensor, x_origin: torch.Te
             state = _disparity_step(ref, stack[:, e:e + n], col, torch.tensor(e, device=dev), width - win, win,
                                     *state)
     else:
-        # every chunk the same shape (one compiled graph): the range is padded to whole chunks (the extra
-        # displacements are masked by d_last), and the state tensors are distinct (aliasing is another graph)
-        n_chunks = -(-(d_max + 1) // chunk)
-        other = F.pad(other, (0, n_chunks * chunk - d_max - 1))
-        state = tuple(t.clone() for t in state) + (inf.clone(),)
-        d_last = torch.tensor(d_max, device=dev)
-        for k in range(n_chunks):
-            e = k * chunk
-            state = step(ref, other[..., e:e + ww + chunk - 1], col.squeeze(1), torch.tensor(e, device=dev),
-                         width - win, win, *state, d_last=d_last)
+        # whole chunks and one shorter last chunk: two compiled graphs per tile shape; the state tensors
+        # are distinct (aliasing is another graph); int32 indices keep float-width lanes in the compiled
+        # loops (int64: 1.5x slower)
+        state = (inf.clone(), state[1].int(), *(inf.clone() for _ in range(5)))
+        for e in range(0, d_max + 1, chunk):
+            n = min(chunk, d_max + 1 - e)
+            state = step(ref, other[..., e:e + ww + n - 1], torch.tensor(e, dtype=torch.int32, device=dev), win,
+                         *state)
+        cost, index, far, prev, nxt = state[:5]
+        return _Best(cost, index.long(), prev, nxt, inf, inf, far)
     cost, index, far, prev, nxt = state[:5]
     return _Best(cost, index, prev, nxt, inf, inf, far)
 
 
-def _flow_row_streaming(ref: torch.Tensor, slab: torch.Tensor, col: torch.Tensor, row_bad: torch.Tensor,
-                        a: torch.Tensor, limit: int, win: int, cost: torch.Tensor, best_a: torch.Tensor,
+def _flow_row_streaming(ref: torch.Tensor, slab: torch.Tensor, a: torch.Tensor, win: int, cost: torch.Tensor,
+                        best_a: torch.Tensor,
                         best_b: torch.Tensor, far: torch.Tensor, prev: torch.Tensor, nxt: torch.Tensor,
                         up: torch.Tensor, down: torch.Tensor, rows_before: torch.Tensor,
                         last_row: torch.Tensor):
     """One displacement row ``v = a - R`` of the flow search written for ``torch.compile``.
 
-    ``slab`` ``(B, hh, ww + 2R)``: the other image's rows for this ``v``. Like
-    :func:`_disparity_step_streaming`, one displacement at a time without a cost
+    ``slab`` ``(B, hh, ww + 2R)``: the other image's rows for this ``v`` (:data:`_FAR`
+    beyond the image). Like :func:`_disparity_step_streaming`, one displacement at a time without a cost
     volume; the next row needs this one's costs ``(B, nb, Hc, Wc)`` (the v - 1
     neighbour, and its smallest cost outside columns ``b-1 .. b+1`` for the
     uniqueness test), so they are returned.
@@ -468,7 +515,6 @@ def _flow_row_streaming(ref: torch.Tensor, slab: torch.Tensor, col: torch.Tensor
         c = bx[:, 0:hc]
         for r in range(1, win):
             c = c + bx[:, r:r + hc]
-        c = torch.where(row_bad | (col + (b - radius) < 0) | (col + (b - radius) > limit), _INF, c)
         in_last_row = best_a == a - 1
         near = (in_last_row & ((best_b - b).abs() <= 1)) | ((best_a == a) & (best_b == b - 1))
         down = torch.where(in_last_row & (best_b == b), c, down)
@@ -498,7 +544,7 @@ def _flow_search(ref: torch.Tensor, other: torch.Tensor, y_origin: torch.Tensor,
     """Streaming SAD search over ``(v, u) in [-R, R]^2`` on images flipped in x and y.
 
     ``ref`` ``(B, Hc+win-1, Wc+win-1)``; ``other`` the same region extended by
-    ``R`` on every side (zeros beyond the image). In flipped coordinates
+    ``R`` on every side (:data:`_FAR` beyond the image). In flipped coordinates
     ``ref(p') ~ other(p' + (u, v))``. Displacement rows (one ``v``, all ``u``)
     are visited in order, ``max(1, chunk // (2R+1))`` rows per chunk: the
     uniqueness test needs the previous row's costs.
@@ -520,15 +566,14 @@ def _flow_search(ref: torch.Tensor, other: torch.Tensor, y_origin: torch.Tensor,
     last_row, last_min = None, inf
     if step is not None:
         slab_rows = other.unfold(1, hh, 1)  # (B, nb, ww + 2R, hh): [a] = other rows a .. a+hh-1
-        st = (inf.clone(), torch.full((b, hc, wc), -2, dtype=torch.long, device=dev),
-              torch.zeros((b, hc, wc), dtype=torch.long, device=dev), *(inf.clone() for _ in range(6)),
+        st = (inf.clone(), torch.full((b, hc, wc), -2, dtype=torch.int32, device=dev),
+              torch.zeros((b, hc, wc), dtype=torch.int32, device=dev), *(inf.clone() for _ in range(6)),
               torch.full((b, nb, hc, wc), _INF, device=dev))
         for a in range(nb):
-            row_bad = (row + a - radius < 0) | (row + a - radius > height - win)
-            st = step(ref, slab_rows[:, a].transpose(-1, -2), col, row_bad, torch.tensor(a, device=dev),
-                      width - win, win, *st)
+            st = step(ref, slab_rows[:, a].transpose(-1, -2), torch.tensor(a, dtype=torch.int32, device=dev), win,
+                      *st)
         cost, best_a, best_b, far, prev, nxt, up, down = st[:8]
-        return _Best(cost, best_a * nb + best_b, prev, nxt, up, down, far)
+        return _Best(cost, best_a.long() * nb + best_b.long(), prev, nxt, up, down, far)
     for a0 in range(0, nb, rows_per_chunk):
         na = min(rows_per_chunk, nb - a0)
         cc = _window_sad(ref, stack[:, a0:a0 + na].flatten(1, 2), win).unflatten(1, (na, nb))
@@ -560,29 +605,40 @@ def _flow_search(ref: torch.Tensor, other: torch.Tensor, y_origin: torch.Tensor,
 
 
 def _parabola(lo: torch.Tensor, mid: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
-    """Vertex offset of the parabola through ``(-1, lo), (0, mid), (1, hi)``; 0 where a neighbour is missing."""
+    """Vertex offset of the parabola through ``(-1, lo), (0, mid), (1, hi)``; 0 where a neighbour is missing.
+
+    A neighbour is missing when its cost is ``inf`` or at least ``_FAR / 2`` (its window left the image).
+    """
     den = lo - 2 * mid + hi
-    ok = torch.isfinite(lo) & torch.isfinite(hi) & (den > 0)
+    ok = (lo < _FAR / 2) & (hi < _FAR / 2) & (den > 0)
     return torch.where(ok, (lo - hi) / (2 * torch.where(ok, den, 1.0)), 0.0)
 
 
-# ---------------------------------------------------------------- regions of interest
+# ---------------------------------------------------------------- tiles and regions of interest
 
 
-class _Crop(NamedTuple):
-    y0: torch.Tensor  # (B,) first centre row of the crop (search coordinates)
-    x0: torch.Tensor
-    hc: int
-    wc: int
-    inside: torch.Tensor  # (B, H, W) bool, search coordinates: centre is in the box and interior
+class _Tiles(NamedTuple):
+    """Fixed-size tiles of pixel centres covering every sequence's box, in search coordinates."""
+
+    seq: torch.Tensor     # (N,) sequence of each tile
+    y0: torch.Tensor      # (N,) first centre row
+    x0: torch.Tensor      # (N,) first centre column
+    hc: int               # centre rows per tile
+    wc: int               # centre columns per tile
+    inside: torch.Tensor  # (B, H, W) bool: the centre is in its box and its window in the image
 
 
-def _crops(roi: torch.Tensor | None, b: int, h: int, w: int, win: int, flip_y: bool,
-           device: torch.device, bucket: int = 1) -> _Crop:
-    """Common crop of centres for every sequence, in the search's flipped coordinates."""
+def _tiles(roi: torch.Tensor | None, b: int, h: int, w: int, win: int, flip_y: bool, rows: int, cols: int,
+           device: torch.device) -> _Tiles:
+    """Tiles of ``rows x cols`` centres (fewer when the image is smaller) covering each sequence's box.
+
+    Each box (the whole image without ``roi``) is cut into a grid of tiles;
+    the last tile of a row or column is moved back to end at the box's edge
+    (it overlaps its neighbour, whose results it repeats exactly), and tiles
+    are kept inside the image. So every sequence pays for its own box only,
+    and every tile has the same shape (one compiled graph).
+    """
     r = win // 2
-    ys = torch.arange(h, device=device)
-    xs = torch.arange(w, device=device)
     if roi is None:
         box = torch.tensor([[0, 0, w, h]], device=device).expand(b, 4)
     else:
@@ -594,41 +650,58 @@ def _crops(roi: torch.Tensor | None, b: int, h: int, w: int, win: int, flip_y: b
         y0, y1 = h - y1, h - y0
     x0, y0 = x0.clamp(r, w - r), y0.clamp(r, h - r)
     x1, y1 = torch.maximum(x1.clamp(r, w - r), x0), torch.maximum(y1.clamp(r, h - r), y0)
+    ys = torch.arange(h, device=device)
+    xs = torch.arange(w, device=device)
     inside = ((ys[:, None] >= y0[:, None, None]) & (ys[:, None] < y1[:, None, None])
               & (xs >= x0[:, None, None]) & (xs < x1[:, None, None]))
-    hc, wc = int((y1 - y0).max()), int((x1 - x0).max())
-    if bucket > 1 and hc > 0 and wc > 0:  # a few crop sizes only: each is a compiled graph
-        hc, wc = min(-(-hc // bucket) * bucket, h - 2 * r), min(-(-wc // bucket) * bucket, w - 2 * r)
-    y0 = torch.minimum(y0, torch.full_like(y0, h - r - hc))
-    x0 = torch.minimum(x0, torch.full_like(x0, w - r - wc))
-    return _Crop(y0, x0, hc, wc, inside)
+    hc, wc = min(rows, h - 2 * r), min(cols, w - 2 * r)
+    ny, nx = -(-(y1 - y0) // hc), -(-(x1 - x0) // wc)  # (B,) tiles per column / row; 0 for an empty box
+    if int((ny * nx).sum()) == 0:
+        e = torch.zeros(0, dtype=torch.long, device=device)
+        return _Tiles(e, e, e, hc, wc, inside)
+    i = torch.arange(int(ny.max()), device=device)
+    j = torch.arange(int(nx.max()), device=device)
+    ty = torch.minimum(y0[:, None] + i * hc, y1[:, None] - hc).clamp(r, h - r - hc)  # (B, NY)
+    tx = torch.minimum(x0[:, None] + j * wc, x1[:, None] - wc).clamp(r, w - r - wc)  # (B, NX)
+    keep = (i < ny[:, None])[:, :, None] & (j < nx[:, None])[:, None, :]  # (B, NY, NX)
+    seq, a, c = keep.nonzero(as_tuple=True)
+    return _Tiles(seq, ty[seq, a], tx[seq, c], hc, wc, inside)
 
 
-def _cut(img: torch.Tensor, y0: torch.Tensor, x0: torch.Tensor, hh: int, ww: int) -> torch.Tensor:
-    """Per-sequence ``(hh, ww)`` crops starting at ``(y0, x0)``: ``(B, hh, ww)``."""
-    b, h, w = img.shape
-    if hh == h and ww == w:
-        return img
-    if bool((y0 == y0[0]).all()) and bool((x0 == x0[0]).all()):
-        y, x = int(y0[0]), int(x0[0])
-        return img[:, y:y + hh, x:x + ww]
-    rows = y0[:, None] + torch.arange(hh, device=img.device)
-    cols = x0[:, None] + torch.arange(ww, device=img.device)
-    bi = torch.arange(b, device=img.device)[:, None, None]
-    return img[bi, rows[:, :, None], cols[:, None, :]]
+def _cut(img: torch.Tensor, seq: torch.Tensor, y0: torch.Tensor, x0: torch.Tensor, hh: int,
+         ww: int) -> torch.Tensor:
+    """``(N, hh, ww)`` crops of ``img[seq]`` starting at ``(y0, x0)`` (indexing a view of all crops: 3x faster)."""
+    return img.unfold(1, hh, 1).unfold(2, ww, 1)[seq, y0, x0]
 
 
-def _paste(values: torch.Tensor, crop: _Crop, h: int, w: int, fill: float) -> torch.Tensor:
-    """Crop-sized ``(B, hc, wc)`` values back into ``(B, H, W)`` (``fill`` elsewhere)."""
-    b = values.shape[0]
-    out = torch.full((b, h, w), fill, dtype=values.dtype, device=values.device)
-    if crop.hc == 0 or crop.wc == 0:
-        return out
-    rows = crop.y0[:, None] + torch.arange(crop.hc, device=values.device)
-    cols = crop.x0[:, None] + torch.arange(crop.wc, device=values.device)
-    bi = torch.arange(b, device=values.device)[:, None, None]
-    out[bi, rows[:, :, None], cols[:, None, :]] = values
+def _paste(values: torch.Tensor, tiles: _Tiles, h: int, w: int, fill: float) -> torch.Tensor:
+    """Tile values ``(N, hc, wc)`` into ``(B, H, W)`` (``fill`` elsewhere; overlaps agree exactly).
+
+    Written through a view of all tile positions (4x faster than indexing every pixel).
+    """
+    out = torch.full((tiles.inside.shape[0], h, w), fill, dtype=values.dtype, device=values.device)
+    out.unfold(1, tiles.hc, 1).unfold(2, tiles.wc, 1)[tiles.seq, tiles.y0, tiles.x0] = values
     return out
+
+
+def _search_tiles(tiles: _Tiles, m: MatchingConfig, search) -> _Best:
+    """``search(seq, y0, x0)`` over groups of ``m.tile_batch`` tiles, concatenated.
+
+    In compiled mode a short last group is padded with copies of its last tile,
+    so that every call has one shape.
+    """
+    n, size, out = tiles.seq.shape[0], m.tile_batch, None
+    for g in range(0, n, size):
+        idx = torch.arange(g, min(g + size, n), device=tiles.seq.device)
+        k = idx.shape[0]
+        if m.compile and k < size:
+            idx = torch.cat([idx, idx[-1:].expand(size - k)])
+        best = search(tiles.seq[idx], tiles.y0[idx], tiles.x0[idx])
+        if out is None:
+            out = [x.new_empty((n, *x.shape[1:])) for x in best]
+        for o, x in zip(out, best):
+            o[g:g + k] = x[:k]
+    return _Best(*out)
 
 
 # ---------------------------------------------------------------- public stages
@@ -640,27 +713,28 @@ def _disparity(left: torch.Tensor, right: torch.Tensor, cfg: Config,
     b, h, w = left.shape
     win, r = m.sad_window, m.sad_window // 2
     d_max, _ = search_range(cfg, w)
-    crop = _crops(roi, b, h, w, win, flip_y=False, device=left.device, bucket=32 if m.compile else 1)
+    tiles = _tiles(roi, b, h, w, win, False, m.tile_rows, m.tile_cols, left.device)
     disp = torch.zeros((b, h, w), device=left.device)
     valid = torch.zeros((b, h, w), dtype=torch.bool, device=left.device)
-    if crop.hc > 0 and crop.wc > 0:
-        lp, rp = (prefilter(left, m.prefilter_cap), prefilter(right, m.prefilter_cap)) if m.prefilter_cap > 0 \
+    f_x = _gradient(left)[:, 0]
+    if tiles.seq.numel():
+        lp, rp = (_clip(f_x, m.prefilter_cap), prefilter(right, m.prefilter_cap)) if m.prefilter_cap > 0 \
             else (left, right)
-        lf, rf = lp.flip(-1), F.pad(rp.flip(-1), (0, d_max))
-        hh, ww = crop.hc + win - 1, crop.wc + win - 1
-        ys, xs = crop.y0 - r, crop.x0 - r
-        best = _disparity_search(_cut(lf, ys, xs, hh, ww), _cut(rf, ys, xs, hh, ww + d_max),
-                                 crop.x0 - r, w, d_max, win, m.chunk,
-                                 step=_compiled(_disparity_step_streaming) if m.compile else None)
+        lf, rf = lp.flip(-1), F.pad(rp.flip(-1), (0, d_max), value=_FAR)
+        hh, ww = tiles.hc + win - 1, tiles.wc + win - 1
+        step = _compiled(_disparity_step_streaming) if m.compile else None
+        best = _search_tiles(tiles, m, lambda s, y, x: _disparity_search(
+            _cut(lf, s, y - r, x - r, hh, ww), _cut(rf, s, y - r, x - r, hh, ww + d_max), x - r, w, d_max, win,
+            m.chunk, step=step))
         d = best.index.float()
         if m.subpixel:
             d = d + _parabola(best.prev, best.cost, best.next)
         ok = best.cost <= m.c_sad * win * win
         if m.uniqueness >= 0:
             ok &= best.far > best.cost * (1 + m.uniqueness)
-        disp = _paste(d, crop, h, w, 0.0).flip(-1)
-        valid = (_paste(ok, crop, h, w, False) & crop.inside).flip(-1)
-    s_x, _ = contrast(left, win)
+        disp = _paste(d, tiles, h, w, 0.0).flip(-1)
+        valid = (_paste(ok, tiles, h, w, False) & tiles.inside).flip(-1)
+    s_x = (_compiled(_box_mean) if m.compile else _box_mean)(f_x ** 2, win)
     valid &= s_x >= m.c_d  # (17)
     var = torch.clamp(m.k_d / s_x, min=m.var_min)  # (18)
     return DisparityResult(torch.where(valid, disp, 0.0), valid, torch.where(valid, var, _INF))
@@ -671,17 +745,17 @@ def _flow(prev: torch.Tensor, cur: torch.Tensor, cfg: Config, roi: torch.Tensor 
     b, h, w = cur.shape
     win, r = m.sad_window, m.sad_window // 2
     _, radius = search_range(cfg, w)
-    crop = _crops(roi, b, h, w, win, flip_y=True, device=cur.device, bucket=32 if m.compile else 1)
+    tiles = _tiles(roi, b, h, w, win, True, m.tile_rows, m.tile_cols, cur.device)
     flow = torch.zeros((b, h, w, 2), device=cur.device)
     valid = torch.zeros((b, h, w), dtype=torch.bool, device=cur.device)
-    if crop.hc > 0 and crop.wc > 0:
+    if tiles.seq.numel():
         cf = cur.flip(-1, -2)
-        pf = F.pad(prev.flip(-1, -2), (radius, radius, radius, radius))
-        hh, ww = crop.hc + win - 1, crop.wc + win - 1
-        ys, xs = crop.y0 - r, crop.x0 - r
-        best = _flow_search(_cut(cf, ys, xs, hh, ww), _cut(pf, ys, xs, hh + 2 * radius, ww + 2 * radius),
-                            crop.y0 - r, crop.x0 - r, h, w, radius, win, m.chunk,
-                            step=_compiled(_flow_row_streaming) if m.compile else None)
+        pf = F.pad(prev.flip(-1, -2), (radius, radius, radius, radius), value=_FAR)
+        hh, ww = tiles.hc + win - 1, tiles.wc + win - 1
+        step = _compiled(_flow_row_streaming) if m.compile else None
+        best = _search_tiles(tiles, m, lambda s, y, x: _flow_search(
+            _cut(cf, s, y - r, x - r, hh, ww), _cut(pf, s, y - r, x - r, hh + 2 * radius, ww + 2 * radius),
+            y - r, x - r, h, w, radius, win, m.chunk, step=step))
         nb = 2 * radius + 1
         u = (best.index % nb - radius).float()
         v = (best.index // nb - radius).float()
@@ -691,9 +765,9 @@ def _flow(prev: torch.Tensor, cur: torch.Tensor, cfg: Config, roi: torch.Tensor 
         ok = best.cost <= m.c_sad * win * win
         if m.uniqueness >= 0:
             ok &= best.far > best.cost * (1 + m.uniqueness)
-        flow = torch.stack([_paste(u, crop, h, w, 0.0), _paste(v, crop, h, w, 0.0)], -1).flip(1, 2)
-        valid = (_paste(ok, crop, h, w, False) & crop.inside).flip(-1, -2)
-    s_x, s_y = contrast(cur, win)
+        flow = torch.stack([_paste(u, tiles, h, w, 0.0), _paste(v, tiles, h, w, 0.0)], -1).flip(1, 2)
+        valid = (_paste(ok, tiles, h, w, False) & tiles.inside).flip(-1, -2)
+    s_x, s_y = (_compiled(_box_mean) if m.compile else _box_mean)(_gradient(cur) ** 2, win).unbind(1)
     valid &= torch.minimum(s_x, s_y) >= m.c_v  # (16)
     valid &= corner_strength(cur, win) >= m.c_corner
     var = torch.stack([m.k_v / s_x, m.k_v / s_y], -1).clamp(min=m.var_min)  # (18)
