@@ -11,8 +11,12 @@ Definitions (frames where both the estimate and the truth exist):
 - survival: share of frames whose position error is at most ``lost_m`` (0.30 m);
   the track *survives* when that share is 1;
 - reported share: share of the frames after the elimination window where the
-  reported candidate is the correct one, i.e. the alive candidate nearest the
-  truth in heading (ties by position).
+  reported candidate is a correct one: the alive candidate nearest the truth
+  in heading (ties by position), or any candidate whose heading is within
+  ``same_deg`` (10 degrees, the heading target) of the truth. Mirror
+  candidates (14) near an extremum of ``W_s(r_y)`` are a few degrees apart,
+  and either of them is a right answer; with ``same_deg=0`` only the nearest
+  counts.
 
 Example:
     >>> import numpy as np
@@ -28,10 +32,11 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["wrap_angle", "heading_error_deg", "position_error_m", "correct_candidate", "track_metrics",
-           "LOST_M"]
+__all__ = ["wrap_angle", "heading_error_deg", "position_error_m", "correct_candidate", "reported_is_correct",
+           "track_metrics", "LOST_M", "SAME_DEG"]
 
 LOST_M = 0.30
+SAME_DEG = 10.0
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -63,9 +68,29 @@ def correct_candidate(candidates: np.ndarray, alive: np.ndarray, gt: np.ndarray)
     return np.argmin(key, axis=-1)
 
 
+def reported_is_correct(candidates: np.ndarray, alive: np.ndarray, reported: np.ndarray, gt: np.ndarray,
+                        same_deg: float = SAME_DEG) -> np.ndarray:
+    """``(T,)`` bool: the reported candidate is the nearest alive one, or within ``same_deg`` of the truth.
+
+    Example:
+        >>> gt = np.zeros((2, 12)); cand = np.zeros((2, 2, 12))
+        >>> cand[:, 0, 1], cand[:, 1, 1] = np.radians(4.0), np.radians(-3.0)   # mirrors 7 degrees apart
+        >>> alive = np.ones((2, 2), bool)
+        >>> reported_is_correct(cand, alive, np.array([0, 1]), gt).tolist()
+        [True, True]
+        >>> reported_is_correct(cand, alive, np.array([0, 1]), gt, same_deg=0).tolist()
+        [False, True]
+    """
+    candidates, reported = np.asarray(candidates), np.asarray(reported)
+    nearest = correct_candidate(candidates, alive, gt)
+    rows = np.arange(len(reported))
+    head = heading_error_deg(candidates[rows, reported, 1], gt[:, 1])
+    return (nearest == reported) | (np.asarray(alive)[rows, reported] & (head <= same_deg))
+
+
 def track_metrics(est: np.ndarray, gt: np.ndarray, *, candidates: np.ndarray | None = None,
                   alive: np.ndarray | None = None, reported: np.ndarray | None = None,
-                  skip: int = 0, lost_m: float = LOST_M) -> dict[str, Any]:
+                  skip: int = 0, lost_m: float = LOST_M, same_deg: float = SAME_DEG) -> dict[str, Any]:
     """Figures of one track.
 
     Args:
@@ -74,6 +99,7 @@ def track_metrics(est: np.ndarray, gt: np.ndarray, *, candidates: np.ndarray | N
         candidates, alive, reported: ``(T, K, 12)``, ``(T, K)``, ``(T,)`` for the reported share.
         skip: frames at the start left out of the reported share (the elimination window).
         lost_m: position error beyond which the track is lost.
+        same_deg: a reported candidate this close to the true heading is correct (see the module).
 
     Returns:
         ``rmse_m``, ``heading_median_deg``, ``heading_mean_deg``, ``max_error_m``,
@@ -97,8 +123,9 @@ def track_metrics(est: np.ndarray, gt: np.ndarray, *, candidates: np.ndarray | N
         sel = ok.copy()
         sel[:skip] = False
         if sel.any():
-            right = correct_candidate(np.asarray(candidates)[sel], np.asarray(alive)[sel], gt[sel])
-            out["reported_share"] = float(np.mean(right == np.asarray(reported)[sel]))
+            right = reported_is_correct(np.asarray(candidates)[sel], np.asarray(alive)[sel],
+                                        np.asarray(reported)[sel], gt[sel], same_deg)
+            out["reported_share"] = float(np.mean(right))
         else:
             out["reported_share"] = float("nan")
     return out

@@ -593,7 +593,7 @@ def write_report(folder: Path, report: dict[str, Any], runs: dict[str, list[Targ
              f"Position error of the body origin, heading error of `r_y`; survival: share of frames within "
              f"{100 * report['lost_m']:.0f} cm of the truth; reported share: share of the frames after the first "
              f"{report['skip_frames']} (the elimination window) where the reported candidate is the correct one "
-             f"(the alive candidate nearest the truth in heading). Definitions: `docs/evaluation.md`.", "",
+             f"(the alive candidate nearest the truth in heading, or any within 10 degrees of it). Definitions: `docs/evaluation.md`.", "",
              "## Per sequence", "", metrics_table(report), "", "![error per frame](errors.png)", ""]
     if report.get("not_evaluated"):
         lines += [f"Results without a dataset given, not evaluated: {', '.join(report['not_evaluated'])}.", ""]
