@@ -425,3 +425,15 @@ class TestStep:
                 for name in ("alive", "was_inside", "over_count", "history", "history_valid"):
                     assert torch.equal(getattr(a.track, name)[0], getattr(f.track, name)[b])
                 assert a.reported[0] == f.reported[b]
+
+
+def test_reported_candidate_is_kept_while_nothing_is_observed():
+    """No alive candidate has a criterion over the window: the previous report stands (keep_reported)."""
+    track = new_track(torch.tensor([[True, True, True]]), 5, torch.float64)
+    assert reported_candidate(track)[0].tolist() == [0]
+    assert reported_candidate(track, previous=torch.tensor([2]))[0].tolist() == [2]
+    dead = track._replace(alive=torch.tensor([[True, True, False]]))
+    assert reported_candidate(dead, previous=torch.tensor([2]))[0].tolist() == [0]
+    seen = track._replace(history=torch.tensor([[[0.0] * 5, [1.0] * 5, [2.0] * 5]], dtype=torch.float64),
+                          history_valid=torch.tensor([[[False] * 5, [True] * 5, [True] * 5]]))
+    assert reported_candidate(seen, previous=torch.tensor([0]))[0].tolist() == [1]

@@ -37,7 +37,7 @@ def frames():
 def _golden_state(trk):
     est, track = trk.state.est, trk.state.track
     return golden.state_of(est.mean[0].double().numpy(), est.cov[0].double().numpy(),
-                           *(t[0].numpy() for t in track))
+                           *(t[0].numpy() for t in track), reported=int(trk.state.reported[0]))
 
 
 def _numpy_match(m):

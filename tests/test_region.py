@@ -194,3 +194,18 @@ class TestPosterior:
         assert uniform_ranges(CFG, 640) == (20.0, 260.0)
         fixed = CFG.replace(**{"matching.scale_with_width": False})
         assert uniform_ranges(fixed, 640) == (10.0, 130.0)
+
+
+def test_prior_max_lets_observations_take_a_pixel_out():
+    """With a prior of 1 the posterior ignores the observation; capped, a mismatch removes the pixel."""
+    prior_ = torch.ones(1, 1, 1, 1)
+    obs = torch.tensor([[[[[0.0, 0.0, 20.0]]]]])
+    h = torch.tensor([[[[[3.0, 0.0, 10.0]]]]])
+    valid = torch.ones(1, 1, 1, 1, 3, dtype=torch.bool)
+    var = torch.full((1, 1, 1, 1, 3), 0.5)
+    jac = torch.zeros(1, 1, 1, 1, 3, 8)
+    cov = torch.eye(8).expand(1, 1, 8, 8)
+    kw = dict(flow_range=10.0, disp_range=130.0)
+    assert posterior(prior_, obs, valid, var, h, jac, cov, **kw).item() == 1.0
+    assert posterior(prior_, obs, valid, var, h, jac, cov, prior_max=0.9, **kw).item() < 0.01
+    assert posterior(prior_, h, valid, var, h, jac, cov, prior_max=0.9, **kw).item() > 0.99

@@ -268,3 +268,52 @@ class TestObserveShape:
                             t(it.silhouette, torch.bool), t(it.disp_obs), t(it.disp_valid, torch.bool),
                             t(it.disp_pred), t(it.disp_var_pred), cfg)
         assert out.y[0, 0, 0] == 8.0 and obs.y[0, 0, 0] == 14.0
+
+
+# ---------------------------------------------------------------- occlusion ([choice]s of docs/tracking.md)
+
+def _occl_inputs():
+    sil = torch.zeros(1, 1, 4, 10, dtype=torch.bool)
+    sil[..., :, 1:9] = True                        # 32 silhouette pixels
+    observed = torch.zeros_like(sil)
+    observed[..., :, 1:5] = True                   # the left half fully observed
+    region = sil.clone()                           # the prior keeps every pixel in S_t
+    region[..., :, 3:5] = False                    # half of the observed ones fall out
+    disp_valid = observed.clone()
+    disp_obs = torch.full(sil.shape, 10.0)
+    disp_obs[..., :, 3:5] = 16.0                   # those see something nearer
+    return region, sil, observed, disp_obs, disp_valid
+
+
+def test_occlusion_shares_over_the_observed_pixels():
+    from torchtrack.shape import in_front, occlusion_shares
+    region, sil, observed, disp_obs, disp_valid = _occl_inputs()
+    cfg = Config().replace(**{"shape.occl_basis": "observed"})
+    front = in_front(disp_obs, disp_valid, torch.full(sil.shape, 10.0), torch.ones(sil.shape), cfg)
+    seen, share, n = occlusion_shares(region, sil, front, disp_valid, observed, cfg)
+    assert n.item() == 32 and seen.item() == pytest.approx(0.5) and share.item() == pytest.approx(0.5)
+    seen_all, share_all, _ = occlusion_shares(region, sil, front, disp_valid, observed,
+                                              cfg.replace(**{"shape.occl_basis": "all"}))
+    assert seen_all.item() == pytest.approx(24 / 32) and share_all.item() == pytest.approx(8 / 32)
+
+
+def test_front_variance_modes():
+    from torchtrack.shape import front_variance
+    spread, obs_var, valid = torch.tensor([1.0, 1.0]), torch.tensor([4.0, 4.0]), torch.tensor([True, False])
+    f = lambda mode: front_variance(spread, obs_var, valid, Config().replace(**{"shape.occl_front_var": mode})).tolist()
+    assert f("prediction") == [1.0, 1.0] and f("innovation") == [5.0, 1.0] and f("observation") == [4.0, 0.0]
+
+
+def test_update_region_of_an_occluded_hypothesis():
+    from torchtrack.shape import update_region
+    region, sil, observed, disp_obs, disp_valid = _occl_inputs()
+    front = disp_obs > 12
+    cfg = Config().replace(**{"shape.occl_pixels": "observed", "shape.occl_predict_ratio": 0.2})
+    yes, no = torch.tensor([[True]]), torch.tensor([[False]])
+    small, large = torch.tensor([[0.1]]), torch.tensor([[0.5]])
+    assert torch.equal(update_region(region, observed, front, no, large, cfg), region)
+    partial = update_region(region, observed, front, yes, small, cfg)
+    assert torch.equal(partial, region & observed & ~front)
+    assert not update_region(region, observed, front, yes, large, cfg).any()   # hidden: prediction only
+    spec = cfg.replace(**{"shape.occl_pixels": "region"})
+    assert torch.equal(update_region(region, observed, front, yes, large, spec), region)

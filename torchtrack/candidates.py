@@ -391,7 +391,8 @@ def walking_backwards(state: GaussianState, cfg: Config) -> Tensor:
     return (speed > speed_min) & (facing < 0)
 
 
-def reported_candidate(track: CandidateTrack, implausible: Tensor | None = None) -> tuple[Tensor, Tensor]:
+def reported_candidate(track: CandidateTrack, implausible: Tensor | None = None,
+                       previous: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """The reported candidate of each target: ``(index (...), found (...))``.
 
     The alive candidate with the lowest mean criterion over the last
@@ -407,8 +408,11 @@ def reported_candidate(track: CandidateTrack, implausible: Tensor | None = None)
     n = track.history_valid.sum(-1)
     mean = (track.history * track.history_valid).sum(-1) / n.clamp(min=1)
     key = torch.where(alive & (n > 0), mean, torch.full_like(mean, math.inf))
-    first_alive = alive.to(torch.uint8).argmax(-1)
-    index = torch.where(torch.isfinite(key).any(-1), key.argmin(-1), first_alive)
+    fallback = alive.to(torch.uint8).argmax(-1)  # the first alive slot
+    if previous is not None:
+        prev_ok = alive.gather(-1, previous.unsqueeze(-1)).squeeze(-1)
+        fallback = torch.where(prev_ok, previous, fallback)
+    index = torch.where(torch.isfinite(key).any(-1), key.argmin(-1), fallback)
     return index, alive.any(-1)
 
 
@@ -422,7 +426,8 @@ def select_candidate(state: GaussianState, index: Tensor) -> GaussianState:
 
 
 def step_candidates(state: GaussianState, track: CandidateTrack, extrema: Extrema,
-                    criterion: Tensor, observed: Tensor, cfg: Config) -> CandidateStep:
+                    criterion: Tensor, observed: Tensor, cfg: Config,
+                    previous: Tensor | None = None) -> CandidateStep:
     """The candidate rules of one frame, in the order of SPEC section 10.
 
     New candidates (14) first, then elimination on this frame's criteria (15) of
@@ -448,5 +453,6 @@ def step_candidates(state: GaussianState, track: CandidateTrack, extrema: Extrem
     )
     backwards = walking_backwards(mir.state, cfg)
     elim = update_elimination(cleared, criterion, observed & track.alive, cfg, backwards)
-    reported, _ = reported_candidate(elim.track, backwards)
+    keep = previous if cfg.candidates.keep_reported else None
+    reported, _ = reported_candidate(elim.track, backwards, keep)
     return CandidateStep(mir.state, elim.track, reported, mir.added, mir.dropped, elim.removed)

@@ -42,7 +42,7 @@ from torchtrack.person import silhouette
 from torchtrack.rigid import to_full
 from torchtrack.window import Window, cubature_points
 
-__all__ = ["prior", "window_rays", "posterior", "cue_mask", "uniform_ranges"]
+__all__ = ["prior", "window_rays", "posterior", "cue_mask", "uniform_ranges", "fully_observed"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -59,6 +59,12 @@ def cue_mask(cues: str, dtype=torch.bool, device=None) -> Tensor:
     if cues not in table:
         raise ValueError(f"cues must be one of {list(table)}, got {cues!r}")
     return torch.tensor(table[cues], dtype=dtype, device=device)
+
+
+def fully_observed(obs_valid: Tensor, cues: str) -> Tensor:
+    """``(...)`` bool: every component of ``obs_valid (..., 3)`` among the cues in use is valid."""
+    used = cue_mask(cues, device=obs_valid.device)
+    return (obs_valid | ~used).all(-1)
 
 
 def window_rays(cam: Camera, window: Window) -> tuple[Camera, Tensor]:
@@ -110,7 +116,7 @@ def prior(cam: Camera, mean: Tensor, cov: Tensor, window: Window, cfg: Config,
 
 def posterior(prior: Tensor, obs: Tensor, obs_valid: Tensor, obs_var: Tensor, h: Tensor,
               jac: Tensor, cov: Tensor, *, flow_range: float, disp_range: float,
-              cues: str = "both", partial: str = "marginal") -> Tensor:
+              cues: str = "both", partial: str = "marginal", prior_max: float = 1.0) -> Tensor:
     """Posterior (3) that each window pixel belongs to the target.
 
     Args:
@@ -157,7 +163,7 @@ def posterior(prior: Tensor, obs: Tensor, obs_valid: Tensor, obs_var: Tensor, h:
                              dtype=obs.dtype, device=obs.device)
     log_uniform = -(m * log_range).sum(-1)
     # (3) in log-odds; no valid component leaves the prior unchanged (both terms 0).
-    p = prior.clamp(0.0, 1.0)
+    p = prior.clamp(0.0, 1.0).clamp_max(prior_max)
     logit_prior = torch.log(p) - torch.log1p(-p)
     logit = logit_prior + (log_like - log_uniform)
     post = torch.sigmoid(logit)

@@ -84,7 +84,11 @@ __all__ = [
     "shoulder_rows",
     "measure_shoulder",
     "measure_vertex",
+    "in_front",
+    "front_variance",
+    "occlusion_shares",
     "occlusion",
+    "update_region",
     "observe_shape",
 ]
 
@@ -103,12 +107,16 @@ class ShapeObservation(NamedTuple):
         var: ``(B, K, 3)`` variances ``[V_Ws^2, V_x^2, V_y^2]`` (``var_floor`` where failed).
         used: ``(B, K)`` bool, the shape is observed this frame.
         reason: ``(B, K)`` int8, 0 used, 1 region failed, 2 occluded, 3 merged persons.
+        front: ``(B, K, Hc, Wc)`` bool, pixels that see something nearer than the target.
+        front_share: ``(B, K)`` share of the silhouette in front (see :func:`occlusion_shares`).
     """
 
     y: Tensor
     var: Tensor
     used: Tensor
     reason: Tensor
+    front: Tensor | None = None
+    front_share: Tensor | None = None
 
 
 def bridge_gaps(mask: Tensor, gap: int) -> Tensor:
@@ -254,28 +262,87 @@ def measure_vertex(region: Tensor, y0: Tensor, x0: Tensor, head_band: Tensor,
     return L, var, ok
 
 
+def in_front(disp_obs: Tensor, disp_valid: Tensor, disp_pred: Tensor, disp_var: Tensor, cfg: Config) -> Tensor:
+    """``(...)`` bool: a valid disparity above ``d~ + occl_sigma sqrt(var)``: something nearer than the target."""
+    return disp_valid & (disp_obs > disp_pred + cfg.shape.occl_sigma * disp_var.clamp_min(0).sqrt())
+
+
+def front_variance(spread: Tensor, disp_var_obs: Tensor, disp_valid: Tensor, cfg: Config) -> Tensor:
+    """The variance of "nearer than predicted" (``cfg.shape.occl_front_var``, **[choice]**).
+
+    ``prediction``: the predicted disparity's spread ``H_d X~ H_d^T`` alone; ``innovation``: that
+    plus the observation's ``V_d^2``; ``observation`` (default): ``V_d^2`` alone, so that the test
+    does not loosen while the prediction's covariance grows through a long occlusion.
+    """
+    mode = cfg.shape.occl_front_var
+    obs_var = torch.where(disp_valid, disp_var_obs, torch.zeros_like(disp_var_obs))
+    if mode == "prediction":
+        return spread
+    if mode == "innovation":
+        return spread + obs_var
+    return obs_var
+
+
+def occlusion_shares(region: Tensor, silhouette: Tensor, front: Tensor, disp_valid: Tensor,
+                     observed: Tensor | None, cfg: Config) -> tuple[Tensor, Tensor, Tensor]:
+    """``(seen, front_share, n)``: the shares of the predicted silhouette in ``S_t`` and in front, and its size.
+
+    ``cfg.shape.occl_basis = "all"`` (SPEC 6): both shares are of all ``n`` silhouette pixels.
+    ``"observed"`` (**[choice]**, default): ``seen`` is over the silhouette pixels with every cue
+    observed (``observed``), ``front_share`` over those with a valid disparity: a pixel that keeps
+    its prior (``region.partial = prior``) says nothing about what is seen there.
+    """
+    dt = front.dtype if front.is_floating_point() else torch.get_default_dtype()
+    n = silhouette.sum((-2, -1))
+    n_front = (silhouette & front).sum((-2, -1)).to(dt)
+    if cfg.shape.occl_basis == "observed" and observed is not None:
+        base = silhouette & observed
+        seen = (base & region).sum((-2, -1)).to(dt) / base.sum((-2, -1)).to(dt).clamp_min(1)
+        front_share = n_front / (silhouette & disp_valid).sum((-2, -1)).to(dt).clamp_min(1)
+    else:
+        nf = n.to(dt).clamp_min(1)
+        seen = (silhouette & region).sum((-2, -1)).to(dt) / nf
+        front_share = n_front / nf
+    return seen, front_share, n
+
+
 def occlusion(region: Tensor, silhouette: Tensor, disp_obs: Tensor, disp_valid: Tensor,
-              disp_pred: Tensor, disp_var_pred: Tensor, cfg: Config) -> Tensor:
+              disp_pred: Tensor, disp_var_pred: Tensor, cfg: Config, observed: Tensor | None = None) -> Tensor:
     """``(...)`` bool: the hypothesis is occluded (SPEC 6 **[choice]**).
 
-    With ``n`` the predicted silhouette's pixels: occluded when
-    ``#(silhouette & S_t) < occl_ratio n`` or
-    ``#(silhouette & valid & d > d~ + occl_sigma sqrt(V_d~^2)) > occl_front_ratio n``.
-    An empty silhouette counts as occluded.
+    With the shares of :func:`occlusion_shares`: occluded when ``seen < occl_ratio`` or
+    ``front_share > occl_front_ratio``, where a pixel is in front when its valid disparity is
+    above ``d~ + occl_sigma sqrt(disp_var_pred)`` (:func:`in_front`; the variance is chosen by
+    :func:`front_variance`). An empty silhouette counts as occluded.
     """
     sc = cfg.shape
-    n = silhouette.sum((-2, -1))
-    seen = (silhouette & region).sum((-2, -1))
-    front = silhouette & disp_valid & (disp_obs > disp_pred + sc.occl_sigma * disp_var_pred.clamp_min(0).sqrt())
-    n_front = front.sum((-2, -1))
-    nf = n.to(disp_obs.dtype)
-    return (n == 0) | (seen.to(nf.dtype) < sc.occl_ratio * nf) | (n_front.to(nf.dtype) > sc.occl_front_ratio * nf)
+    front = in_front(disp_obs, disp_valid, disp_pred, disp_var_pred, cfg)
+    seen, front_share, n = occlusion_shares(region, silhouette, front, disp_valid, observed, cfg)
+    return (n == 0) | (seen < sc.occl_ratio) | (front_share > sc.occl_front_ratio)
+
+
+def update_region(region: Tensor, observed: Tensor, front: Tensor, occluded: Tensor, front_share: Tensor,
+                  cfg: Config) -> Tensor:
+    """The pixels of ``S_t`` whose observations enter (11) (**[choice]**, ``cfg.shape.occl_pixels``).
+
+    ``region`` (SPEC 6): all of ``S_t`` whatever the occlusion test says. ``observed`` (default):
+    for an occluded hypothesis only the pixels of ``S_t`` with every cue observed and not in front
+    (a pixel that kept its prior, or sees the occluder, is not evidence of the target), and none
+    at all (prediction only) when more than ``occl_predict_ratio`` of the silhouette's disparities
+    are in front: the target is (almost) wholly hidden.
+    """
+    if cfg.shape.occl_pixels == "region":
+        return region
+    occ = occluded[..., None, None]
+    out = torch.where(occ, region & observed & ~front, region)
+    hidden = occluded & (front_share > cfg.shape.occl_predict_ratio)
+    return out & ~hidden[..., None, None]
 
 
 def observe_shape(region: Tensor, window: Window, shoulder_row: Tensor, shoulder_centre: Tensor,
                   shoulder_width_pred: Tensor, head_band: Tensor, d_tc: Tensor, silhouette: Tensor,
                   disp_obs: Tensor, disp_valid: Tensor, disp_pred: Tensor, disp_var_pred: Tensor,
-                  cfg: Config) -> ShapeObservation:
+                  cfg: Config, observed: Tensor | None = None) -> ShapeObservation:
     """Shape observation ``[W_s, p_B]`` of every hypothesis (SPEC 6); see the module docstring.
 
     Args:
@@ -288,8 +355,11 @@ def observe_shape(region: Tensor, window: Window, shoulder_row: Tensor, shoulder
         d_tc: ``(B, K)`` predicted image distance vertex -> ``O_b``, px.
         silhouette: ``(B, K, Hc, Wc)`` bool model silhouette at the predicted mean.
         disp_obs, disp_valid: ``(B, K, Hc, Wc)`` observed disparity and its validity.
-        disp_pred, disp_var_pred: ``(B, K, Hc, Wc)`` predicted disparity and its variance.
+        disp_pred, disp_var_pred: ``(B, K, Hc, Wc)`` predicted disparity and the variance of the
+            "in front" test (:func:`front_variance`).
         cfg: configuration (``cfg.shape``).
+        observed: optional ``(B, K, Hc, Wc)`` bool, pixels with every cue observed (the basis of the
+            occlusion shares with ``occl_basis = "observed"``).
 
     Returns:
         :class:`ShapeObservation`.
@@ -306,10 +376,14 @@ def observe_shape(region: Tensor, window: Window, shoulder_row: Tensor, shoulder
     var = torch.stack([var_w, var_x, var_y], -1)
     y = torch.where(failed.unsqueeze(-1), torch.zeros_like(y), y)
     var = torch.where(failed.unsqueeze(-1), torch.full_like(var, cfg.shape.var_floor), var)
-    occluded = occlusion(region, silhouette, disp_obs, disp_valid & inside, disp_pred, disp_var_pred, cfg)
+    observed = None if observed is None else observed & inside
+    front = in_front(disp_obs, disp_valid & inside, disp_pred, disp_var_pred, cfg)
+    seen, front_share, n_sil = occlusion_shares(region, silhouette, front, disp_valid & inside, observed, cfg)
+    sc = cfg.shape
+    occluded = (n_sil == 0) | (seen < sc.occl_ratio) | (front_share > sc.occl_front_ratio)
     merged = ~failed & (w > cfg.shape.merge_ratio * shoulder_width_pred)
     reason = torch.full_like(failed, REASON_USED, dtype=torch.int8)
     reason = torch.where(merged, torch.full_like(reason, REASON_MERGED), reason)
     reason = torch.where(failed, torch.full_like(reason, REASON_REGION_FAILED), reason)
     reason = torch.where(occluded, torch.full_like(reason, REASON_OCCLUDED), reason)
-    return ShapeObservation(y, var, reason == REASON_USED, reason)
+    return ShapeObservation(y, var, reason == REASON_USED, reason, front, front_share)

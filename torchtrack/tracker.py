@@ -286,7 +286,7 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         if ry is not None:
             grid = torch.linspace(-math.pi, math.pi, 73, dtype=est.mean.dtype, device=est.mean.device)[:-1]
             extrema = cand.extrema_of_width(observation.ry_width_curve(cam, est.mean, cfg, grid), grid)
-            cs = cand.step_candidates(est, state.track, extrema, criterion, observed, cfg)
+            cs = cand.step_candidates(est, state.track, extrema, criterion, observed, cfg, state.reported)
             est, track, reported = cs.state, cs.track, cs.reported
         else:
             track = cand.update_elimination(state.track, criterion, observed & state.track.alive, cfg).track
@@ -353,16 +353,20 @@ def _observe_and_update(pred: ekf.GaussianState, cam: Camera, seq: Tensor,
         obs, obs_valid, obs_var = _window_observations(m, seq, win)
         a, b = region.uniform_ranges(cfg, W)
         post = posterior_fn(pri, obs, obs_valid, obs_var, pix.h, pix.jac, pred.cov,
-                                flow_range=a, disp_range=b, cues=cfg.region.cues, partial=cfg.region.partial)
+                                flow_range=a, disp_range=b, cues=cfg.region.cues, partial=cfg.region.partial,
+                                prior_max=cfg.region.prior_max)
         reg = (post > cfg.region.t_T) & win.inside
+        observed = region.fully_observed(obs_valid, cfg.region.cues)
     # Section 6: shape observations.
     with _stage(timer, "features"):
         sp = observation.predict_shape(cam, pred.mean, cfg)
         disp_var_pred = torch.einsum("bkhwn,bknm,bkhwm->bkhw", pix.jac[..., 2, :], pred.cov,
                                      pix.jac[..., 2, :])
+        front_var = shape.front_variance(disp_var_pred, obs_var[..., 2], obs_valid[..., 2], cfg)
         so = shape.observe_shape(reg, win, sp.shoulder_row, sp.shoulder_centre, sp.h[..., 0], sp.head_band,
                                  sp.d_tc, pix.on_model & win.inside, obs[..., 2], obs_valid[..., 2],
-                                 pix.h[..., 2], disp_var_pred, cfg)
+                                 pix.h[..., 2], front_var, cfg, observed)
+        reg = shape.update_region(reg, observed, so.front, so.reason == shape.REASON_OCCLUDED, so.front_share, cfg)
     # (11): pixel observations on the stride grid inside S_t, then [W_s, p_B].
     with _stage(timer, "ekf"):
         got = _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg)

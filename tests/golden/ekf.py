@@ -171,9 +171,10 @@ def eliminate(alive, over_count, history, criterion, observed, elim_frames, elim
     return alive, over_count, history, removed
 
 
-def reported(alive, history):
+def reported(alive, history, previous=None):
     """Alive candidate with the lowest mean criterion over its history; ties to the
-    lower slot; one without history only when none has one."""
+    lower slot; one without history only when none has one: ``previous`` when it is
+    alive (``candidates.keep_reported``), else the first alive."""
     best, best_k = None, None
     for k in range(len(alive)):
         vals = [c for c in history[k] if c is not None]
@@ -182,6 +183,8 @@ def reported(alive, history):
             if best is None or m < best:
                 best, best_k = m, k
     if best_k is None:
+        if previous is not None and alive[previous]:
+            return previous
         for k in range(len(alive)):
             if alive[k]:
                 return k

@@ -62,22 +62,35 @@ def mean_var(values, floor):
 def observe_shape(region, x0, y0, shoulder_row, shoulder_centre, shoulder_width_pred, head_band, d_tc,
                   silhouette, disp_obs, disp_valid, disp_pred, disp_var_pred,
                   n_rows=5, gap=2, var_floor=0.25, n_top=3, occl_ratio=0.5, occl_front_ratio=0.3,
-                  occl_sigma=3.0, merge_ratio=1.3):
-    """Returns ``(y (3,), var (3,), reason)``; ``y`` zeros and ``var`` the floor when the region failed."""
+                  occl_sigma=3.0, merge_ratio=1.3, observed=None, occl_basis="all", with_front=False):
+    """Returns ``(y (3,), var (3,), reason)``; ``y`` zeros and ``var`` the floor when the region failed.
+
+    ``occl_basis = "observed"`` (with ``observed``, pixels with every cue valid): the share in
+    the region is over the observed silhouette pixels, the share in front over those with a
+    valid disparity. ``with_front``: also return the front mask and the front share.
+    """
     Hc, Wc = region.shape
     # Occlusion.
-    n_sil = 0
-    n_seen = 0
-    n_front = 0
+    n_sil = n_seen = n_front = n_base = n_dvalid = 0
+    front = np.zeros((Hc, Wc), dtype=bool)
+    by_observed = occl_basis == "observed" and observed is not None
     for v in range(Hc):
         for u in range(Wc):
+            front[v, u] = disp_valid[v, u] and disp_obs[v, u] > disp_pred[v, u] + occl_sigma * math.sqrt(
+                max(disp_var_pred[v, u], 0.0))
             if silhouette[v, u]:
                 n_sil += 1
-                if region[v, u]:
-                    n_seen += 1
-                if disp_valid[v, u] and disp_obs[v, u] > disp_pred[v, u] + occl_sigma * math.sqrt(disp_var_pred[v, u]):
-                    n_front += 1
-    occluded = n_sil == 0 or n_seen < occl_ratio * n_sil or n_front > occl_front_ratio * n_sil
+                n_front += front[v, u]
+                n_dvalid += bool(disp_valid[v, u])
+                if not by_observed or observed[v, u]:
+                    n_base += 1
+                    if region[v, u]:
+                        n_seen += 1
+    if by_observed:
+        seen_share, front_share = n_seen / max(n_base, 1), n_front / max(n_dvalid, 1)
+    else:
+        seen_share, front_share = n_seen / max(n_sil, 1), n_front / max(n_sil, 1)
+    occluded = n_sil == 0 or seen_share < occl_ratio or front_share > occl_front_ratio
 
     # Shoulder rows.
     Ls = int(np.round(shoulder_row))
@@ -122,11 +135,13 @@ def observe_shape(region, x0, y0, shoulder_row, shoulder_centre, shoulder_width_
     else:
         reason = 0
     if not (shoulder_ok and vertex_ok):
-        return np.zeros(3), np.full(3, var_floor), reason
+        out = np.zeros(3), np.full(3, var_floor), reason
+        return out + (front, front_share) if with_front else out
     W_s, V_w = mean_var(widths, var_floor)
     p_x, V_x = mean_var(mids, var_floor)
     L_t, V_y = mean_var(rows, var_floor)
     L_t += y0
     if reason == 0 and W_s > merge_ratio * shoulder_width_pred:
         reason = 3
-    return np.array([W_s, p_x, L_t + d_tc]), np.array([V_w, V_x, V_y]), reason
+    out = np.array([W_s, p_x, L_t + d_tc]), np.array([V_w, V_x, V_y]), reason
+    return out + (front, front_share) if with_front else out

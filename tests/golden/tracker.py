@@ -121,6 +121,7 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
     sil = np.zeros((hc, wc), dtype=bool)
     d_obs, d_valid, d_pred, d_var = (np.zeros((hc, wc)) for _ in range(4))
     d_valid = d_valid.astype(bool)
+    observed = np.zeros((hc, wc), dtype=bool)
     obs_at = []
     for i, (u, v) in enumerate(pixels):
         o = np.array([m["flow"][v, u, 0], m["flow"][v, u, 1], m["disp"][v, u]])
@@ -130,22 +131,30 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
         seen = valid
         if cfg.region.partial == "prior" and not all(valid[c] for c in range(3) if used[c]):
             seen = np.zeros(3, dtype=bool)  # some of the cues' components invalid: the prior stays
-        post = gregion.pixel_posterior(min(max(prior[i], 0.0), 1.0), o, seen, var, h[i], jac[i], cov, a, b,
-                                       cfg.region.cues)
+        post = gregion.pixel_posterior(min(max(prior[i], 0.0), 1.0, cfg.region.prior_max), o, seen, var, h[i],
+                                       jac[i], cov, a, b, cfg.region.cues)
         region[v - y0, u - x0] = post > cfg.region.t_T
         sil[v - y0, u - x0] = hit[i]
         d_obs[v - y0, u - x0], d_valid[v - y0, u - x0] = o[2], valid[2]
         d_pred[v - y0, u - x0] = h[i][2]
-        d_var[v - y0, u - x0] = jac[i][2] @ cov @ jac[i][2]
+        spread, v_obs = jac[i][2] @ cov @ jac[i][2], (var[2] if valid[2] else 0.0)
+        d_var[v - y0, u - x0] = {"prediction": spread, "innovation": spread + v_obs,
+                                 "observation": v_obs}[cfg.shape.occl_front_var]
+        observed[v - y0, u - x0] = all(valid[c] for c in range(3) if used[c])
         obs_at.append((o, valid, var))
     # Section 6: shape observations.
     sh, sJ, s_row, s_centre, band, d_tc = gobs.predict_shape(cam.f, cam.cx, cam.cy, cam.Q_cw, mean, free, model)
     sc = cfg.shape
-    y_s, var_s, reason = gshape.observe_shape(
+    y_s, var_s, reason, front, front_share = gshape.observe_shape(
         region, x0, y0, s_row, s_centre, sh[0], band, d_tc, sil, d_obs, d_valid, d_pred, d_var,
         n_rows=sc.n_shoulder_rows, gap=sc.gap, var_floor=sc.var_floor, n_top=sc.n_top,
         occl_ratio=sc.occl_ratio, occl_front_ratio=sc.occl_front_ratio, occl_sigma=sc.occl_sigma,
-        merge_ratio=sc.merge_ratio)
+        merge_ratio=sc.merge_ratio, observed=observed, occl_basis=sc.occl_basis, with_front=True)
+    # An occluded hypothesis: only observed pixels not in front, none when mostly in front.
+    if sc.occl_pixels == "observed" and reason == 2:
+        region = region & observed & ~front
+        if front_share > sc.occl_predict_ratio:
+            region = np.zeros_like(region)
     shape_used = reason == 0 and cfg.ekf.use_shape
     # (11): pixel observations of S_t on the stride grid, then [W_s, p_B]; the gate; (12)-(13).
     rows, w_diag, resid = [], [], []
@@ -271,8 +280,10 @@ def step(state, cam, m, H, W, cfg):
     inside = [inside[k] and alive[k] for k in range(K)]
     plausible_exists = any(alive[k] and not back[k] for k in range(K))
     eligible = [alive[k] and not (back[k] and plausible_exists) for k in range(K)]
-    reported = gekf.reported(eligible, hist)
-    new = {"mean": means, "cov": covs, "alive": alive, "was_inside": inside, "over_count": over, "history": hist}
+    previous = state.get("reported") if cfg.candidates.keep_reported else None
+    reported = gekf.reported(eligible, hist, previous)
+    new = {"mean": means, "cov": covs, "alive": alive, "was_inside": inside, "over_count": over, "history": hist,
+           "reported": reported}
     out = {"criterion": crit, "n_obs": n_obs, "reason": reason, "region": regions, "box": boxes,
            "reported": reported, "removed": removed}
     return new, out
@@ -303,10 +314,10 @@ def track_frame(state, cam, prev, left, right, cfg):
     return step(state, cam, m, H, W, cfg)
 
 
-def state_of(mean, cov, alive, was_inside, over_count, history, history_valid):
+def state_of(mean, cov, alive, was_inside, over_count, history, history_valid, reported=None):
     """A target's state dict from per-slot arrays (e.g. one target of the torch tracker's state)."""
     K = len(alive)
-    return {"mean": [np.asarray(mean[k], dtype=np.float64) for k in range(K)],
+    return {"reported": None if reported is None else int(reported),"mean": [np.asarray(mean[k], dtype=np.float64) for k in range(K)],
             "cov": [np.asarray(cov[k], dtype=np.float64) for k in range(K)],
             "alive": [bool(a) for a in alive], "was_inside": [bool(a) for a in was_inside],
             "over_count": [int(c) for c in over_count],
