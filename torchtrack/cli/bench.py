@@ -11,7 +11,10 @@ a batch of ``B`` sequences, one target each, cycles through them. Frames 0 and
 ``Tracker(compiled=True)``) through ``torch.compile``; its first pass over the
 clip (the compilation) is timed apart and left out of the fps. The NumPy golden
 (``tests/golden/tracker.py``, plain loops) tracks a short clip at a small size in
-the same run, and the torch tracker tracks the same clip for the ratio. Peak
+the same run, and the torch tracker (eager) tracks the same clip, alone and as a
+batch of copies (the largest ``B``), for the ratio: ``ratio_golden`` is the
+better aggregate fps over the golden's (one sequence at a time, it has no
+batch); both figures are printed and written. Peak
 memory is the resident set size (VmHWM, reset before each batch size where the
 kernel allows it).
 """
@@ -265,11 +268,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         gsize = (int(args.golden_size[0]), int(args.golden_size[1]))
         gclip = render_clips([args.golden_scenario], args.golden_frames, gsize, args.cache)[0]
         g_fps, _ = golden_fps(cfg, gclip)
-        best = math.inf
-        for _ in range(max(1, args.repeats)):
-            best = min(best, track_batch(cfg, [gclip], 1)[0])
-        ref_fps = (args.golden_frames - 2) / best
-    ratio = None if g_fps is None else ref_fps / g_fps
+        ref_by_b = {}
+        for B in sorted({1, big}):  # the golden is one sequence at a time; torch also batches copies of it
+            best = math.inf
+            for _ in range(max(1, args.repeats)):
+                best = min(best, track_batch(cfg, [gclip], B)[0])
+            ref_by_b[B] = B * (args.golden_frames - 2) / best
+        ref_fps = ref_by_b[1]
+    ratio = None if g_fps is None else max(ref_by_b.values()) / g_fps
 
     print()
     print(f"frames/s in aggregate (B x frames / s), {size[0]}x{size[1]}, "
@@ -287,8 +293,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"stage shares at B={big} ({mode}): "
               + ", ".join(f"{k} {100 * v:.1f}%" for k, v in shares[mode].items()))
     if g_fps is not None:
-        print(f"golden {gsize[0]}x{gsize[1]} '{args.golden_scenario}': {g_fps:.3f} fps; torch eager B=1 on the same clip "
-              f"{ref_fps:.2f} fps: ratio {ratio:.0f}x")
+        print(f"golden {gsize[0]}x{gsize[1]} '{args.golden_scenario}': {g_fps:.3f} fps; torch eager on the same clip: "
+              + ", ".join(f"B={B} {f:.2f} fps ({f / g_fps:.0f}x)" for B, f in ref_by_b.items())
+              + f"; ratio {ratio:.0f}x")
     if len(args.batches) > 1:
         lo = min(args.batches)
         print(f"speed-up of B={big} over B={lo} (eager, aggregate): {fps[big]['eager'] / fps[lo]['eager']:.2f}x; "
@@ -300,7 +307,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                "compile_s": {str(B): s for B, s in compile_s.items()}, "stage_shares": shares["eager"],
                "stage_shares_by_mode": shares,
                "stage_seconds": {str(B): s for B, s in stage_seconds.items()},
-               "golden_ref_fps": ref_fps, "size": list(size), "frames": args.frames,
+               "golden_ref_fps": ref_fps,
+               "golden_ref_fps_by_batch": None if g_fps is None else {str(B): f for B, f in ref_by_b.items()},
+               "size": list(size), "frames": args.frames,
                "scenarios": list(names), "threads": torch.get_num_threads(),
                "load_average": os.getloadavg()[0]}
         args.json.parent.mkdir(parents=True, exist_ok=True)
