@@ -236,6 +236,16 @@ class TestFlow:
             assert_flow_equal(FlowResult(*(t[b] for t in res)),
                               golden.optical_flow(prev[b].double().numpy(), cur[b].double().numpy(), params(cfg)))
 
+    def test_golden_with_a_wide_search(self):
+        """R = 10: the zero padding beyond the image is 10 rows deep; the running sums must stay exact."""
+        cfg = make_cfg(flow_radius=10, chunk=50, c_v=0.0, c_corner=0.0, uniqueness=-1.0, c_sad=255.0)
+        rng = np.random.default_rng(5)
+        cur = torch.from_numpy(rng.integers(0, 4, (1, 40, 48)).astype(np.float32))  # faint: every cost counts
+        prev = torch.roll(cur, (1, 2), dims=(1, 2))
+        res = optical_flow(prev, cur, cfg)
+        assert_flow_equal(FlowResult(*(t[0] for t in res)),
+                          golden.optical_flow(prev[0].double().numpy(), cur[0].double().numpy(), params(cfg)))
+
     def test_batch_and_chunk_invariance(self):
         prev, cur = flow_batch(2, 3, 19, 23)
         full = optical_flow(prev, cur, make_cfg(chunk=1))
@@ -331,11 +341,12 @@ def test_streaming_step_equals_the_chunk_step():
     from torchtrack import matching as m
 
     left, right = stereo_batch(9, 2, 17, 23)
-    lf, rf = left.flip(-1), torch.nn.functional.pad(right.flip(-1), (0, 6), value=m._FAR)
+    lf = left.flip(-1)
+    rf, rf_far = (torch.nn.functional.pad(right.flip(-1), (0, 6), value=v) for v in (0.0, m._FAR))
     x0 = torch.zeros(2, dtype=torch.long)
     for chunk in (1, 4, 7):
         a = m._disparity_search(lf, rf, x0, 23, 6, 7, chunk)
-        b = m._disparity_search(lf, rf, x0, 23, 6, 7, chunk, step=m._disparity_step_streaming)
+        b = m._disparity_search(lf, rf_far, x0, 23, 6, 7, chunk, step=m._disparity_step_streaming)
         for x, y in zip(a, _padding_as_inf(b)):
             assert torch.equal(x, y)
 
@@ -344,10 +355,11 @@ def test_streaming_flow_row_equals_the_chunk_step():
     from torchtrack import matching as m
 
     prev, cur = flow_batch(2, 3, 19, 23)
-    cf, pf = cur.flip(-1, -2), torch.nn.functional.pad(prev.flip(-1, -2), (2, 2, 2, 2), value=m._FAR)
+    cf = cur.flip(-1, -2)
+    pf, pf_far = (torch.nn.functional.pad(prev.flip(-1, -2), (2, 2, 2, 2), value=v) for v in (0.0, m._FAR))
     z = torch.zeros(3, dtype=torch.long)
     a = m._flow_search(cf, pf, z, z, 19, 23, 2, 7, 5)
-    b = m._flow_search(cf, pf, z, z, 19, 23, 2, 7, 5, step=m._flow_row_streaming)
+    b = m._flow_search(cf, pf_far, z, z, 19, 23, 2, 7, 5, step=m._flow_row_streaming)
     for x, y in zip(a, _padding_as_inf(b)):
         assert torch.equal(x, y)
 

@@ -452,7 +452,7 @@ def _disparity_search(ref: torch.Tensor, other: torch.Tensor, x_origin: torch.Te
 
     ``ref`` ``(B, Hc+win-1, Wc+win-1)`` holds the windows of the ``Hc x Wc``
     centres; ``other`` ``(B, Hc+win-1, Wc+win-1+d_max)`` the same rows and
-    columns extended by ``d_max`` (:data:`_FAR` beyond the image). In flipped
+    columns extended by ``d_max`` (zeros beyond the image; :data:`_FAR` for ``step``). In flipped
     coordinates ``ref(x') ~ other(x' + d)``; the displacement is valid when the
     window at ``x' + d`` ends inside the image: ``x_origin + j + d <= width - win``
     for centre column ``j``.
@@ -544,7 +544,7 @@ def _flow_search(ref: torch.Tensor, other: torch.Tensor, y_origin: torch.Tensor,
     """Streaming SAD search over ``(v, u) in [-R, R]^2`` on images flipped in x and y.
 
     ``ref`` ``(B, Hc+win-1, Wc+win-1)``; ``other`` the same region extended by
-    ``R`` on every side (:data:`_FAR` beyond the image). In flipped coordinates
+    ``R`` on every side (zeros beyond the image; :data:`_FAR` for ``step``). In flipped coordinates
     ``ref(p') ~ other(p' + (u, v))``. Displacement rows (one ``v``, all ``u``)
     are visited in order, ``max(1, chunk // (2R+1))`` rows per chunk: the
     uniqueness test needs the previous row's costs.
@@ -684,6 +684,16 @@ def _paste(values: torch.Tensor, tiles: _Tiles, h: int, w: int, fill: float) -> 
     return out
 
 
+def _pad_value(m: MatchingConfig) -> float:
+    """Grey level beyond the image: :data:`_FAR` for the compiled search (no masks), 0 for the eager one.
+
+    The eager search masks what leaves the image, and its running sums must
+    not carry ``_FAR``: a sum along a column through rows of padding would
+    pass 2^24 and lose the exactness of the windows after it.
+    """
+    return _FAR if m.compile else 0.0
+
+
 def _search_tiles(tiles: _Tiles, m: MatchingConfig, search) -> _Best:
     """``search(seq, y0, x0)`` over groups of ``m.tile_batch`` tiles, concatenated.
 
@@ -720,7 +730,7 @@ def _disparity(left: torch.Tensor, right: torch.Tensor, cfg: Config,
     if tiles.seq.numel():
         lp, rp = (_clip(f_x, m.prefilter_cap), prefilter(right, m.prefilter_cap)) if m.prefilter_cap > 0 \
             else (left, right)
-        lf, rf = lp.flip(-1), F.pad(rp.flip(-1), (0, d_max), value=_FAR)
+        lf, rf = lp.flip(-1), F.pad(rp.flip(-1), (0, d_max), value=_pad_value(m))
         hh, ww = tiles.hc + win - 1, tiles.wc + win - 1
         step = _compiled(_disparity_step_streaming) if m.compile else None
         best = _search_tiles(tiles, m, lambda s, y, x: _disparity_search(
@@ -750,7 +760,7 @@ def _flow(prev: torch.Tensor, cur: torch.Tensor, cfg: Config, roi: torch.Tensor 
     valid = torch.zeros((b, h, w), dtype=torch.bool, device=cur.device)
     if tiles.seq.numel():
         cf = cur.flip(-1, -2)
-        pf = F.pad(prev.flip(-1, -2), (radius, radius, radius, radius), value=_FAR)
+        pf = F.pad(prev.flip(-1, -2), (radius, radius, radius, radius), value=_pad_value(m))
         hh, ww = tiles.hc + win - 1, tiles.wc + win - 1
         step = _compiled(_flow_row_streaming) if m.compile else None
         best = _search_tiles(tiles, m, lambda s, y, x: _flow_search(
