@@ -54,19 +54,19 @@ region:                # SPEC 5, (3)-(8)
   t_T: 0.5
   cues: both           # both | flow | disparity
   partial: prior       # prior | marginal: pixels with some invalid components
-  prior_max: 1.0       # cap on the prior (1: none, SPEC); occlusion mode: 0.9 (docs/tracking.md)
+  prior_max: 1.0       # cap on the prior (1: none, SPEC); 0.9 costs rotate its heading (docs/tracking.md)
 
 shape:                 # SPEC 6
   n_shoulder_rows: 5
   gap: 2
   var_floor: 4.0        # px^2; SPEC 0.25, raised: see docs/tracking.md
   n_top: 3
-  occl_ratio: 0.5          # occlusion mode: 0.8 (docs/tracking.md)
-  occl_front_ratio: 0.3    # occlusion mode: 0.2
+  occl_ratio: 0.8          # SPEC 0.5, on the observed basis (docs/tracking.md)
+  occl_front_ratio: 0.2    # SPEC 0.3
   occl_sigma: 3.0
-  occl_front_var: prediction   # prediction | innovation | observation (occlusion mode)
-  occl_basis: all          # all (SPEC) | observed (occlusion mode)
-  occl_pixels: region      # region (SPEC) | observed (occlusion mode)
+  occl_front_var: observation  # prediction (as before) | innovation | observation
+  occl_basis: observed     # all (SPEC) | observed
+  occl_pixels: observed    # region (SPEC) | observed
   occl_predict_ratio: 0.2  # occluded with more in front: prediction only (1: never)
   merge_ratio: 1.3
 
@@ -76,7 +76,7 @@ candidates:            # SPEC 8, (14)-(15)
   elim_ratio: 1.5
   max_candidates: 8
   facing_speed: 0.01   # m/frame; a candidate walking backwards is dropped (0: off)
-  keep_reported: false # true: no candidate observed over elim_frames keeps the reported one
+  keep_reported: true  # no candidate observed over elim_frames keeps the reported one (false: first alive)
 
 init:                  # SPEC 9
   init_flow: 1.0

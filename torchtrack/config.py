@@ -143,14 +143,14 @@ class ShapeConfig:
     gap: int = _f(2, lo=0, doc="largest gap bridged in a run, px")
     var_floor: float = _f(4.0, lo=0, lo_open=True, doc="variance floor, px^2 (about the SAD outline fattening)")
     n_top: int = _f(3, lo=1, doc="N_t: pixels needed on the vertex row")
-    occl_ratio: float = _f(0.5, lo=0, hi=1, doc="occluded if fewer of the silhouette are in S_t ")
-    occl_front_ratio: float = _f(0.3, lo=0, hi=1, doc="occluded if more see a nearer disparity ")
+    occl_ratio: float = _f(0.8, lo=0, hi=1, doc="occluded if fewer of the silhouette are in S_t (SPEC 0.5)")
+    occl_front_ratio: float = _f(0.2, lo=0, hi=1, doc="occluded if more see a nearer disparity (SPEC 0.3)")
     occl_sigma: float = _f(3.0, lo=0, doc="sigmas for 'nearer than predicted'")
-    occl_front_var: str = _f("prediction", choices=("prediction", "innovation", "observation"),
+    occl_front_var: str = _f("observation", choices=("prediction", "innovation", "observation"),
                              doc="variance of 'nearer than predicted': H X~ H^T, plus V_d^2, or V_d^2 alone")
-    occl_basis: str = _f("all", choices=("all", "observed"),
+    occl_basis: str = _f("observed", choices=("all", "observed"),
                          doc="occlusion shares over all silhouette pixels (SPEC) or the observed ones")
-    occl_pixels: str = _f("region", choices=("region", "observed"),
+    occl_pixels: str = _f("observed", choices=("region", "observed"),
                           doc="pixels of an occluded hypothesis that enter (11): all of S_t (SPEC) or the observed ones")
     occl_predict_ratio: float = _f(0.2, lo=0, hi=1,
                                    doc="occluded and more of the silhouette in front: prediction only (1: never)")
@@ -166,7 +166,7 @@ class CandidateConfig:
     elim_ratio: float = _f(1.5, lo=1, doc="criterion ratio to the best")
     max_candidates: int = _f(8, lo=1, doc="K slots per target")
     facing_speed: float = _f(0.01, lo=0, doc="walking faster (m/frame), a candidate facing backwards is dropped")
-    keep_reported: bool = _f(False, doc="no candidate observed over elim_frames: keep the reported one")
+    keep_reported: bool = _f(True, doc="no candidate observed over elim_frames: keep the reported one")
 
 
 @dataclass(frozen=True)
