@@ -55,6 +55,7 @@ region:                # SPEC 5, (3)-(8)
   cues: both           # both | flow | disparity
   partial: prior       # prior | marginal: pixels with some invalid components
   prior_max: 1.0       # cap on the prior (1: none, SPEC); 0.9 costs rotate its heading (docs/tracking.md)
+  obs_var_scale: 0.05  # W_i of the likelihood (5): max(scale x (18), var_min), SPEC 1; the EKF keeps (18)
 
 shape:                 # SPEC 6
   n_shoulder_rows: 5

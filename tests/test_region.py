@@ -8,7 +8,7 @@ import torch
 from torchtrack.camera import Camera
 from torchtrack.config import Config
 from torchtrack.person import render_person
-from torchtrack.region import posterior, prior, uniform_ranges
+from torchtrack.region import likelihood_variance, posterior, prior, uniform_ranges
 from torchtrack.rigid import to_full
 from torchtrack.window import Window, cubature_points, gather_window, hypothesis_window
 
@@ -209,3 +209,29 @@ def test_prior_max_lets_observations_take_a_pixel_out():
     assert posterior(prior_, obs, valid, var, h, jac, cov, **kw).item() == 1.0
     assert posterior(prior_, obs, valid, var, h, jac, cov, prior_max=0.9, **kw).item() < 0.01
     assert posterior(prior_, h, valid, var, h, jac, cov, prior_max=0.9, **kw).item() > 0.99
+
+
+def test_likelihood_variance_scales_and_floors():
+    var = torch.tensor([100.0, 2.0, 0.1, float("inf")])
+    assert torch.equal(likelihood_variance(var, CFG.replace(**{"region.obs_var_scale": 1.0})), var)
+    got = likelihood_variance(var, CFG.replace(**{"region.obs_var_scale": 0.05}))
+    floor = CFG.matching.var_min
+    assert torch.allclose(got[:3], torch.tensor([5.0, max(0.1, floor), floor]))
+    assert torch.isinf(got[3])  # invalid stays invalid
+
+
+def test_a_sharper_likelihood_tells_a_faint_background_from_the_target():
+    """A faint-texture pixel (W = 15 px^2 from (18)) observing the background's disparity, 4.5 px off
+    the target's: with W as is the prior keeps it in S_t; with W scaled to its measured size it leaves."""
+    prior_ = torch.full((1, 1, 1, 1), 0.6)
+    h = torch.tensor([[[[[1.0, 0.0, 9.0]]]]])
+    obs = torch.tensor([[[[[0.0, 0.0, 4.5]]]]])  # a static wall further away
+    valid = torch.ones(1, 1, 1, 1, 3, dtype=torch.bool)
+    var = torch.full((1, 1, 1, 1, 3), 15.0)
+    jac = torch.zeros(1, 1, 1, 1, 3, 8)
+    cov = torch.eye(8).expand(1, 1, 8, 8)
+    kw = dict(flow_range=10.0, disp_range=130.0)
+    assert posterior(prior_, obs, valid, var, h, jac, cov, **kw).item() > CFG.region.t_T
+    sharp = likelihood_variance(var, CFG.replace(**{"region.obs_var_scale": 0.05}))
+    assert posterior(prior_, obs, valid, sharp, h, jac, cov, **kw).item() < 0.01
+    assert posterior(prior_, h, valid, sharp, h, jac, cov, **kw).item() > 0.99  # the target itself stays

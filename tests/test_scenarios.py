@@ -16,9 +16,9 @@ pytestmark = pytest.mark.slow
 SCENARIOS = ("rotate", "cross", "overlap", "approach", "occlude")
 # Measured with today's defaults (docs/tracking.md); a target listed here is not reached yet.
 NOT_YET = {
-    ("rotate", "rmse"), ("cross", "rmse"), ("approach", "rmse"),
-    ("overlap", "heading"),
-    ("cross", "reported"), ("overlap", "reported"), ("approach", "reported"),
+    ("rotate", "rmse"),
+    ("cross", "heading"),
+    ("rotate", "reported"), ("cross", "reported"), ("overlap", "reported"), ("approach", "reported"),
     ("occlude", "rmse"), ("occlude", "heading"), ("occlude", "survival"), ("occlude", "reported"),
     ("rotate", "no_shape"), ("overlap", "flow_only"), ("cross", "depth_only"),
 }

@@ -89,7 +89,10 @@ def test_outputs_have_their_shapes(alone):
     assert o.reported.shape == o.flags.shape == (1,)
     assert o.region.shape[:2] == (1, K) and o.region.dtype == torch.bool
     assert o.region_mask((120, 160)).shape == (1, 120, 160)
-    assert o.region_mask((120, 160)).any()
+    # The last observed frame has a region (at 160x120 the sharp likelihood of
+    # region.obs_var_scale leaves some frames without one: prediction only).
+    seen = [f for f in alone if int(f.n_obs[0, f.reported[0]]) > 0]
+    assert seen and seen[-1].region_mask((120, 160)).any()
 
 
 def test_batch_invariance(demo, alone):

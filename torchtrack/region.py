@@ -42,7 +42,8 @@ from torchtrack.person import silhouette
 from torchtrack.rigid import to_full
 from torchtrack.window import Window, cubature_points
 
-__all__ = ["prior", "window_rays", "posterior", "cue_mask", "uniform_ranges", "fully_observed"]
+__all__ = ["prior", "window_rays", "posterior", "likelihood_variance", "cue_mask", "uniform_ranges",
+           "fully_observed"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -112,6 +113,17 @@ def prior(cam: Camera, mean: Tensor, cov: Tensor, window: Window, cfg: Config,
     hc, wc = window.size
     p = torch.einsum("p,bphw->bhw", weights, hit.to(mean.dtype)).reshape(B, K, hc, wc)
     return torch.where(window.inside, p.clamp(0.0, 1.0), torch.zeros_like(p))
+
+
+def likelihood_variance(obs_var: Tensor, cfg: Config) -> Tensor:
+    """``W_i`` as the likelihood (5) sees it: ``max(obs_var_scale * W_i, var_min)`` (**[choice]**).
+
+    The matcher's variance (18), ``k / s``, is kept for the EKF update (11), where the
+    pixels' errors are correlated over the SAD window; the target/background test of a
+    single pixel uses it scaled by ``cfg.region.obs_var_scale`` (evidence in docs/tracking.md).
+    """
+    scale = cfg.region.obs_var_scale
+    return obs_var if scale == 1.0 else (obs_var * scale).clamp_min(cfg.matching.var_min)
 
 
 def posterior(prior: Tensor, obs: Tensor, obs_valid: Tensor, obs_var: Tensor, h: Tensor,

@@ -352,7 +352,7 @@ def _observe_and_update(pred: ekf.GaussianState, cam: Camera, seq: Tensor,
     with _stage(timer, "region"):
         obs, obs_valid, obs_var = _window_observations(m, seq, win)
         a, b = region.uniform_ranges(cfg, W)
-        post = posterior_fn(pri, obs, obs_valid, obs_var, pix.h, pix.jac, pred.cov,
+        post = posterior_fn(pri, obs, obs_valid, region.likelihood_variance(obs_var, cfg), pix.h, pix.jac, pred.cov,
                                 flow_range=a, disp_range=b, cues=cfg.region.cues, partial=cfg.region.partial,
                                 prior_max=cfg.region.prior_max)
         reg = (post > cfg.region.t_T) & win.inside

@@ -127,11 +127,13 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
         o = np.array([m["flow"][v, u, 0], m["flow"][v, u, 1], m["disp"][v, u]])
         valid = np.array([m["flow_valid"][v, u], m["flow_valid"][v, u], m["disp_valid"][v, u]])
         var = np.array([m["var_flow"][v, u, 0], m["var_flow"][v, u, 1], m["var_disp"][v, u]])
+        var_like = var if cfg.region.obs_var_scale == 1.0 else np.maximum(cfg.region.obs_var_scale * var,
+                                                                          cfg.matching.var_min)
         used = gregion.CUES[cfg.region.cues]
         seen = valid
         if cfg.region.partial == "prior" and not all(valid[c] for c in range(3) if used[c]):
             seen = np.zeros(3, dtype=bool)  # some of the cues' components invalid: the prior stays
-        post = gregion.pixel_posterior(min(max(prior[i], 0.0), 1.0, cfg.region.prior_max), o, seen, var, h[i],
+        post = gregion.pixel_posterior(min(max(prior[i], 0.0), 1.0, cfg.region.prior_max), o, seen, var_like, h[i],
                                        jac[i], cov, a, b, cfg.region.cues)
         region[v - y0, u - x0] = post > cfg.region.t_T
         sil[v - y0, u - x0] = hit[i]
