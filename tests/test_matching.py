@@ -204,6 +204,9 @@ class TestDisparity:
             disparity(left, right, make_cfg(d_max=14))
         with pytest.raises(MatchingInputError, match="roi"):
             disparity(left, right, make_cfg(), roi=torch.tensor([0, 0, 5, 5]))
+        big = torch.zeros(1, 50, 60)
+        with pytest.raises(MatchingInputError, match="compiled search"):
+            disparity(big, big, make_cfg(sad_window=47, d_max=4, compile=True))
 
 
 # ------------------------------------------------------------------ flow

@@ -71,6 +71,7 @@ _INF = float("inf")
 # Grey level of the padding beyond the image: a window reaching into it costs at least _FAR - 255 >= _FAR / 2,
 # above any real SAD (at most W^2 * 255 < _FAR / 2 for W <= 45), so it is never a best cost.
 _FAR = 2.0 ** 20
+_MAX_COMPILED_WINDOW = 45
 _COMPILED: dict[str, object] = {}  # torch.compile'd search steps, made on first use
 
 
@@ -167,8 +168,18 @@ def contrast(image: torch.Tensor, window: int) -> tuple[torch.Tensor, torch.Tens
         >>> s_x[0, 8, 8].item(), s_y[0, 8, 8].item()
         (100.0, 0.0)
     """
-    s = _box_mean(_gradient(image) ** 2, window)
+    return _contrast(_gradient(image), window, _box_mean)
+
+
+def _contrast(grad: torch.Tensor, window: int, box) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`contrast` from the derivatives ``(B, 2, H, W)``, with the window mean ``box``."""
+    s = box(grad ** 2, window)
     return s[:, 0], s[:, 1]
+
+
+def _box_for(m: MatchingConfig):
+    """The window mean of the mode: compiled with the search, or eager."""
+    return _compiled(_box_mean) if m.compile else _box_mean
 
 
 def _gradient(image: torch.Tensor) -> torch.Tensor:
@@ -292,6 +303,9 @@ def _check_inputs(names: tuple[str, ...], images: tuple[torch.Tensor, ...], cfg:
     win = cfg.matching.sad_window
     if win > h or win > w:
         raise MatchingInputError(f"sad_window {win} is larger than the {w}x{h} images")
+    if cfg.matching.compile and win > _MAX_COMPILED_WINDOW:
+        raise MatchingInputError(f"sad_window {win} is above {_MAX_COMPILED_WINDOW}, the largest the compiled "
+                                 "search supports (its padding must cost more than any real SAD); use compile: false")
     d_max, radius = search_range(cfg, w)
     if kind in ("disparity", "match"):
         if d_max < 1:
@@ -499,7 +513,6 @@ def _flow_row_streaming(ref: torch.Tensor, slab: torch.Tensor, a: torch.Tensor, 
     """
     hh, ww = ref.shape[-2:]
     nb = slab.shape[-1] - ww + 1
-    radius = nb // 2
     hc, wc = hh - win + 1, ww - win + 1
     inf = torch.full_like(cost, _INF)
     row, before_in_row, last_in_row = [], inf, inf
@@ -718,7 +731,7 @@ def _search_tiles(tiles: _Tiles, m: MatchingConfig, search) -> _Best:
 
 
 def _disparity(left: torch.Tensor, right: torch.Tensor, cfg: Config,
-               roi: torch.Tensor | None) -> DisparityResult:
+               roi: torch.Tensor | None, grad: torch.Tensor | None = None) -> DisparityResult:
     m = cfg.matching
     b, h, w = left.shape
     win, r = m.sad_window, m.sad_window // 2
@@ -726,7 +739,7 @@ def _disparity(left: torch.Tensor, right: torch.Tensor, cfg: Config,
     tiles = _tiles(roi, b, h, w, win, False, m.tile_rows, m.tile_cols, left.device)
     disp = torch.zeros((b, h, w), device=left.device)
     valid = torch.zeros((b, h, w), dtype=torch.bool, device=left.device)
-    f_x = _gradient(left)[:, 0]
+    f_x = (_gradient(left) if grad is None else grad)[:, 0]
     if tiles.seq.numel():
         lp, rp = (_clip(f_x, m.prefilter_cap), prefilter(right, m.prefilter_cap)) if m.prefilter_cap > 0 \
             else (left, right)
@@ -744,13 +757,14 @@ def _disparity(left: torch.Tensor, right: torch.Tensor, cfg: Config,
             ok &= best.far > best.cost * (1 + m.uniqueness)
         disp = _paste(d, tiles, h, w, 0.0).flip(-1)
         valid = (_paste(ok, tiles, h, w, False) & tiles.inside).flip(-1)
-    s_x = (_compiled(_box_mean) if m.compile else _box_mean)(f_x ** 2, win)
+    s_x = _box_for(m)(f_x ** 2, win)
     valid &= s_x >= m.c_d  # (17)
     var = torch.clamp(m.k_d / s_x, min=m.var_min)  # (18)
     return DisparityResult(torch.where(valid, disp, 0.0), valid, torch.where(valid, var, _INF))
 
 
-def _flow(prev: torch.Tensor, cur: torch.Tensor, cfg: Config, roi: torch.Tensor | None) -> FlowResult:
+def _flow(prev: torch.Tensor, cur: torch.Tensor, cfg: Config, roi: torch.Tensor | None,
+          grad: torch.Tensor | None = None) -> FlowResult:
     m = cfg.matching
     b, h, w = cur.shape
     win, r = m.sad_window, m.sad_window // 2
@@ -777,7 +791,7 @@ def _flow(prev: torch.Tensor, cur: torch.Tensor, cfg: Config, roi: torch.Tensor 
             ok &= best.far > best.cost * (1 + m.uniqueness)
         flow = torch.stack([_paste(u, tiles, h, w, 0.0), _paste(v, tiles, h, w, 0.0)], -1).flip(1, 2)
         valid = (_paste(ok, tiles, h, w, False) & tiles.inside).flip(-1, -2)
-    s_x, s_y = (_compiled(_box_mean) if m.compile else _box_mean)(_gradient(cur) ** 2, win).unbind(1)
+    s_x, s_y = _contrast(_gradient(cur) if grad is None else grad, win, _box_for(m))
     valid &= torch.minimum(s_x, s_y) >= m.c_v  # (16)
     valid &= corner_strength(cur, win) >= m.c_corner
     var = torch.stack([m.k_v / s_x, m.k_v / s_y], -1).clamp(min=m.var_min)  # (18)
@@ -897,6 +911,7 @@ def match(prev_left: torch.Tensor, left: torch.Tensor, right: torch.Tensor, cfg:
         (torch.Size([1, 32, 48, 2]), torch.Size([1, 32, 48]))
     """
     _check_inputs(("left", "right", "prev_left"), (left, right, prev_left), cfg, roi, "match")
-    fl = _flow(prev_left, left, cfg, roi)
-    dp = _disparity(left, right, cfg, roi)
+    grad = _gradient(left)  # both use the left image's derivatives: computed once
+    fl = _flow(prev_left, left, cfg, roi, grad)
+    dp = _disparity(left, right, cfg, roi, grad)
     return MatchResult(fl.flow, fl.flow_valid, fl.var_flow, dp.disp, dp.disp_valid, dp.var_disp)
