@@ -41,6 +41,8 @@ matching:              # SPEC 3, (16)-(18)
   chunk: 16            # displacements per cost-volume chunk
   tile_rows: 39        # the search runs on tiles of 39 x 64 pixel centres (240 rows: 6 tiles),
   tile_cols: 64        #   tile_batch of them at a time (cache-sized working set)
+  flow_tile_rows: 24   # flow's tiles: smaller, since its costs per centre are 3.4 x the disparity's and
+  flow_tile_cols: 36   #   the tracker's regions of interest are person-sized (less of a tile wasted)
   tile_batch: 32
   prefilter_cap: 31.0  # disparity SAD on the x-derivative clipped to +-31 (0: raw images)
   compile: false       # torch.compile the per-chunk search (slow first call, faster after)
@@ -56,6 +58,7 @@ region:                # SPEC 5, (3)-(8)
   partial: prior       # prior | marginal: pixels with some invalid components
   prior_max: 1.0       # cap on the prior (1: none, SPEC); 0.9 costs rotate its heading (docs/tracking.md)
   obs_var_scale: 0.05  # W_i of the likelihood (5): max(scale x (18), var_min), SPEC 1; the EKF keeps (18)
+  window_fill: 0.6     # hypotheses share a window size while their boxes fill this share of it (0: one size)
 
 shape:                 # SPEC 6
   n_shoulder_rows: 5

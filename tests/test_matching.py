@@ -229,7 +229,7 @@ class TestFlow:
         {"subpixel": False, "uniqueness": -1.0, "c_corner": 0.0},
         {"chunk": 1, "uniqueness": 0.3, "c_v": 100.0},
         {"chunk": 40, "sad_window": 5, "c_corner": 2000.0, "c_sad": 10.0, "k_v": 7.0},
-        {"tile_rows": 3, "tile_cols": 4, "tile_batch": 5},
+        {"flow_tile_rows": 3, "flow_tile_cols": 4, "tile_batch": 5},
     ])
     def test_golden(self, kw):
         cfg = make_cfg(**kw)
@@ -265,7 +265,7 @@ class TestFlow:
         full = optical_flow(prev, cur, cfg)
         roi = torch.tensor([[4.2, 3.0, 19.0, 16.5], [0, 0, 27, 21], [20, 1, 30, 9]])
         res = optical_flow(prev, cur, cfg, roi=roi)
-        small = optical_flow(prev, cur, make_cfg(tile_rows=4, tile_cols=5, tile_batch=3), roi=roi)
+        small = optical_flow(prev, cur, make_cfg(flow_tile_rows=4, flow_tile_cols=5, tile_batch=3), roi=roi)
         for a, b in zip(small, res):
             assert torch.equal(a, b)
         for b, (x0, y0, x1, y1) in enumerate(roi.tolist()):
@@ -380,7 +380,8 @@ def test_torch_compile_gives_the_same_result():
     roi = torch.tensor([[3, 2, 12, 11], [5, 4, 20, 16]])
     for a, b in zip(disparity(left, right, make_cfg(), roi), disparity(left, right, make_cfg(compile=True), roi)):
         assert torch.equal(a, b)
-    small = {"tile_rows": 4, "tile_cols": 6, "tile_batch": 3}  # the last group padded to the compiled shape
+    small = {"tile_rows": 4, "tile_cols": 6, "flow_tile_rows": 4, "flow_tile_cols": 6,
+             "tile_batch": 3}  # the last group padded to the compiled shape
     for a, b in zip(disparity(left, right, make_cfg(), roi), disparity(left, right, make_cfg(compile=True, **small),
                                                                        roi)):
         assert torch.equal(a, b)

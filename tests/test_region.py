@@ -10,7 +10,7 @@ from torchtrack.config import Config
 from torchtrack.person import render_person
 from torchtrack.region import likelihood_variance, posterior, prior, uniform_ranges
 from torchtrack.rigid import to_full
-from torchtrack.window import Window, cubature_points, gather_window, hypothesis_window
+from torchtrack.window import Window, cubature_points, gather_window, hypothesis_window, size_groups
 
 try:
     from tests.golden import person as golden_person
@@ -92,6 +92,38 @@ class TestWindow:
             for k in range(K):
                 u, v = win.uv[b, k, ..., 0].long(), win.uv[b, k, ..., 1].long()
                 torch.testing.assert_close(got[b, k], maps[seq[b]][v, u])
+
+    @pytest.mark.parametrize("fill", [0.0, 0.3, 0.6, 0.9, 1.0])
+    def test_size_groups_partition_and_fill(self, fill):
+        g = torch.Generator().manual_seed(int(fill * 10))
+        N, H, W = 40, 60, 70
+        inside = torch.zeros(N, 1, H, W, dtype=torch.bool)
+        hs = torch.randint(0, H + 1, (N,), generator=g).tolist()
+        ws = torch.randint(0, W + 1, (N,), generator=g).tolist()
+        for i in range(N):
+            y, x = i % 5, i % 7
+            inside[i, 0, y:y + hs[i], x:x + ws[i]] = True
+        win = Window(torch.zeros(N, 1).long(), torch.zeros(N, 1).long(), torch.zeros(N, 1, H, W, 2), inside)
+        groups = size_groups(win, fill)
+        assert sorted(torch.cat(groups).tolist()) == list(range(N))  # a partition
+        def size(i):  # the rounded box of hypothesis i (an empty box counts as one pixel)
+            h, w = min(hs[i], H - i % 5), min(ws[i], W - i % 7)
+            if h == 0 or w == 0:
+                h = w = 1
+            return -(-h // 8) * 8, -(-w // 8) * 8
+
+        for grp in groups:
+            idx = grp.tolist()
+            assert idx == sorted(idx)
+            gh, gw = max(size(i)[0] for i in idx), max(size(i)[1] for i in idx)
+            for i in idx:  # every member fills at least `fill` of its group's window
+                assert size(i)[0] * size(i)[1] >= fill * gh * gw
+        if fill == 0.0:
+            assert len(groups) == 1
+        if fill == 1.0:  # only equal rounded sizes share a window
+            assert all(len({size(i) for i in grp.tolist()}) == 1 for grp in groups)
+        else:
+            assert len(groups) < N
 
     def test_window_outside_the_image_is_empty(self):
         mean, cov = _state(1, 1)

@@ -20,8 +20,8 @@ CFG = Config()
 FRAMES = 8
 
 
-def _render(size):
-    sc = load_scenario("demo", frames=FRAMES, size=size)
+def _render(size, name="demo"):
+    sc = load_scenario(name, frames=FRAMES, size=size)
     frames = list(iter_frames(sc))
     b = init_box(frames[0].mask, sc.target)
     box = torch.tensor(b, dtype=torch.float32)  # inclusive pixel rectangle
@@ -116,6 +116,60 @@ def test_batch_invariance(demo, alone):
         torch.testing.assert_close(b.cov[:1], a.cov, rtol=1e-3, atol=1e-7)
         torch.testing.assert_close(b.criterion[:1], a.criterion, rtol=1e-3, atol=1e-4)
         assert torch.equal(b.alive[:1], a.alive) and torch.equal(b.reported[:1], a.reported)
+
+
+def test_window_groups_change_nothing_but_work(demo, monkeypatch):
+    """Hypotheses of different window sizes run in groups of their own size: the same numbers."""
+    import torchtrack.tracker as tracker_module
+
+    near = _render((160, 120), "approach")  # a person near the camera: a larger window
+    cams = Camera.cat([demo["camera"], near["camera"]])
+    left, right = torch.stack([demo["left"], near["left"]]), torch.stack([demo["right"], near["right"]])
+    boxes = torch.stack([demo["box"], near["box"]])
+    counts = []
+
+    def counted(win, fill):
+        groups = tracker_module.size_groups.__wrapped__(win, fill)
+        counts.append(len(groups))
+        return groups
+
+    counted.__wrapped__ = tracker_module.size_groups
+    monkeypatch.setattr(tracker_module, "size_groups", counted)
+    runs = {}
+    for fill in (0.0, 1.0):
+        cfg = CFG.replace(**{"region.window_fill": fill})
+        counts.clear()
+        runs[fill] = _run(Tracker(cfg, cams, boxes=boxes), left, right)
+        if fill == 0.0:
+            assert set(counts) == {1}
+        else:
+            assert max(counts) > 1, counts  # the groups were really formed
+    for a, b in zip(runs[0.0], runs[1.0]):
+        torch.testing.assert_close(b.state, a.state, rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(b.cov, a.cov, rtol=1e-3, atol=1e-7)
+        assert torch.equal(b.alive, a.alive) and torch.equal(b.reported, a.reported)
+        assert b.region.shape == a.region.shape  # padded to the frame's largest window
+        for k in range(a.alive.shape[1]):
+            slot = torch.full((2,), k)
+            diff = (a.region_mask((120, 160), slot) != b.region_mask((120, 160), slot)).sum()
+            assert diff <= 2, diff  # float32 rounding may flip a pixel at t_T
+
+
+def test_region_mask_ignores_padding_beyond_the_image():
+    """A window padded past the image's edge writes nothing there (nor clamped onto the edge)."""
+    B, K, hc, wc = 1, 1, 6, 8
+    region_ = torch.zeros(B, K, hc, wc, dtype=torch.bool)
+    region_[0, 0, :2, :3] = True   # in the image (columns 17..19 of a 20-wide image)
+    z = torch.zeros(B, K)
+    out = FrameOutput(state=torch.zeros(B, K, 12), cov=torch.zeros(B, K, 1, 1), criterion=z,
+                      alive=torch.ones(B, K, dtype=torch.bool), reported=torch.zeros(B, dtype=torch.long),
+                      flags=torch.zeros(B, dtype=torch.long), shape_reason=z, n_obs=z, region=region_,
+                      window_x0=torch.tensor([[17]]), window_y0=torch.tensor([[8]]), shape_obs=torch.zeros(B, K, 3))
+    mask = out.region_mask((12, 20))
+    assert mask[0, 8:10, 17:20].all() and int(mask.sum()) == 6
+    region_[0, 0, 3, 4] = True  # column 21: outside; clamped, it would land on (11, 19)
+    mask = out.region_mask((12, 20))
+    assert int(mask.sum()) == 6 and not mask[0, 11, 19]
 
 
 def _started(demo, frames=4):

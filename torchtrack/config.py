@@ -112,6 +112,8 @@ class MatchingConfig:
     chunk: int = _f(16, lo=1, doc="displacements per chunk of the cost volume")
     tile_rows: int = _f(39, lo=1, doc="rows of pixel centres per search tile")
     tile_cols: int = _f(64, lo=1, doc="columns of pixel centres per search tile")
+    flow_tile_rows: int = _f(24, lo=1, doc="rows of pixel centres per flow search tile")
+    flow_tile_cols: int = _f(36, lo=1, doc="columns of pixel centres per flow search tile")
     tile_batch: int = _f(32, lo=1, doc="tiles searched together (bounds memory, keeps the planes in cache)")
     prefilter_cap: float = _f(31.0, lo=0, doc="disparity SAD on the x-derivative clipped to this (0: raw images)")
     compile: bool = _f(False, doc="run the per-chunk search through torch.compile (slow first call)")
@@ -135,6 +137,8 @@ class RegionConfig:
                           doc="cap on the prior (6), (1: none, SPEC); below 1 observations can take a pixel out of S_t")
     obs_var_scale: float = _f(0.05, lo=0, hi=1, lo_open=True,
                               doc="W_i of the likelihood (5) is max(scale x (18), var_min); the EKF keeps (18)")
+    window_fill: float = _f(0.6, lo=0, hi=1,
+                            doc="hypotheses share a window size while their boxes fill this share of it (0: one size)")
 
 
 @dataclass(frozen=True)

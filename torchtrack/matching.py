@@ -179,7 +179,12 @@ def _contrast(grad: torch.Tensor, window: int, box) -> tuple[torch.Tensor, torch
 
 def _box_for(m: MatchingConfig):
     """The window mean of the mode: compiled with the search, or eager."""
-    return _compiled(_box_mean) if m.compile else _box_mean
+    return _for_mode(_box_mean, m)
+
+
+def _for_mode(fn, m: MatchingConfig):
+    """``fn`` compiled (``m.compile``) or as it is."""
+    return _compiled(fn) if m.compile else fn
 
 
 def _gradient(image: torch.Tensor) -> torch.Tensor:
@@ -248,7 +253,7 @@ def _clip(f_x: torch.Tensor, cap: float) -> torch.Tensor:
     return (8 * f_x).clamp(-cap, cap) + cap
 
 
-def corner_strength(image: torch.Tensor, window: int) -> torch.Tensor:
+def corner_strength(image: torch.Tensor, window: int, window_max=None) -> torch.Tensor:
     """Largest Shi-Tomasi response (kornia ``gftt_response``) within the window around each pixel.
 
     The corner test of SPEC section 3: flow is invalid where this is below ``c_corner``.
@@ -256,6 +261,8 @@ def corner_strength(image: torch.Tensor, window: int) -> torch.Tensor:
     Args:
         image: ``(B, H, W)`` float32 in [0, 255].
         window: odd window size ``W``.
+        window_max: the window maximum ``(x, window) -> x`` (default the eager one; the
+            compiled mode passes its compiled twin).
 
     Returns:
         ``(B, H, W)`` float32.
@@ -266,8 +273,26 @@ def corner_strength(image: torch.Tensor, window: int) -> torch.Tensor:
         (True, False)
     """
     with _plain_conv():
-        r = gftt_response(image[:, None], grads_mode="sobel")
-    return F.max_pool2d(r, window, stride=1, padding=window // 2)[:, 0]
+        r = gftt_response(image[:, None], grads_mode="sobel")[:, 0]
+    return (window_max or _window_max)(r, window)
+
+
+def _window_max(x: torch.Tensor, window: int) -> torch.Tensor:
+    """Largest value in the ``window x window`` window centred on each pixel of ``(..., H, W)``.
+
+    Separable shifted-slice maxima (``max_pool2d`` with the same padding gives the
+    same numbers, 20x slower on CPU at 7 x 7).
+    """
+    r = window // 2
+    h, w = x.shape[-2:]
+    p = F.pad(x, (r, r, r, r), value=-math.inf)
+    mx = p[..., 0:w]
+    for j in range(1, window):
+        mx = torch.maximum(mx, p[..., j:j + w])
+    out = mx[..., 0:h, :]
+    for i in range(1, window):
+        out = torch.maximum(out, mx[..., i:i + h, :])
+    return out
 
 
 # ---------------------------------------------------------------- input checks
@@ -769,7 +794,7 @@ def _flow(prev: torch.Tensor, cur: torch.Tensor, cfg: Config, roi: torch.Tensor 
     b, h, w = cur.shape
     win, r = m.sad_window, m.sad_window // 2
     _, radius = search_range(cfg, w)
-    tiles = _tiles(roi, b, h, w, win, True, m.tile_rows, m.tile_cols, cur.device)
+    tiles = _tiles(roi, b, h, w, win, True, m.flow_tile_rows, m.flow_tile_cols, cur.device)
     flow = torch.zeros((b, h, w, 2), device=cur.device)
     valid = torch.zeros((b, h, w), dtype=torch.bool, device=cur.device)
     if tiles.seq.numel():
@@ -793,7 +818,7 @@ def _flow(prev: torch.Tensor, cur: torch.Tensor, cfg: Config, roi: torch.Tensor 
         valid = (_paste(ok, tiles, h, w, False) & tiles.inside).flip(-1, -2)
     s_x, s_y = _contrast(_gradient(cur) if grad is None else grad, win, _box_for(m))
     valid &= torch.minimum(s_x, s_y) >= m.c_v  # (16)
-    valid &= corner_strength(cur, win) >= m.c_corner
+    valid &= corner_strength(cur, win, _for_mode(_window_max, m)) >= m.c_corner
     var = torch.stack([m.k_v / s_x, m.k_v / s_y], -1).clamp(min=m.var_min)  # (18)
     return FlowResult(torch.where(valid[..., None], flow, 0.0), valid,
                       torch.where(valid[..., None], var, _INF))

@@ -33,7 +33,7 @@ from torchtrack.config import Config
 from torchtrack.initialisation import initialise
 from torchtrack.matching import MatchResult, match
 from torchtrack.rigid import free_indices, to_full
-from torchtrack.window import Window, gather_window, hypothesis_window
+from torchtrack.window import Window, gather_window, hypothesis_window, size_groups
 
 __all__ = [
     "FLAG_NO_OBSERVATION",
@@ -93,7 +93,8 @@ class FrameOutput(NamedTuple):
         flags: ``(B,)`` int bit set (``FLAG_*``) of the reported candidate.
         shape_reason: ``(B, K)`` int8 (0 used; see :mod:`torchtrack.shape`).
         n_obs: ``(B, K)`` number of scalar observations used.
-        region: ``(B, K, Hc, Wc)`` bool ``S_t`` in window coordinates.
+        region: ``(B, K, Hc, Wc)`` bool ``S_t`` in window coordinates (the largest window of
+            the frame; smaller ones are padded with ``False`` at their right and bottom).
         window_x0, window_y0: ``(B, K)`` where each window sits in the image.
         shape_obs: ``(B, K, 3)`` the observed ``[W_s, p_B]`` (valid where ``shape_reason == 0``).
         posterior: ``(B, K, Hc, Wc)`` float posterior (3) in window coordinates like ``region``
@@ -123,9 +124,12 @@ class FrameOutput(NamedTuple):
         b = torch.arange(B, device=idx.device)
         reg, x0, y0 = self.region[b, idx], self.window_x0[b, idx], self.window_y0[b, idx]
         out = torch.zeros(B, H, W, dtype=torch.bool, device=reg.device)
-        v = (y0[:, None, None] + torch.arange(hc, device=reg.device)[None, :, None]).clamp(0, H - 1)
-        u = (x0[:, None, None] + torch.arange(wc, device=reg.device)[None, None, :]).clamp(0, W - 1)
-        out[b[:, None, None].expand_as(reg), v.expand_as(reg), u.expand_as(reg)] = reg
+        v = (y0[:, None, None] + torch.arange(hc, device=reg.device)[None, :, None]).expand_as(reg)
+        u = (x0[:, None, None] + torch.arange(wc, device=reg.device)[None, None, :]).expand_as(reg)
+        # Windows smaller than the output's (hypotheses grouped by size) are padded: the
+        # padding may fall outside the image and is never written.
+        ok = reg & (v < H) & (u < W)
+        out[b[:, None, None].expand_as(reg)[ok], v[ok], u[ok]] = True
         return out
 
 
@@ -334,7 +338,12 @@ def _observe_and_update(pred: ekf.GaussianState, cam: Camera, seq: Tensor,
                         matcher: Callable[[Tensor | None], MatchResult], image_size: tuple[int, int],
                         num_sequences: int, cfg: Config, timer: StageTimer | None = None,
                         compiled: bool = False) -> _Observed:
-    """Window, matching, prior, predicted observations, region, shape and EKF update of hypotheses."""
+    """Window, matching, prior, predicted observations, region, shape and EKF update of hypotheses.
+
+    The matching runs once for all; the per-pixel stages run per group of hypotheses of
+    similar window size (:func:`torchtrack.window.size_groups`), each group in a window of
+    its own size, and the results are put back in the hypotheses' order.
+    """
     H, W = image_size
     # Windows; the matching (once per sequence) only where some prior can be > 0.
     with _stage(timer, "prior"):
@@ -342,6 +351,45 @@ def _observe_and_update(pred: ekf.GaussianState, cam: Camera, seq: Tensor,
     everyone = torch.ones(pred.mean.shape[:2], dtype=torch.bool, device=pred.mean.device)
     with _stage(timer, "matching"):
         m = matcher(sequence_roi(win, everyone, seq, num_sequences))
+    groups = size_groups(win, cfg.region.window_fill)
+    if len(groups) == 1:
+        return _observe_window(pred, cam, seq, m, win, W, cfg, timer, compiled)
+    parts = []
+    for g in groups:
+        pg = ekf.GaussianState(pred.mean[g], pred.cov[g])
+        cg = cam.index(g)
+        with _stage(timer, "prior"):
+            wg = hypothesis_window(cg, pg.mean, pg.cov, cfg, (H, W))
+        parts.append(_observe_window(pg, cg, seq[g], m, wg, W, cfg, timer, compiled))
+    return _merge_groups(parts, groups)
+
+
+def _merge_groups(parts: list[_Observed], groups: list[Tensor]) -> _Observed:
+    """One :class:`_Observed` in the hypotheses' order from the groups' (windows padded to the largest)."""
+    inverse = torch.argsort(torch.cat(groups))
+    hc = max(p.region.shape[-2] for p in parts)
+    wc = max(p.region.shape[-1] for p in parts)
+
+    def padded(t: Tensor, value) -> Tensor:
+        return torch.nn.functional.pad(t, (0, wc - t.shape[-1], 0, hc - t.shape[-2]), value=value)
+
+    def joined(get) -> Tensor:
+        return torch.cat([get(p) for p in parts])[inverse]
+
+    est = ekf.GaussianState(joined(lambda p: p.est.mean), joined(lambda p: p.est.cov))
+    fields = {name: joined(lambda p, name=name: getattr(p, name))
+              for name in ("criterion", "n_obs", "x0", "y0", "reason", "shape_obs", "shape_used", "in_image")}
+    region_ = joined(lambda p: padded(p.region, False))
+    posterior = joined(lambda p: padded(p.posterior, math.nan))
+    return _Observed(est=est, region=region_, posterior=posterior, **fields)
+
+
+def _observe_window(pred: ekf.GaussianState, cam: Camera, seq: Tensor, m: MatchResult, win: Window,
+                    W: int, cfg: Config, timer: StageTimer | None, compiled: bool) -> _Observed:
+    """Prior, predicted observations, region, shape and EKF update of hypotheses in their windows.
+
+    ``W`` is the image width (the uniform background's ranges scale with it).
+    """
     # Prior (6), predicted observations (A.1)-(A.5).
     prior_fn, posterior_fn = _stages(compiled)
     with _stage(timer, "prior"):

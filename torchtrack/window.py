@@ -39,6 +39,7 @@ __all__ = [
     "image_boxes",
     "hypothesis_window",
     "gather_window",
+    "size_groups",
 ]
 
 
@@ -184,6 +185,54 @@ def gather_window(image: Tensor, seq: Tensor, window: Window) -> Tensor:
     src = flat[seq]  # (B, H*W, ...)
     idx = idx.reshape((B, K * hc * wc) + (1,) * len(rest)).expand((B, K * hc * wc) + rest)
     return torch.gather(src, 1, idx).reshape((B, K, hc, wc) + rest)
+
+
+def size_groups(window: Window, fill: float, multiple: int = 8) -> list[Tensor]:
+    """Hypotheses grouped so that each group's own window size wastes little.
+
+    Every per-pixel stage costs in proportion to the window's area, and one batch
+    shares one window size (the largest needed). Hypotheses are ordered by the area
+    of their own box (rounded up to ``multiple``) and cut into groups greedily: a
+    hypothesis joins the current group while its area is at least ``fill`` times the
+    group's window (the largest height by the largest width of its members);
+    ``fill = 0`` keeps one group. The results of a hypothesis do not depend on the
+    window size (batch invariance), so running the groups apart changes nothing
+    but the work.
+
+    Args:
+        window: a :class:`Window` of ``(B, K)`` hypotheses.
+        fill: the smallest share of a group's window that a member's box fills.
+        multiple: the rounding of the window sizes (as :func:`hypothesis_window`).
+
+    Returns:
+        flat indices into ``B * K`` (``long``, ascending), one tensor per group, the
+        largest windows first. One host sync.
+
+    Example:
+        >>> import torch
+        >>> inside = torch.zeros(3, 1, 40, 40, dtype=torch.bool)
+        >>> inside[0, 0, :40, :40] = True; inside[1, 0, :10, :12] = True; inside[2, 0, :9, :9] = True
+        >>> win = Window(torch.zeros(3, 1).long(), torch.zeros(3, 1).long(), torch.zeros(3, 1, 40, 40, 2), inside)
+        >>> [g.tolist() for g in size_groups(win, 0.5)]
+        [[0], [1, 2]]
+    """
+    inside = window.inside.flatten(0, 1)
+    rows = inside.any(-1).sum(-1).clamp_min(1)
+    cols = inside.any(-2).sum(-1).clamp_min(1)
+    hm = ((rows + multiple - 1) // multiple * multiple).tolist()
+    wm = ((cols + multiple - 1) // multiple * multiple).tolist()
+    order = sorted(range(len(hm)), key=lambda i: -hm[i] * wm[i])
+    groups: list[list[int]] = []
+    gh = gw = 0
+    for i in order:
+        nh, nw = max(gh, hm[i]), max(gw, wm[i])
+        if not groups or hm[i] * wm[i] < fill * nh * nw:
+            groups.append([])
+            nh, nw = hm[i], wm[i]
+        groups[-1].append(i)
+        gh, gw = nh, nw
+    dev = window.inside.device
+    return [torch.tensor(sorted(g), dtype=torch.long, device=dev) for g in groups]
 
 
 def _pose_dims(cfg: Config) -> int:
