@@ -80,6 +80,8 @@ candidates:            # SPEC 8, (14)-(15)
   elim_ratio: 1.5
   max_candidates: 8
   facing_speed: 0.01   # m/frame; a candidate walking backwards is dropped (0: off)
+  walk_smoothing: 0.2  # weight of this frame's velocity in the smoothed walking direction (0: report by criterion only)
+  facing_position: 0.1 # m; near-tied candidates this close to the best: report the one facing the walking direction
   keep_reported: true  # no candidate observed over elim_frames keeps the reported one (false: first alive)
 
 init:                  # SPEC 9

@@ -422,7 +422,7 @@ class TestStep:
             for a, f in zip(alone, full):
                 assert torch.equal(a.state.mean[0], f.state.mean[b])
                 assert torch.equal(a.state.cov[0], f.state.cov[b])
-                for name in ("alive", "was_inside", "over_count", "history", "history_valid"):
+                for name in ("alive", "was_inside", "over_count", "history", "history_valid", "walk"):
                     assert torch.equal(getattr(a.track, name)[0], getattr(f.track, name)[b])
                 assert a.reported[0] == f.reported[b]
 
@@ -437,3 +437,69 @@ def test_reported_candidate_is_kept_while_nothing_is_observed():
     seen = track._replace(history=torch.tensor([[[0.0] * 5, [1.0] * 5, [2.0] * 5]], dtype=torch.float64),
                           history_valid=torch.tensor([[[False] * 5, [True] * 5, [True] * 5]]))
     assert reported_candidate(seen, previous=torch.tensor([0]))[0].tolist() == [1]
+
+
+class TestFacing:
+    """The facing tie-break of the reported candidate (``candidates.walk_smoothing``, ``facing_position``)."""
+
+    def setup(self, ry_deg, crit, walk=(0.03, 0.0), shift=0.0):
+        K = len(ry_deg)
+        mean = torch.zeros(1, K, N, dtype=F64)
+        mean[0, :, I_RY] = torch.tensor([math.radians(r) for r in ry_deg], dtype=F64)
+        mean[0, :, 1] = torch.tensor([shift * k for k in range(K)], dtype=F64)       # t_x
+        state = GaussianState(mean, torch.eye(N, dtype=F64).expand(1, K, N, N))
+        track = new_track(torch.ones(1, K, dtype=torch.bool), 5, F64)
+        track = track._replace(history=torch.tensor(crit, dtype=F64)[None, :, None].expand(1, K, 5).clone(),
+                               history_valid=torch.ones(1, K, 5, dtype=torch.bool),
+                               walk=torch.tensor(walk, dtype=F64).expand(1, K, 2).clone())
+        return state, track
+
+    def test_near_tied_mirrors_report_the_one_facing_the_walk(self):
+        state, track = self.setup([70.0, 95.0], [1.0, 1.2])         # walking along +X: heading 90 deg
+        assert reported_candidate(track)[0].tolist() == [0]          # the criterion alone
+        assert reported_candidate(track, state=state, cfg=CFG)[0].tolist() == [1]
+
+    def test_what_turns_it_off(self):
+        state, track = self.setup([70.0, 95.0], [1.0, 1.6])          # separated by the criterion
+        assert reported_candidate(track, state=state, cfg=CFG)[0].tolist() == [0]
+        state, track = self.setup([70.0, 95.0], [1.0, 1.2], shift=0.2)   # 20 cm apart: not mirrors
+        assert reported_candidate(track, state=state, cfg=CFG)[0].tolist() == [0]
+        state, track = self.setup([70.0, 95.0], [1.0, 1.2], walk=(0.005, 0.0))   # standing
+        assert reported_candidate(track, state=state, cfg=CFG)[0].tolist() == [0]
+        state, track = self.setup([70.0, 95.0], [1.0, 1.2])
+        off = CFG.replace(**{"candidates.walk_smoothing": 0.0})
+        assert reported_candidate(track, state=state, cfg=off)[0].tolist() == [0]
+        assert reported_candidate(track._replace(walk=None), state=state, cfg=CFG)[0].tolist() == [0]
+
+    def test_implausible_ones_stay_passed_over(self):
+        state, track = self.setup([70.0, 95.0, -90.0], [1.0, 1.2, 0.5])
+        backwards = torch.tensor([[False, False, True]])
+        assert reported_candidate(track, backwards, state=state, cfg=CFG)[0].tolist() == [1]
+
+    def test_only_candidates_observed_this_frame(self):
+        state, track = self.setup([70.0, 95.0], [1.0, 1.2])
+        seen = torch.tensor([[True, False]])
+        assert reported_candidate(track, state=state, cfg=CFG, observed=seen)[0].tolist() == [0]
+        assert reported_candidate(track, state=state, cfg=CFG, observed=~seen | seen)[0].tolist() == [1]
+
+    def test_smoothed_walk_and_mirrors_inherit_it(self):
+        """walk <- (1 - a) walk + a v; a candidate added by (14) starts from its source's."""
+        a = CFG.candidates.walk_smoothing
+        mean = torch.zeros(1, 3, N, dtype=F64)
+        mean[0, 0, I_RY] = math.radians(5.0)
+        mean[0, 0, 5], mean[0, 0, 7] = 0.03, 0.01                     # v_x, v_z of slot 0
+        state = GaussianState(mean, torch.eye(N, dtype=F64).expand(1, 3, N, N))
+        track = new_track(torch.tensor([[True, False, False]]), 5, F64)
+        track = track._replace(walk=torch.tensor([[[0.02, 0.0], [9.0, 9.0], [0.0, 0.0]]], dtype=F64))
+        ext = single_extremum(0.0, 3)
+        out = step_candidates(state, track, ext, torch.ones(1, 3, dtype=F64), track.alive, CFG)
+        expect = (1 - a) * torch.tensor([0.02, 0.0], dtype=F64) + a * torch.tensor([0.03, 0.01], dtype=F64)
+        assert torch.allclose(out.track.walk[0, 0], expect)
+        assert torch.equal(out.track.walk[0, 1], torch.zeros(2, dtype=F64))   # dead slot
+        track = out.track._replace(was_inside=torch.tensor([[True, False, False]]))
+        state.mean[0, 0, I_RY] = math.radians(12.0)                   # leaves the vicinity: (14)
+        out2 = step_candidates(state, track, ext, torch.ones(1, 3, dtype=F64), track.alive, CFG)
+        assert out2.added[0].tolist() == [False, True, False]
+        v = torch.tensor([0.03, 0.01], dtype=F64)
+        assert torch.allclose(out2.track.walk[0, 1], (1 - a) * out.track.walk[0, 0] + a * v)
+        assert torch.allclose(out2.track.walk[0, 0], out2.track.walk[0, 1])

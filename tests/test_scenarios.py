@@ -18,8 +18,8 @@ SCENARIOS = ("rotate", "cross", "overlap", "approach", "occlude")
 NOT_YET = {
     ("rotate", "rmse"),
     ("cross", "heading"),
-    ("rotate", "reported"), ("cross", "reported"), ("overlap", "reported"), ("approach", "reported"),
-    ("occlude", "rmse"), ("occlude", "heading"), ("occlude", "survival"), ("occlude", "reported"),
+    ("cross", "reported"), ("overlap", "reported"),
+    ("occlude", "rmse"), ("occlude", "survival"), ("occlude", "reported"),
     ("rotate", "no_shape"), ("overlap", "flow_only"), ("cross", "depth_only"),
 }
 

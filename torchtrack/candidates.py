@@ -62,6 +62,7 @@ __all__ = [
     "update_elimination",
     "reported_candidate",
     "walking_backwards",
+    "smooth_walk",
     "select_candidate",
     "step_candidates",
 ]
@@ -84,6 +85,10 @@ class CandidateTrack(NamedTuple):
         over_count: ``(..., K)`` int64, consecutive frames with ``C_k > elim_ratio x min_j C_j``.
         history: ``(..., K, L)`` criterion (15) of the last ``L = elim_frames`` frames, oldest first.
         history_valid: ``(..., K, L)`` bool, the entry holds a criterion.
+        walk: ``(..., K, 2)`` the candidate's smoothed horizontal velocity (world X, Z; m/frame),
+            an exponential average of its velocity with weight ``candidates.walk_smoothing``
+            (:func:`smooth_walk`); ``None``: no walking direction (the facing tie-break of
+            :func:`reported_candidate` is off).
     """
 
     alive: Tensor
@@ -91,6 +96,7 @@ class CandidateTrack(NamedTuple):
     over_count: Tensor
     history: Tensor
     history_valid: Tensor
+    walk: Tensor | None = None
 
 
 class MirrorResult(NamedTuple):
@@ -247,6 +253,7 @@ def new_track(alive: Tensor, elim_frames: int = 5, dtype: torch.dtype | None = N
         over_count=torch.zeros(alive.shape, dtype=torch.int64, device=alive.device),
         history=torch.zeros(hist_shape, dtype=dtype, device=alive.device),
         history_valid=torch.zeros(hist_shape, dtype=torch.bool, device=alive.device),
+        walk=torch.zeros(alive.shape + (2,), dtype=dtype, device=alive.device),
     )
 
 
@@ -363,8 +370,9 @@ def update_elimination(track: CandidateTrack, criterion: Tensor, observed: Tenso
     history_valid = torch.cat([track.history_valid[..., 1:], obs.unsqueeze(-1)], -1)
     history_valid = history_valid & alive.unsqueeze(-1)
     history = torch.where(history_valid, history, torch.zeros_like(history))
+    walk = None if track.walk is None else torch.where(alive.unsqueeze(-1), track.walk, 0)
     new = CandidateTrack(alive, track.was_inside & alive, torch.where(alive, count, 0),
-                         history, history_valid)
+                         history, history_valid, walk)
     return EliminationResult(new, removed)
 
 
@@ -391,8 +399,67 @@ def walking_backwards(state: GaussianState, cfg: Config) -> Tensor:
     return (speed > speed_min) & (facing < 0)
 
 
+def _horizontal_velocity(state: GaussianState, cfg: Config) -> Tensor | None:
+    """``(..., K, 2)`` velocity (world X, Z) of each candidate, ``None`` without ``tx``/``tz`` free."""
+    names = free_pose_names(cfg.state.free)
+    if not {"tx", "tz"} <= set(names):
+        return None
+    m = len(names)
+    return torch.stack([state.mean[..., m + names.index("tx")], state.mean[..., m + names.index("tz")]], -1)
+
+
+def smooth_walk(walk: Tensor, state: GaussianState, alive: Tensor, added: Tensor, source: Tensor,
+                cfg: Config) -> Tensor:
+    """The smoothed horizontal velocities ``(..., K, 2)`` after this frame **[choice]**.
+
+    ``walk <- (1 - a) walk + a v`` with ``a = candidates.walk_smoothing`` and ``v`` the
+    candidate's filtered velocity (world X, Z); a candidate added by (14) starts from
+    the smoothed velocity of the one it was mirrored from (the same person; (14) copies
+    the translation and its velocity), dead slots are zero. The filter's velocity of
+    one frame is noisy in depth (its direction wanders by 20-30 degrees on the
+    synthetic scenes); the average over about ``1 / a`` frames is not.
+
+    Args:
+        walk: ``(..., K, 2)`` from the last frame.
+        state: ``(..., K, n)`` states after (14).
+        alive, added: ``(..., K)`` bool; source: ``(..., K)`` slot an added one was mirrored from.
+        cfg: configuration (``state.free``, ``candidates.walk_smoothing``).
+    """
+    v = _horizontal_velocity(state, cfg)
+    if v is None:
+        return torch.zeros_like(walk)
+    src = source.clamp(min=0).unsqueeze(-1).expand_as(walk)
+    walk = torch.where(added.unsqueeze(-1), walk.gather(-2, src), walk)
+    a = cfg.candidates.walk_smoothing
+    return torch.where(alive.unsqueeze(-1), (1 - a) * walk + a * v.to(walk.dtype), 0)
+
+
+def _facing_tiebreak(index: Tensor, key: Tensor, alive: Tensor, state: GaussianState, walk: Tensor,
+                     cfg: Config, observed: Tensor | None = None) -> Tensor:
+    """Among the candidates (15) does not separate from ``index``, the one facing the walking direction."""
+    names = free_pose_names(cfg.state.free)
+    if "ry" not in names or not {"tx", "tz"} <= set(names):
+        return index
+    c = cfg.candidates
+    pos = state.mean[..., [names.index(x) for x in ("tx", "ty", "tz") if x in names]]
+    best_key = key.gather(-1, index.unsqueeze(-1))
+    best_pos = pos.gather(-2, index[..., None, None].expand(index.shape + (1, pos.shape[-1])))
+    near = (alive & torch.isfinite(key) & (key <= c.elim_ratio * best_key)
+            & ((pos - best_pos).norm(dim=-1) <= c.facing_position))
+    if observed is not None:
+        near = near & observed
+    best_walk = walk.gather(-2, index[..., None, None].expand(index.shape + (1, 2))).squeeze(-2)
+    walking = best_walk.norm(dim=-1) > c.facing_speed
+    heading = torch.atan2(walk[..., 0], walk[..., 1]).to(state.mean.dtype)
+    err = wrap_angle(state.mean[..., names.index("ry")] - heading).abs()
+    err = torch.where(near, err, torch.full_like(err, math.inf))
+    use = walking & (near.sum(-1) > 1)
+    return torch.where(use, err.argmin(-1), index)
+
+
 def reported_candidate(track: CandidateTrack, implausible: Tensor | None = None,
-                       previous: Tensor | None = None) -> tuple[Tensor, Tensor]:
+                       previous: Tensor | None = None, state: GaussianState | None = None,
+                       cfg: Config | None = None, observed: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """The reported candidate of each target: ``(index (...), found (...))``.
 
     The alive candidate with the lowest mean criterion over the last
@@ -401,6 +468,20 @@ def reported_candidate(track: CandidateTrack, implausible: Tensor | None = None,
     Candidates marked ``implausible`` (``(..., K)`` bool) are passed over while
     another alive one is not. ``found`` is False for a target with no alive
     candidate (index 0).
+
+    **[choice]** With ``state`` and ``cfg`` given, a track with ``walk`` and
+    ``candidates.walk_smoothing > 0``: the candidates that the criterion does not
+    separate from that one -- alive, a mean criterion within ``elim_ratio`` of its
+    (none of them would be eliminated against it) and a translation within
+    ``facing_position`` of its (mirror candidates (14) of one person, which differ
+    in ``r_y`` only) -- are told apart by the walking direction: while the
+    smoothed horizontal velocity of the best one is above ``facing_speed``, the one
+    whose heading ``r_y`` is nearest the direction of its smoothed velocity is
+    reported. With ``observed`` (``(..., K)`` bool) only the candidates observed this
+    frame take part (on a prediction-only frame the criterion's ranking stands, as
+    without the tie-break). A walking person faces where they go (the rule of
+    :func:`walking_backwards`, here among mirror candidates a few tens of degrees
+    apart, which (11) cannot tell apart near a side view: see docs/tracking.md).
     """
     alive = track.alive
     if implausible is not None:
@@ -412,7 +493,12 @@ def reported_candidate(track: CandidateTrack, implausible: Tensor | None = None,
     if previous is not None:
         prev_ok = alive.gather(-1, previous.unsqueeze(-1)).squeeze(-1)
         fallback = torch.where(prev_ok, previous, fallback)
-    index = torch.where(torch.isfinite(key).any(-1), key.argmin(-1), fallback)
+    ranked = torch.isfinite(key).any(-1)
+    index = torch.where(ranked, key.argmin(-1), fallback)
+    if (state is not None and cfg is not None and track.walk is not None
+            and cfg.candidates.walk_smoothing > 0):
+        index = torch.where(ranked, _facing_tiebreak(index, key, alive, state, track.walk, cfg, observed),
+                            index)
     return index, alive.any(-1)
 
 
@@ -432,7 +518,9 @@ def step_candidates(state: GaussianState, track: CandidateTrack, extrema: Extrem
 
     New candidates (14) first, then elimination on this frame's criteria (15) of
     the candidates that existed before (a new one has no criterion yet; its
-    history starts empty), then the reported candidate.
+    history starts empty), then the reported candidate (with the facing
+    tie-break of :func:`reported_candidate`; the smoothed walking velocities are
+    updated first, :func:`smooth_walk`).
 
     Args:
         state: filtered states ``(..., K, n)``.
@@ -450,9 +538,11 @@ def step_candidates(state: GaussianState, track: CandidateTrack, extrema: Extrem
         over_count=torch.where(fresh, 0, track.over_count),
         history=torch.where(fresh.unsqueeze(-1), torch.zeros_like(track.history), track.history),
         history_valid=track.history_valid & ~fresh.unsqueeze(-1),
+        walk=None if track.walk is None else smooth_walk(track.walk, mir.state, mir.alive, fresh,
+                                                          mir.source, cfg),
     )
     backwards = walking_backwards(mir.state, cfg)
     elim = update_elimination(cleared, criterion, observed & track.alive, cfg, backwards)
     keep = previous if cfg.candidates.keep_reported else None
-    reported, _ = reported_candidate(elim.track, backwards, keep)
+    reported, _ = reported_candidate(elim.track, backwards, keep, mir.state, cfg, observed & track.alive)
     return CandidateStep(mir.state, elim.track, reported, mir.added, mir.dropped, elim.removed)

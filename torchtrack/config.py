@@ -172,6 +172,13 @@ class CandidateConfig:
     elim_ratio: float = _f(1.5, lo=1, doc="criterion ratio to the best")
     max_candidates: int = _f(8, lo=1, doc="K slots per target")
     facing_speed: float = _f(0.01, lo=0, doc="walking faster (m/frame), a candidate facing backwards is dropped")
+    walk_smoothing: float = _f(0.2, lo=0, hi=1,
+                               doc="weight of this frame's velocity in the smoothed walking direction; "
+                                   "0: the reported candidate is the lowest mean criterion only")
+    facing_position: float = _f(0.1, lo=0,
+                                doc="m; candidates the criterion does not separate (within elim_ratio of the "
+                                    "best) and this close to the best in translation: the one facing the "
+                                    "walking direction is reported")
     keep_reported: bool = _f(True, doc="no candidate observed over elim_frames: keep the reported one")
 
 

@@ -14,12 +14,16 @@ update (12)-(13) (``golden.ekf``) -> extrema of ``W_s(r_y)``, mirrored candidate
 A hypothesis' pixels are those of its own box (the torch tracker's window is
 that box rounded up; the extra pixels take no part). The walking-direction rule
 of ``torchtrack.candidates.walking_backwards`` is written out here, the golden
-candidate rules having no such rule, and so is ``region.partial = "prior"`` (a
-pixel with some of the cues' components invalid keeps its prior).
+candidate rules having no such rule, and so are the smoothed walking velocity
+and the facing tie-break of the reported candidate
+(``torchtrack.candidates.smooth_walk``, ``reported_candidate``) and
+``region.partial = "prior"`` (a pixel with some of the cues' components invalid
+keeps its prior).
 
 State of one target (a dict): ``mean (K, n)``, ``cov (K, n, n)``, ``alive``,
-``was_inside``, ``over_count`` (lists of ``K``) and ``history`` (``K`` lists of
-the last criteria, ``None`` where a frame had none, oldest first).
+``was_inside``, ``over_count`` (lists of ``K``), ``history`` (``K`` lists of
+the last criteria, ``None`` where a frame had none, oldest first) and ``walk``
+(``K`` smoothed horizontal velocities ``(v_x, v_z)``).
 """
 from __future__ import annotations
 
@@ -206,6 +210,39 @@ def walking_backwards(mean, cfg):
     return math.hypot(vx, vz) > cfg.candidates.facing_speed and math.sin(ry) * vx + math.cos(ry) * vz < 0
 
 
+def horizontal_velocity(mean, cfg):
+    """``(v_x, v_z)`` of a free state, ``None`` without ``tx``/``tz`` free."""
+    names = gekf.free_names(cfg.state.free)
+    if not {"tx", "tz"} <= set(names):
+        return None
+    m = len(names)
+    return np.array([mean[m + names.index("tx")], mean[m + names.index("tz")]])
+
+
+def facing_report(reported, alive, hist, means, walk, cfg, observed):
+    """The facing tie-break: among the candidates whose mean criterion is within ``elim_ratio``
+    of the reported one's and whose translation is within ``facing_position`` of its, the one
+    whose ``r_y`` is nearest the direction of its smoothed velocity, while the reported one's
+    smoothed speed is above ``facing_speed``; only candidates observed this frame take part."""
+    names = gekf.free_names(cfg.state.free)
+    c = cfg.candidates
+    if c.walk_smoothing <= 0 or "ry" not in names or not {"tx", "tz"} <= set(names):
+        return reported
+    vals = [[h for h in hist[k] if h is not None] for k in range(len(alive))]
+    if not vals[reported] or math.hypot(*walk[reported]) <= c.facing_speed:
+        return reported
+    best = sum(vals[reported]) / len(vals[reported])
+    t_idx = [names.index(x) for x in ("tx", "ty", "tz") if x in names]
+    near = [k for k in range(len(alive)) if alive[k] and vals[k] and observed[k]
+            and sum(vals[k]) / len(vals[k]) <= c.elim_ratio * best
+            and np.linalg.norm(means[k][t_idx] - means[reported][t_idx]) <= c.facing_position]
+    if len(near) < 2:
+        return reported
+    i_ry = names.index("ry")
+    err = [abs(gekf.wrap(means[k][i_ry] - math.atan2(walk[k][0], walk[k][1]))) for k in near]
+    return near[int(np.argmin(err))]
+
+
 def width_extrema(cam, mean, cfg):
     """Extrema of ``W_s(r_y)`` (A.4) over a 72-point grid at the state's other components."""
     grid = [-math.pi + 2 * math.pi * g / RY_GRID for g in range(RY_GRID)]
@@ -252,6 +289,7 @@ def step(state, cam, m, H, W, cfg):
     i_ry = _ry_slot(cfg)
     alive, over, hist = list(state["alive"]), list(state["over_count"]), [list(h) for h in state["history"]]
     inside = list(state["was_inside"])
+    before = [m.copy() for m in means]
     if i_ry is not None:
         ext = [width_extrema(cam, means[k], cfg) for k in range(K)]
         means, covs, alive, inside, added, _ = gekf.mirror(means, covs, state["alive"], ext, state["was_inside"],
@@ -259,6 +297,23 @@ def step(state, cam, m, H, W, cfg):
         for k in range(K):
             if added[k]:
                 over[k], hist[k] = 0, []
+    else:
+        added = [False] * K
+    # The smoothed walking velocity; an added candidate starts from its source's (the
+    # alive slot of last frame with the same translation and velocity, (14) copies them).
+    walk = [np.asarray(w, dtype=np.float64).copy() for w in state["walk"]]
+    a = cfg.candidates.walk_smoothing
+    for k in range(K):
+        v = horizontal_velocity(means[k], cfg)
+        if not alive[k] or v is None:
+            walk[k] = np.zeros(2)
+            continue
+        if added[k]:
+            keep = [i for i in range(n) if i not in (i_ry, i_ry + n // 2)]
+            src = [j for j in range(K) if state["alive"][j] and not added[j]
+                   and np.allclose(before[j][keep], means[k][keep], rtol=0, atol=1e-12)]
+            walk[k] = walk[src[0]].copy() if src else np.zeros(2)
+        walk[k] = (1 - a) * walk[k] + a * v
     back = [walking_backwards(means[k], cfg) for k in range(K)]
     plausible_exists = any(alive[k] and not back[k] for k in range(K))
     # Elimination with the walking-direction rule: an implausible candidate counts as over the ratio.
@@ -284,8 +339,11 @@ def step(state, cam, m, H, W, cfg):
     eligible = [alive[k] and not (back[k] and plausible_exists) for k in range(K)]
     previous = state.get("reported") if cfg.candidates.keep_reported else None
     reported = gekf.reported(eligible, hist, previous)
+    walk = [walk[k] if alive[k] else np.zeros(2) for k in range(K)]
+    if any(eligible[k] and any(h is not None for h in hist[k]) for k in range(K)):
+        reported = facing_report(reported, eligible, hist, means, walk, cfg, obs)
     new = {"mean": means, "cov": covs, "alive": alive, "was_inside": inside, "over_count": over, "history": hist,
-           "reported": reported}
+           "reported": reported, "walk": walk}
     out = {"criterion": crit, "n_obs": n_obs, "reason": reason, "region": regions, "box": boxes,
            "reported": reported, "removed": removed}
     return new, out
@@ -316,10 +374,12 @@ def track_frame(state, cam, prev, left, right, cfg):
     return step(state, cam, m, H, W, cfg)
 
 
-def state_of(mean, cov, alive, was_inside, over_count, history, history_valid, reported=None):
+def state_of(mean, cov, alive, was_inside, over_count, history, history_valid, walk=None, reported=None):
     """A target's state dict from per-slot arrays (e.g. one target of the torch tracker's state)."""
     K = len(alive)
-    return {"reported": None if reported is None else int(reported),"mean": [np.asarray(mean[k], dtype=np.float64) for k in range(K)],
+    walk = np.zeros((K, 2)) if walk is None else np.asarray(walk, dtype=np.float64)
+    return {"walk": [walk[k].copy() for k in range(K)],
+            "reported": None if reported is None else int(reported),"mean": [np.asarray(mean[k], dtype=np.float64) for k in range(K)],
             "cov": [np.asarray(cov[k], dtype=np.float64) for k in range(K)],
             "alive": [bool(a) for a in alive], "was_inside": [bool(a) for a in was_inside],
             "over_count": [int(c) for c in over_count],
