@@ -33,7 +33,7 @@ from torchtrack.config import Config
 from torchtrack.initialisation import initialise
 from torchtrack.matching import MatchResult, match
 from torchtrack.rigid import free_indices, to_full
-from torchtrack.window import Window, gather_window, hypothesis_window, size_groups
+from torchtrack.window import Window, gather_windows, hypothesis_window, size_groups
 
 __all__ = [
     "FLAG_NO_OBSERVATION",
@@ -191,13 +191,15 @@ def _stride_mask(window: Window, stride: int) -> Tensor:
 
 
 def _window_observations(m: MatchResult, seq: Tensor, window: Window):
-    """Observed ``(u, v, d)``, validity and variances gathered into the windows."""
-    obs = torch.cat([m.flow, m.disp.unsqueeze(-1)], -1)
-    valid = torch.stack([m.flow_valid, m.flow_valid, m.disp_valid], -1)
-    var = torch.cat([m.var_flow, m.var_disp.unsqueeze(-1)], -1)
-    packed = torch.cat([obs, var, valid.to(obs.dtype)], -1)  # one gather for all nine
-    g = gather_window(packed, seq, window)
-    return g[..., 0:3], g[..., 6:9] > 0.5, g[..., 3:6]
+    """Observed ``(u, v, d)``, validity and variances gathered into the windows.
+
+    Each map is gathered by itself (packing the frame's maps first would copy them all).
+    """
+    flow, disp, var_flow, var_disp, flow_valid, disp_valid = gather_windows(
+        (m.flow, m.disp, m.var_flow, m.var_disp, m.flow_valid, m.disp_valid), seq, window)
+    obs = torch.cat([flow, disp.unsqueeze(-1)], -1)
+    var = torch.cat([var_flow, var_disp.unsqueeze(-1)], -1)
+    return obs, torch.stack([flow_valid, flow_valid, disp_valid], -1), var
 
 
 def sequence_roi(window: Window, alive: Tensor, seq: Tensor, num_sequences: int) -> Tensor:
@@ -388,7 +390,8 @@ def _observe_window(pred: ekf.GaussianState, cam: Camera, seq: Tensor, m: MatchR
                     W: int, cfg: Config, timer: StageTimer | None, compiled: bool) -> _Observed:
     """Prior, predicted observations, region, shape and EKF update of hypotheses in their windows.
 
-    ``W`` is the image width (the uniform background's ranges scale with it).
+    ``m`` is the frame's matching; ``W`` the image width (the uniform background's ranges
+    scale with it).
     """
     # Prior (6), predicted observations (A.1)-(A.5).
     prior_fn, posterior_fn = _stages(compiled)

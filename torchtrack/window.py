@@ -39,6 +39,7 @@ __all__ = [
     "image_boxes",
     "hypothesis_window",
     "gather_window",
+    "gather_windows",
     "size_groups",
 ]
 
@@ -175,16 +176,19 @@ def gather_window(image: Tensor, seq: Tensor, window: Window) -> Tensor:
 
     ``seq (B,)`` says which sequence each target belongs to.
     """
-    S, H, W = image.shape[:3]
-    rest = image.shape[3:]
+    return gather_windows((image,), seq, window)[0]
+
+
+def gather_windows(images, seq: Tensor, window: Window) -> list[Tensor]:
+    """:func:`gather_window` of several per-sequence maps ``(S, H, W, ...)`` of one image size."""
+    S, H, W = images[0].shape[:3]
     u = window.uv[..., 0].long().clamp(0, W - 1)
     v = window.uv[..., 1].long().clamp(0, H - 1)
-    flat = image.reshape((S, H * W) + rest)
     B, K, hc, wc = u.shape
-    idx = (v * W + u).reshape(B, K * hc * wc)
-    src = flat[seq]  # (B, H*W, ...)
-    idx = idx.reshape((B, K * hc * wc) + (1,) * len(rest)).expand((B, K * hc * wc) + rest)
-    return torch.gather(src, 1, idx).reshape((B, K, hc, wc) + rest)
+    # One flat index per window pixel into all sequences' maps (no per-target copy of a map).
+    idx = (seq.view(B, 1, 1, 1) * (H * W) + v * W + u).reshape(-1)
+    return [im.reshape((S * H * W,) + im.shape[3:]).index_select(0, idx).reshape((B, K, hc, wc) + im.shape[3:])
+            for im in images]
 
 
 def size_groups(window: Window, fill: float, multiple: int = 8) -> list[Tensor]:
