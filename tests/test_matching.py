@@ -274,6 +274,7 @@ class TestFlow:
             assert torch.equal(res.flow_valid[b], full.flow_valid[b] & inside)
             assert torch.equal(res.flow[b][inside], full.flow[b][inside])
 
+
     def test_exceptions(self):
         prev, cur = flow_batch(4, 1, 15, 20)
         with pytest.raises(MatchingInputError, match="same shape"):
@@ -288,6 +289,31 @@ class TestFlow:
             optical_flow(prev, cur, make_cfg(flow_radius=0))
         with pytest.raises(MatchingInputError, match="no pixel"):
             optical_flow(prev, cur, make_cfg(flow_radius=9))
+
+
+def test_small_rois_on_a_larger_image_equal_the_full_frame():
+    """Boxes much smaller than the image: the per-pixel maps run on crops, with the same numbers."""
+    from torchtrack.matching import _crops
+
+    h, w = 70, 96
+    prev, cur = flow_batch(11, 4, h, w)
+    left, right = stereo_batch(12, 4, h, w)
+    roi = torch.tensor([[10, 8, 30, 30], [60, 40, 96, 70], [0, 0, 14, 20], [40, 20, 41, 21]])
+    r = Config().matching.sad_window // 2
+    assert _crops(roi, 4, h, w, 5 + r, cur.device) is not None  # the crops are really used
+    for cfg in (make_cfg(), make_cfg(uniqueness=-1.0, c_corner=0.0, c_v=0.0, c_d=0.0)):
+        fl_full, fl = optical_flow(prev, cur, cfg), optical_flow(prev, cur, cfg, roi=roi)
+        dp_full, dp = disparity(left, right, cfg), disparity(left, right, cfg, roi=roi)
+        for b, (x0, y0, x1, y1) in enumerate(roi.tolist()):
+            inside = torch.zeros(h, w, dtype=torch.bool)
+            inside[y0:y1, x0:x1] = True
+            assert torch.equal(fl.flow_valid[b], fl_full.flow_valid[b] & inside)
+            assert torch.equal(fl.flow[b][inside], fl_full.flow[b][inside])
+            assert torch.equal(fl.var_flow[b][fl.flow_valid[b]], fl_full.var_flow[b][fl.flow_valid[b]])
+            assert torch.equal(dp.disp_valid[b], dp_full.disp_valid[b] & inside)
+            assert torch.equal(dp.disp[b][inside], dp_full.disp[b][inside])
+            assert torch.equal(dp.var_disp[b][dp.disp_valid[b]], dp_full.var_disp[b][dp.disp_valid[b]])
+        assert fl.flow_valid.any() and dp.disp_valid.any()
 
 
 class TestMatch:

@@ -68,6 +68,9 @@ __all__ = [
 ]
 
 _INF = float("inf")
+# Beyond the window's half-size, the reach of the per-pixel maps computed on crops: the
+# Sobel (1) and the 7 x 7 Gaussian (3) of the Shi-Tomasi response, and one pixel to spare.
+_MAP_MARGIN = 5
 # Grey level of the padding beyond the image: a window reaching into it costs at least _FAR - 255 >= _FAR / 2,
 # above any real SAD (at most W^2 * 255 < _FAR / 2 for W <= 45), so it is never a best cost.
 _FAR = 2.0 ** 20
@@ -722,6 +725,50 @@ def _paste(values: torch.Tensor, tiles: _Tiles, h: int, w: int, fill: float) -> 
     return out
 
 
+class _Crops(NamedTuple):
+    """One crop per sequence, all of one size, holding its box and a margin (or the image's edge)."""
+
+    y0: torch.Tensor  # (B,) long
+    x0: torch.Tensor
+    hh: int
+    ww: int
+
+
+def _crops(roi: torch.Tensor | None, b: int, h: int, w: int, margin: int, device: torch.device) -> _Crops | None:
+    """Where the per-pixel maps are needed: each box grown by ``margin``; ``None`` for the whole image.
+
+    A filter reaching less than ``margin`` pixels gives, inside the box, exactly its
+    full-image values (a crop's edge is either the image's own edge or ``margin``
+    away from the box). ``None`` without a ROI or when the crops would not be much
+    smaller than the image.
+    """
+    if roi is None:
+        return None
+    box = roi.to(device)
+    box = torch.cat([box[:, :2].floor(), box[:, 2:].ceil()], 1).long() if box.is_floating_point() else box.long()
+    x0, y0 = box[:, 0].clamp(0, w), box[:, 1].clamp(0, h)
+    x1, y1 = torch.maximum(box[:, 2].clamp(0, w), x0), torch.maximum(box[:, 3].clamp(0, h), y0)
+    hh = min(h, int((y1 - y0).max()) + 2 * margin)
+    ww = min(w, int((x1 - x0).max()) + 2 * margin)
+    if hh * ww * 2 > h * w:
+        return None
+    return _Crops((y0 - margin).clamp(0, h - hh), (x0 - margin).clamp(0, w - ww), hh, ww)
+
+
+def _on_crops(fn, crops: _Crops | None, image: torch.Tensor, fill: float = 0.0) -> torch.Tensor:
+    """``fn``, a per-pixel map ``(B, h, w) -> (B, h, w)``, on each sequence's crop (``fill`` elsewhere).
+
+    Without crops ``fn`` runs on the whole ``(B, H, W)`` image.
+    """
+    if crops is None:
+        return fn(image)
+    seq = torch.arange(image.shape[0], device=image.device)
+    values = fn(_cut(image, seq, crops.y0, crops.x0, crops.hh, crops.ww))
+    out = image.new_full(image.shape, fill, dtype=values.dtype)
+    out.unfold(1, crops.hh, 1).unfold(2, crops.ww, 1)[seq, crops.y0, crops.x0] = values
+    return out
+
+
 def _pad_value(m: MatchingConfig) -> float:
     """Grey level beyond the image: :data:`_FAR` for the compiled search (no masks), 0 for the eager one.
 
@@ -782,7 +829,9 @@ def _disparity(left: torch.Tensor, right: torch.Tensor, cfg: Config,
             ok &= best.far > best.cost * (1 + m.uniqueness)
         disp = _paste(d, tiles, h, w, 0.0).flip(-1)
         valid = (_paste(ok, tiles, h, w, False) & tiles.inside).flip(-1)
-    s_x = _box_for(m)(f_x ** 2, win)
+    crops = _crops(roi, b, h, w, _MAP_MARGIN + r, left.device)
+    box = _box_for(m) if crops is None else _box_mean  # crops change size: eager there
+    s_x = _on_crops(lambda f: box(f ** 2, win), crops, f_x)
     valid &= s_x >= m.c_d  # (17)
     var = torch.clamp(m.k_d / s_x, min=m.var_min)  # (18)
     return DisparityResult(torch.where(valid, disp, 0.0), valid, torch.where(valid, var, _INF))
@@ -816,9 +865,14 @@ def _flow(prev: torch.Tensor, cur: torch.Tensor, cfg: Config, roi: torch.Tensor 
             ok &= best.far > best.cost * (1 + m.uniqueness)
         flow = torch.stack([_paste(u, tiles, h, w, 0.0), _paste(v, tiles, h, w, 0.0)], -1).flip(1, 2)
         valid = (_paste(ok, tiles, h, w, False) & tiles.inside).flip(-1, -2)
-    s_x, s_y = _contrast(_gradient(cur) if grad is None else grad, win, _box_for(m))
+    grad = _gradient(cur) if grad is None else grad
+    crops = _crops(roi, b, h, w, _MAP_MARGIN + r, cur.device)
+    box = _box_for(m) if crops is None else _box_mean  # crops change size: eager there
+    window_max = _for_mode(_window_max, m) if crops is None else _window_max
+    s_x = _on_crops(lambda g: box(g ** 2, win), crops, grad[:, 0])
+    s_y = _on_crops(lambda g: box(g ** 2, win), crops, grad[:, 1])
     valid &= torch.minimum(s_x, s_y) >= m.c_v  # (16)
-    valid &= corner_strength(cur, win, _for_mode(_window_max, m)) >= m.c_corner
+    valid &= _on_crops(lambda c: corner_strength(c, win, window_max), crops, cur) >= m.c_corner
     var = torch.stack([m.k_v / s_x, m.k_v / s_y], -1).clamp(min=m.var_min)  # (18)
     return FlowResult(torch.where(valid[..., None], flow, 0.0), valid,
                       torch.where(valid[..., None], var, _INF))
