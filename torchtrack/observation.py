@@ -31,8 +31,9 @@ precision):
   the hit slides along the ray by ``ds_j = (n . W_j) / (n . ray)`` (``n`` the
   surface normal there), the body point by ``R_cb (ds_j ray - W_j)``, and
   ``P'_ic`` by ``R_wc (d(dR/dt)/dq_j P_ib + dR/dt dP_ib/dq_j)``. Rays on the
-  fallback plane differentiate its crossing distance with forward-mode
-  autodiff (the plane turns with the translation).
+  fallback plane: the plane turns with the translation; its normal and ``O_b``
+  are differentiated per hypothesis by forward-mode autodiff, the crossing
+  distance per pixel by the quotient rule.
 - ``jacobian="autodiff"``: forward-mode autodiff (``torch.func.jvp`` over the
   ``n`` basis tangents, vmapped) through the whole composition, ray casting
   included, as SPEC section 4 describes.
@@ -69,7 +70,7 @@ from torch.func import jvp, vmap
 
 from torchtrack.camera import Camera, rigid_inverse
 from torchtrack.config import Config, ModelConfig
-from torchtrack.person import (PART_HEAD, PART_LEFT, PART_RIGHT, PART_TORSO, _fallback_distance,
+from torchtrack.person import (_EPS as _PLANE_EPS, PART_HEAD, PART_LEFT, PART_RIGHT, PART_TORSO, _fallback_plane,
                                body_origin_image, body_to_camera, cast_person, shoulder,
                                shoulder_width_curve, vertex_image)
 from torchtrack.rigid import free_indices, rotation_matrix, rotation_matrix_rate, to_full
@@ -210,6 +211,27 @@ def _surface_normal_b(p_b: Tensor, part: Tensor, model: ModelConfig) -> Tensor:
                         | (part == PART_TORSO)).unsqueeze(-1), n, torch.stack([zero, zero, -one], -1))
 
 
+def _plane_crossing_jacobian(normal: Tensor, o: Tensor, d_normal: Tensor, d_o: Tensor, rays: Tensor) -> Tensor:
+    """``(N, P, m)`` derivative of :func:`torchtrack.person._plane_crossing` at rays ``(N, P, 3)``.
+
+    ``normal, o (N, 3)`` the plane, ``d_normal, d_o (N, 3, m)`` their derivatives. The
+    crossing ``s = (n . o) / (n . ray)`` gives ``ds = (d(n . o) - s dn . ray) / (n . ray)``;
+    rays that miss it take ``|o| / |ray|``, ``ds = (o . do) / (|o| |ray|)``.
+    """
+    num = (normal * o).sum(-1)                                                # (N,)
+    den = torch.bmm(rays, normal.unsqueeze(-1)).squeeze(-1)                   # (N, P)
+    den_ok = den.abs() > _PLANE_EPS
+    den_safe = torch.where(den_ok, den, torch.full_like(den, _PLANE_EPS))
+    s_plane = num[:, None] / den_safe
+    d_num = (d_normal * o.unsqueeze(-1)).sum(1) + (normal.unsqueeze(-1) * d_o).sum(1)  # (N, m)
+    d_den = torch.where(den_ok.unsqueeze(-1), torch.bmm(rays, d_normal), 0.0)           # (N, P, m)
+    ds_plane = (d_num[:, None] - s_plane.unsqueeze(-1) * d_den) / den_safe.unsqueeze(-1)
+    d_norm = (o.unsqueeze(-1) * d_o).sum(1) / o.norm(dim=-1, keepdim=True)               # (N, m)
+    ds_far = d_norm[:, None] / rays.norm(dim=-1, keepdim=True).clamp_min(_PLANE_EPS)
+    use = (den < -_PLANE_EPS) & (s_plane > 0)
+    return torch.where(use.unsqueeze(-1), ds_plane, ds_far)
+
+
 def _analytic_jacobian(cam: Camera, x12: Tensor, rays: Tensor, h: Tensor, cast, pose_idx: list[int],
                        model: ModelConfig) -> Tensor:
     """``(N, P, 3, n)`` ``dh/dx`` by the chain rule (see the module docstring).
@@ -263,16 +285,19 @@ def _analytic_jacobian(cam: Camera, x12: Tensor, rays: Tensor, h: Tensor, cast, 
     n_ray = (n_c * rays).sum(-1, keepdim=True)
     n_ray = torch.where(n_ray.abs() > _TINY, n_ray, torch.full_like(n_ray, -_TINY))
     ds_hit = (W @ n_c.unsqueeze(-1)).squeeze(-1) / n_ray                    # (N, P, m)
-    # ... the fallback plane, which turns with the translation: forward mode through it.
+    # ... the fallback plane turns with the translation: its normal and O_b per hypothesis
+    # by forward mode (a few numbers each), the crossing's derivative per pixel written out.
     select = torch.zeros(m, 6, dtype=dtype, device=dev)
     select[torch.arange(m), torch.tensor(pose_idx)] = 1.0
     q_fixed = q * (1.0 - select.sum(0))
 
-    def plane_s(qp):
+    def plane(qp):
         qq = (q_fixed + qp @ select)[:, None]
-        return _fallback_distance(cam, qq, rays[:, None], body_to_camera(cam, qq))[:, 0]
+        normal_c, o_c = _fallback_plane(cam, qq, body_to_camera(cam, qq))
+        return torch.cat([normal_c[:, 0], o_c[:, 0]], -1)                  # (N, 6)
 
-    ds_miss = _forward_jacobian(plane_s, q[:, pose_idx])                     # (N, P, m)
+    pl, dpl = plane(q[:, pose_idx]), _forward_jacobian(plane, q[:, pose_idx])  # (N, 6), (N, 6, m)
+    ds_miss = _plane_crossing_jacobian(pl[:, :3], pl[:, 3:], dpl[:, :3], dpl[:, 3:], rays)  # (N, P, m)
     ds = torch.where(cast.hit[:, 0].unsqueeze(-1), ds_hit, ds_miss)
     f = cam.f[:, None, None]
     fb = (cam.f * cam.baseline)[:, None, None]

@@ -254,6 +254,12 @@ def _fallback_distance(cam: Camera, q: Tensor, rays: Tensor, q_bc: Tensor) -> Te
     centre. Rays not crossing it in front of the camera get ``|O_bc| / |d|``.
     ``q (B,K,6)``, ``rays (B,1,P,3)``, ``q_bc (B,K,4,4)`` -> ``(B,K,P)``.
     """
+    normal_c, o_c = _fallback_plane(cam, q, q_bc)
+    return _plane_crossing(normal_c, o_c, rays)
+
+
+def _fallback_plane(cam: Camera, q: Tensor, q_bc: Tensor) -> tuple[Tensor, Tensor]:
+    """The fallback plane of :func:`_fallback_distance`: camera-frame normal and ``O_b``, ``(B,K,3)`` each."""
     centre_w = cam.Q_cw[:, None, :3, 3]                        # (B,1,3)
     to_cam = centre_w - q[..., 3:6]                            # (B,K,3) world
     up = torch.tensor([0.0, 1.0, 0.0], dtype=q.dtype, device=q.device)
@@ -263,7 +269,11 @@ def _fallback_distance(cam: Camera, q: Tensor, rays: Tensor, q_bc: Tensor) -> Te
     axis_w = -cam.Q_cw[:, None, :3, 2].expand_as(horiz)
     normal_w = torch.where(horiz_norm > 1e-6, horiz / horiz_norm.clamp_min(1e-6), axis_w)
     normal_c = (cam.Q_cw[:, None, :3, :3].transpose(-1, -2) @ normal_w.unsqueeze(-1)).squeeze(-1)
-    o_c = q_bc[..., :3, 3]                                     # O_b in the camera frame, (B,K,3)
+    return normal_c, q_bc[..., :3, 3]                          # O_b in the camera frame, (B,K,3)
+
+
+def _plane_crossing(normal_c: Tensor, o_c: Tensor, rays: Tensor) -> Tensor:
+    """Ray parameter of the crossing with the plane ``(normal_c, o_c)`` (see :func:`_fallback_distance`)."""
     num = (normal_c * o_c).sum(-1, keepdim=True)               # (B,K,1)
     den = (normal_c.unsqueeze(-2) * rays).sum(-1)              # (B,K,P)
     den_safe = torch.where(den.abs() > _EPS, den, torch.full_like(den, _EPS))
