@@ -179,7 +179,7 @@ def golden_fps(cfg: Config, clip: Clip) -> tuple[float, int]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="bench", description=__doc__.split("\n")[0])
     p.add_argument("--batches", type=int, nargs="+", default=[1, 8, 32], help="batch sizes B (default 1 8 32)")
-    p.add_argument("--frames", type=int, default=8, help="frames per clip, the first two initialise (default 8)")
+    p.add_argument("--frames", type=int, default=16, help="frames per clip, the first two initialise (default 16)")
     p.add_argument("--size", type=int, nargs=2, default=[320, 240], metavar=("W", "H"), help="image size")
     p.add_argument("--scenario", nargs="+", default=None, help="scenarios (default: the whole set)")
     p.add_argument("--no-compile", action="store_true", help="eager only")
