@@ -288,3 +288,20 @@ def test_tracks_reader_errors(tmp_path):
         read_tracks(p)
     with pytest.raises(TracksError, match="cannot read"):
         read_tracks(tmp_path / "none.csv")
+
+
+@pytest.mark.slow
+def test_compile_gives_the_eager_tracks(tmp_path, demo):
+    """``--compile`` (compiled search and region stages) tracks like the eager run."""
+    data = _layout(tmp_path / "data", demo, names=("seq_a",), no_init=())
+    runs = {}
+    for name, extra in (("eager", []), ("compiled", ["--compile"])):
+        out = tmp_path / name
+        assert bt.main([str(data), "--out", str(out), *FAST, *extra]) == 0
+        runs[name] = read_tracks(out / "seq_a" / "tracks.csv")
+        summary = json.loads((out / "seq_a" / "summary.json").read_text())
+        assert summary["config"]["matching"]["compile"] is bool(extra)
+    a, b = runs["eager"], runs["compiled"]
+    for col in ("alive", "reported", "candidate", "frame"):
+        assert a[col].tolist() == b[col].tolist()
+    np.testing.assert_allclose(b.reported(1)[1], a.reported(1)[1], rtol=1e-4, atol=1e-4)

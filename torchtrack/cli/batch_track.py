@@ -110,6 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--force", action="store_true", help="redo sequences that already have results in OUT")
     ap.add_argument("--size", type=_size, metavar="WxH",
                     help="demo only: image size to render the demo scene at (default 320x240)")
+    ap.add_argument("--compile", action="store_true",
+                    help="torch.compile the matching search and the region stages: about 2.5x the frames/s "
+                         "at batch size 32, after a first batch that compiles (30-60 s); results agree with "
+                         "the eager run to float32 rounding")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     return ap
 
@@ -123,6 +127,7 @@ class Options:
     video: bool
     force: bool
     progress: bool
+    compiled: bool
     config_files: list[str]
     overrides: list[str]
     command: list[str]
@@ -449,7 +454,7 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
     t = -1
     try:
         trk = Tracker(cfg, cams, seq=torch.tensor(seq_index, device=device),
-                      boxes=None if boxes is None else boxes.to(device))
+                      boxes=None if boxes is None else boxes.to(device), compiled=opts.compiled)
         for t in range(max(j.frames for j in jobs)):
             t0 = time.perf_counter()
             batch = reader.frame(t)
@@ -536,6 +541,8 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
         raise UsageError("--no-video needs --overlay")
     try:
         cfg = load_config(args.config, args.overrides)
+        if args.compile:
+            cfg = cfg.replace(**{"matching.compile": True})
         if args.device:
             cfg = cfg.replace(device=args.device)
         device = resolve_device(cfg)
@@ -549,7 +556,7 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
     if args.all_pictures or (demo and not pictures):
         pictures = set(PICTURES)
     opts = Options(out=args.out, batch_size=args.batch_size, frames=args.frames, pictures=frozenset(pictures),
-                   video=not args.no_video, force=args.force, progress=not args.quiet,
+                   video=not args.no_video, force=args.force, progress=not args.quiet, compiled=args.compile,
                    config_files=[str(p) for p in args.config], overrides=list(args.overrides),
                    command=["torchtrack", *argv])
     if not demo:
