@@ -19,6 +19,7 @@ state:                 # SPEC 2
 ekf:                   # SPEC 2 and 7, (9)-(13)
   acc_rot: 0.01        # rad/frame^2
   acc_trans: 0.01      # m/frame^2
+  vertical_rate_decay: 1.0  # t_y's rate x this per prediction (1: constant velocity, SPEC)
   obs_stride: 2        # every n-th pixel in x and y
   use_shape: true      # W_s and p_B in (11)
   gate_sigma: 3.0      # validation gate, innovation stds (0: off)
@@ -69,9 +70,10 @@ shape:                 # SPEC 6
   occl_front_ratio: 0.2    # SPEC 0.3
   occl_sigma: 3.0
   occl_front_var: observation  # prediction (as before) | innovation | observation
-  occl_basis: observed     # all (SPEC) | observed
-  occl_pixels: observed    # region (SPEC) | observed
+  occl_basis: observed     # all (SPEC) | observed | likely (seen = agrees with the target)
+  occl_pixels: observed    # region (SPEC) | observed | likely (only pixels agreeing with the target)
   occl_predict_ratio: 0.2  # occluded with more in front: prediction only (1: never)
+  occl_min_seen: 0.0       # occluded with less of the silhouette seen: prediction only (0: never)
   merge_ratio: 1.3
 
 candidates:            # SPEC 8, (14)-(15)

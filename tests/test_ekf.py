@@ -66,6 +66,21 @@ class TestMotionModel:
         np.testing.assert_allclose(F.numpy(), Fg, rtol=0, atol=0)
         np.testing.assert_allclose(U.numpy(), Ug, rtol=1e-15, atol=1e-20)
 
+    def test_vertical_rate_decay(self):
+        cfg = cfg_for(("ry", "tx", "ty", "tz")).replace(**{"ekf.vertical_rate_decay": 0.8})
+        F, U = motion_model(cfg, dtype=F64)
+        Fg, Ug = golden.motion_model(("ry", "tx", "ty", "tz"), 0.01, 0.02, 0.8)
+        np.testing.assert_allclose(F.numpy(), Fg, rtol=0, atol=0)
+        assert F[6, 6].item() == pytest.approx(0.8) and F[2, 6].item() == 1.0   # ty's rate decays
+        assert torch.equal(F.diagonal()[[4, 5, 7]], torch.ones(3, dtype=F64))   # the others persist
+        np.testing.assert_allclose(U.numpy(), Ug, rtol=1e-15, atol=1e-20)
+        # Prediction only: the t_y drift of a rate v is bounded by v / (1 - decay).
+        x = torch.zeros(8, dtype=F64)
+        x[6] = 0.01
+        for _ in range(200):
+            x = F @ x
+        assert x[2].item() == pytest.approx(0.01 / 0.2, rel=1e-9)
+
     def test_layout_is_canonical_order(self):
         assert free_pose_names(("tz", "ry", "tx")) == ("ry", "tx", "tz")
         _, U = motion_model(cfg_for(("tz", "ry"), acc_rot=0.1, acc_trans=1.0), dtype=F64)

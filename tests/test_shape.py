@@ -317,3 +317,52 @@ def test_update_region_of_an_occluded_hypothesis():
     assert not update_region(region, observed, front, yes, large, cfg).any()   # hidden: prediction only
     spec = cfg.replace(**{"shape.occl_pixels": "region"})
     assert torch.equal(update_region(region, observed, front, yes, large, spec), region)
+
+
+def test_agrees_with_target_per_component():
+    from torchtrack.shape import agrees_with_target
+    obs = torch.tensor([[1.0, 0.0, 10.0], [-2.5, 0.0, 10.0], [1.0, 0.0, 16.0], [1.0, 0.0, 4.0], [9.0, 9.0, 9.0]])
+    h = torch.tensor([[1.0, 0.0, 10.0]]).expand(5, 3)
+    valid = torch.ones(5, 3, dtype=torch.bool)
+    valid[4] = False                                # nothing valid: not observed either
+    observed = valid.all(-1)
+    got = agrees_with_target(obs, valid, h, torch.ones(5, 3), observed, Config()).tolist()
+    # the target; a static background (flow 3.5 px off); an occluder in front; a wall behind; unobserved
+    assert got == [True, False, False, False, False]
+    wide = agrees_with_target(obs, valid, h, torch.full((5, 3), 9.0), observed, Config()).tolist()
+    assert wide == [True, True, True, True, False]   # 3 sigma = 9 px: flow -3.5 and d +-6 pass
+
+
+def test_occlusion_shares_likely_basis():
+    from torchtrack.shape import in_front, occlusion_shares
+    region, sil, observed, disp_obs, disp_valid = _occl_inputs()
+    cfg = Config().replace(**{"shape.occl_basis": "likely"})
+    front = in_front(disp_obs, disp_valid, torch.full(sil.shape, 10.0), torch.ones(sil.shape), cfg)
+    likely = observed & (disp_obs < 12)
+    seen, share, n = occlusion_shares(sil, sil, front, disp_valid, observed, cfg, likely)
+    # S_t holds the whole silhouette (prior 1); what counts is the observation.
+    assert seen.item() == pytest.approx(0.5) and share.item() == pytest.approx(0.5)
+    seen_obs, _, _ = occlusion_shares(sil, sil, front, disp_valid, observed,
+                                      cfg.replace(**{"shape.occl_basis": "observed"}), likely)
+    assert seen_obs.item() == pytest.approx(1.0)
+
+
+def test_update_region_likely_and_min_seen():
+    from torchtrack.shape import update_region
+    region, sil, observed, disp_obs, disp_valid = _occl_inputs()
+    front = torch.zeros_like(region)
+    likely = observed.clone()
+    likely[..., 0, :] = False                      # one row's observations do not fit the target
+    cfg = Config().replace(**{"shape.occl_pixels": "likely", "shape.occl_predict_ratio": 1.0,
+                              "shape.occl_min_seen": 0.05})
+    yes, no = torch.tensor([[True]]), torch.tensor([[False]])
+    share = torch.tensor([[0.9]])
+    assert torch.equal(update_region(region, observed, front, no, share, cfg, likely, torch.tensor([[0.0]])),
+                       region)                      # not occluded: all of S_t
+    got = update_region(region, observed, front, yes, share, cfg, likely, torch.tensor([[0.5]]))
+    assert torch.equal(got, region & observed & likely)
+    hidden = update_region(region, observed, front, yes, share, cfg, likely, torch.tensor([[0.01]]))
+    assert not hidden.any()                        # wholly hidden: prediction only
+    obs_mode = cfg.replace(**{"shape.occl_pixels": "observed"})
+    assert torch.equal(update_region(region, observed, front, yes, share, obs_mode, likely, torch.tensor([[0.5]])),
+                       region & observed)

@@ -162,7 +162,9 @@ def motion_model(cfg: Config, n_free: int | None = None, dtype: torch.dtype | No
     dtype = dtype or torch.get_default_dtype()
     eye = torch.eye(nf, dtype=dtype, device=device)
     zero = torch.zeros(nf, nf, dtype=dtype, device=device)
-    F = torch.cat([torch.cat([eye, eye], 1), torch.cat([zero, eye], 1)], 0)
+    decay = torch.tensor([cfg.ekf.vertical_rate_decay if c == "ty" else 1.0 for c in names], dtype=dtype,
+                         device=device)
+    F = torch.cat([torch.cat([eye, eye], 1), torch.cat([zero, torch.diag(decay)], 1)], 0)
     acc = torch.tensor([cfg.ekf.acc_rot if c.startswith("r") else cfg.ekf.acc_trans for c in names],
                        dtype=dtype, device=device)
     # u = G a with G = [1/2, 1] per component (position gets a/2, rate gets a).

@@ -88,6 +88,7 @@ __all__ = [
     "front_variance",
     "occlusion_shares",
     "occlusion",
+    "agrees_with_target",
     "update_region",
     "observe_shape",
 ]
@@ -109,6 +110,7 @@ class ShapeObservation(NamedTuple):
         reason: ``(B, K)`` int8, 0 used, 1 region failed, 2 occluded, 3 merged persons.
         front: ``(B, K, Hc, Wc)`` bool, pixels that see something nearer than the target.
         front_share: ``(B, K)`` share of the silhouette in front (see :func:`occlusion_shares`).
+        seen: ``(B, K)`` share of the silhouette seen as the target (see :func:`occlusion_shares`).
     """
 
     y: Tensor
@@ -117,6 +119,7 @@ class ShapeObservation(NamedTuple):
     reason: Tensor
     front: Tensor | None = None
     front_share: Tensor | None = None
+    seen: Tensor | None = None
 
 
 def bridge_gaps(mask: Tensor, gap: int) -> Tensor:
@@ -284,20 +287,27 @@ def front_variance(spread: Tensor, disp_var_obs: Tensor, disp_valid: Tensor, cfg
 
 
 def occlusion_shares(region: Tensor, silhouette: Tensor, front: Tensor, disp_valid: Tensor,
-                     observed: Tensor | None, cfg: Config) -> tuple[Tensor, Tensor, Tensor]:
-    """``(seen, front_share, n)``: the shares of the predicted silhouette in ``S_t`` and in front, and its size.
+                     observed: Tensor | None, cfg: Config,
+                     likely: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """``(seen, front_share, n)``: the shares of the predicted silhouette seen and in front, and its size.
 
-    ``cfg.shape.occl_basis = "all"`` (SPEC 6): both shares are of all ``n`` silhouette pixels.
-    ``"observed"`` (**[choice]**, default): ``seen`` is over the silhouette pixels with every cue
-    observed (``observed``), ``front_share`` over those with a valid disparity: a pixel that keeps
-    its prior (``region.partial = prior``) says nothing about what is seen there.
+    ``cfg.shape.occl_basis = "all"`` (SPEC 6): both shares are of all ``n`` silhouette pixels, and
+    ``seen`` counts those in ``S_t``. ``"observed"`` (**[choice]**): ``seen`` is over the silhouette
+    pixels with every cue observed (``observed``), ``front_share`` over those with a valid
+    disparity: a pixel that keeps its prior (``region.partial = prior``) says nothing about what is
+    seen there (default). ``"likely"`` (**[choice]**, opt-in): as ``observed``, but ``seen`` counts the pixels
+    that agree with the target by their observation alone (``likely``, :func:`agrees_with_target`) instead
+    of those in ``S_t``: where the prior (6) is 1 a pixel is in ``S_t`` whatever it observes, so an
+    occluder or a wall covering the predicted silhouette still counts as "in ``S_t``". Without
+    ``likely`` it acts as ``observed``.
     """
     dt = front.dtype if front.is_floating_point() else torch.get_default_dtype()
     n = silhouette.sum((-2, -1))
     n_front = (silhouette & front).sum((-2, -1)).to(dt)
-    if cfg.shape.occl_basis == "observed" and observed is not None:
+    if cfg.shape.occl_basis in ("observed", "likely") and observed is not None:
         base = silhouette & observed
-        seen = (base & region).sum((-2, -1)).to(dt) / base.sum((-2, -1)).to(dt).clamp_min(1)
+        hit = likely if cfg.shape.occl_basis == "likely" and likely is not None else region
+        seen = (base & hit).sum((-2, -1)).to(dt) / base.sum((-2, -1)).to(dt).clamp_min(1)
         front_share = n_front / (silhouette & disp_valid).sum((-2, -1)).to(dt).clamp_min(1)
     else:
         nf = n.to(dt).clamp_min(1)
@@ -307,7 +317,8 @@ def occlusion_shares(region: Tensor, silhouette: Tensor, front: Tensor, disp_val
 
 
 def occlusion(region: Tensor, silhouette: Tensor, disp_obs: Tensor, disp_valid: Tensor,
-              disp_pred: Tensor, disp_var_pred: Tensor, cfg: Config, observed: Tensor | None = None) -> Tensor:
+              disp_pred: Tensor, disp_var_pred: Tensor, cfg: Config, observed: Tensor | None = None,
+              likely: Tensor | None = None) -> Tensor:
     """``(...)`` bool: the hypothesis is occluded (SPEC 6 **[choice]**).
 
     With the shares of :func:`occlusion_shares`: occluded when ``seen < occl_ratio`` or
@@ -317,32 +328,87 @@ def occlusion(region: Tensor, silhouette: Tensor, disp_obs: Tensor, disp_valid: 
     """
     sc = cfg.shape
     front = in_front(disp_obs, disp_valid, disp_pred, disp_var_pred, cfg)
-    seen, front_share, n = occlusion_shares(region, silhouette, front, disp_valid, observed, cfg)
+    seen, front_share, n = occlusion_shares(region, silhouette, front, disp_valid, observed, cfg, likely)
     return (n == 0) | (seen < sc.occl_ratio) | (front_share > sc.occl_front_ratio)
 
 
+def agrees_with_target(obs: Tensor, obs_valid: Tensor, pred: Tensor, var: Tensor, observed: Tensor,
+                       cfg: Config) -> Tensor:
+    """``(...)`` bool: every cue observed and each within ``occl_sigma`` of its prediction (**[choice]**).
+
+    The test of a single pixel that it sees the target, whatever its prior: every component of
+    ``obs (..., 3)`` used by the cues (``observed``) satisfies ``|o_c - h_c| <= occl_sigma sqrt(var_c)``,
+    where ``var`` is the innovation variance of the region's likelihood (5),
+    ``H_c X~ H_c^T + max(obs_var_scale x (18), var_min)``. The occluder in front and the static
+    background behind it fail it in disparity or in flow; the uniform (8) is no alternative
+    here: over the full flow and disparity ranges it is so flat that a pixel 4 standard
+    deviations off still favours the Gaussian.
+
+    Example:
+        >>> o = torch.tensor([[1.0, 0.0, 10.0], [1.0, 0.0, 16.0]])
+        >>> h = torch.tensor([[1.2, 0.1, 10.5], [1.2, 0.1, 10.5]])
+        >>> agrees_with_target(o, torch.ones(2, 3, dtype=torch.bool), h, torch.ones(2, 3),
+        ...                    torch.ones(2, dtype=torch.bool), Config()).tolist()
+        [True, False]
+    """
+    k = cfg.shape.occl_sigma
+    r = torch.where(obs_valid, obs - pred, torch.zeros_like(obs))
+    ok = ~obs_valid | (r * r <= k * k * var.clamp_min(0))
+    return observed & ok.all(-1)
+
+
 def update_region(region: Tensor, observed: Tensor, front: Tensor, occluded: Tensor, front_share: Tensor,
-                  cfg: Config) -> Tensor:
+                  cfg: Config, likely: Tensor | None = None, seen: Tensor | None = None) -> Tensor:
     """The pixels of ``S_t`` whose observations enter (11) (**[choice]**, ``cfg.shape.occl_pixels``).
 
-    ``region`` (SPEC 6): all of ``S_t`` whatever the occlusion test says. ``observed`` (default):
-    for an occluded hypothesis only the pixels of ``S_t`` with every cue observed and not in front
-    (a pixel that kept its prior, or sees the occluder, is not evidence of the target), and none
-    at all (prediction only) when more than ``occl_predict_ratio`` of the silhouette's disparities
-    are in front: the target is (almost) wholly hidden.
+    ``region`` (SPEC 6): all of ``S_t`` whatever the occlusion test says. ``observed``: for an
+    occluded hypothesis only the pixels of ``S_t`` with every cue observed and not in front (a
+    pixel that kept its prior, or sees the occluder, is not evidence of the target; default).
+    ``likely`` (opt-in): those of them that agree with the target by their observation alone,
+    ``likely`` (:func:`agrees_with_target`): where the prior is 1 the posterior is 1 whatever is
+    observed, so ``S_t`` holds the occluder and the background behind it, and only the
+    observation can tell the target's visible part from them. Without ``likely`` the mode acts as
+    ``observed``. In every mode but ``region``, an occluded hypothesis is prediction only when
+    more than ``occl_predict_ratio`` of the silhouette's disparities are in front (1: never) or
+    less than ``occl_min_seen`` of it is seen (``seen``, :func:`occlusion_shares`; 0: never).
+
+    Args:
+        region: ``(..., Hc, Wc)`` bool ``S_t``.
+        observed: ``(..., Hc, Wc)`` bool, every cue observed.
+        front: ``(..., Hc, Wc)`` bool, a disparity nearer than the target's (:func:`in_front`).
+        occluded: ``(...)`` bool, the occlusion test of :func:`observe_shape`.
+        front_share: ``(...)`` share of the silhouette in front.
+        cfg: configuration (``cfg.shape``).
+        likely: optional ``(..., Hc, Wc)`` bool, the observation agrees with the target.
+        seen: optional ``(...)`` share of the silhouette seen (:func:`occlusion_shares`).
+
+    Example:
+        >>> reg = torch.ones(1, 1, 1, 3, dtype=torch.bool)
+        >>> obs = torch.tensor([[[[True, True, False]]]])
+        >>> lik = torch.tensor([[[[True, False, True]]]])
+        >>> occ = torch.tensor([[True]])
+        >>> cfg = Config().replace(**{"shape.occl_pixels": "likely"})
+        >>> update_region(reg, obs, ~reg, occ, torch.zeros(1, 1), cfg, lik).int().tolist()
+        [[[[1, 0, 0]]]]
     """
-    if cfg.shape.occl_pixels == "region":
+    mode = cfg.shape.occl_pixels
+    if mode == "region":
         return region
     occ = occluded[..., None, None]
-    out = torch.where(occ, region & observed & ~front, region)
+    keep = region & observed & ~front
+    if mode == "likely" and likely is not None:
+        keep = keep & likely
+    out = torch.where(occ, keep, region)
     hidden = occluded & (front_share > cfg.shape.occl_predict_ratio)
+    if seen is not None:
+        hidden = hidden | (occluded & (seen < cfg.shape.occl_min_seen))
     return out & ~hidden[..., None, None]
 
 
 def observe_shape(region: Tensor, window: Window, shoulder_row: Tensor, shoulder_centre: Tensor,
                   shoulder_width_pred: Tensor, head_band: Tensor, d_tc: Tensor, silhouette: Tensor,
                   disp_obs: Tensor, disp_valid: Tensor, disp_pred: Tensor, disp_var_pred: Tensor,
-                  cfg: Config, observed: Tensor | None = None) -> ShapeObservation:
+                  cfg: Config, observed: Tensor | None = None, likely: Tensor | None = None) -> ShapeObservation:
     """Shape observation ``[W_s, p_B]`` of every hypothesis (SPEC 6); see the module docstring.
 
     Args:
@@ -359,7 +425,9 @@ def observe_shape(region: Tensor, window: Window, shoulder_row: Tensor, shoulder
             "in front" test (:func:`front_variance`).
         cfg: configuration (``cfg.shape``).
         observed: optional ``(B, K, Hc, Wc)`` bool, pixels with every cue observed (the basis of the
-            occlusion shares with ``occl_basis = "observed"``).
+            occlusion shares with ``occl_basis = "observed"`` or ``"likely"``).
+        likely: optional ``(B, K, Hc, Wc)`` bool, pixels that agree with the target (what
+            counts as seen with ``occl_basis = "likely"``).
 
     Returns:
         :class:`ShapeObservation`.
@@ -378,7 +446,9 @@ def observe_shape(region: Tensor, window: Window, shoulder_row: Tensor, shoulder
     var = torch.where(failed.unsqueeze(-1), torch.full_like(var, cfg.shape.var_floor), var)
     observed = None if observed is None else observed & inside
     front = in_front(disp_obs, disp_valid & inside, disp_pred, disp_var_pred, cfg)
-    seen, front_share, n_sil = occlusion_shares(region, silhouette, front, disp_valid & inside, observed, cfg)
+    likely = None if likely is None else likely & inside
+    seen, front_share, n_sil = occlusion_shares(region, silhouette, front, disp_valid & inside, observed, cfg,
+                                                likely)
     sc = cfg.shape
     occluded = (n_sil == 0) | (seen < sc.occl_ratio) | (front_share > sc.occl_front_ratio)
     merged = ~failed & (w > cfg.shape.merge_ratio * shoulder_width_pred)
@@ -386,4 +456,4 @@ def observe_shape(region: Tensor, window: Window, shoulder_row: Tensor, shoulder
     reason = torch.where(merged, torch.full_like(reason, REASON_MERGED), reason)
     reason = torch.where(failed, torch.full_like(reason, REASON_REGION_FAILED), reason)
     reason = torch.where(occluded, torch.full_like(reason, REASON_OCCLUDED), reason)
-    return ShapeObservation(y, var, reason == REASON_USED, reason, front, front_share)
+    return ShapeObservation(y, var, reason == REASON_USED, reason, front, front_share, seen)

@@ -403,7 +403,8 @@ def _observe_window(pred: ekf.GaussianState, cam: Camera, seq: Tensor, m: MatchR
     with _stage(timer, "region"):
         obs, obs_valid, obs_var = _window_observations(m, seq, win)
         a, b = region.uniform_ranges(cfg, W)
-        post = posterior_fn(pri, obs, obs_valid, region.likelihood_variance(obs_var, cfg), pix.h, pix.jac, pred.cov,
+        lik_var = region.likelihood_variance(obs_var, cfg)
+        post = posterior_fn(pri, obs, obs_valid, lik_var, pix.h, pix.jac, pred.cov,
                                 flow_range=a, disp_range=b, cues=cfg.region.cues, partial=cfg.region.partial,
                                 prior_max=cfg.region.prior_max)
         reg = (post > cfg.region.t_T) & win.inside
@@ -414,10 +415,15 @@ def _observe_window(pred: ekf.GaussianState, cam: Camera, seq: Tensor, m: MatchR
         disp_var_pred = torch.einsum("bkhwn,bknm,bkhwm->bkhw", pix.jac[..., 2, :], pred.cov,
                                      pix.jac[..., 2, :])
         front_var = shape.front_variance(disp_var_pred, obs_var[..., 2], obs_valid[..., 2], cfg)
+        likely = None
+        if cfg.shape.occl_basis == "likely" or cfg.shape.occl_pixels == "likely":
+            spread = torch.einsum("bkhwcn,bknm,bkhwcm->bkhwc", pix.jac, pred.cov, pix.jac)
+            likely = shape.agrees_with_target(obs, obs_valid, pix.h, spread + lik_var, observed, cfg)
         so = shape.observe_shape(reg, win, sp.shoulder_row, sp.shoulder_centre, sp.h[..., 0], sp.head_band,
                                  sp.d_tc, pix.on_model & win.inside, obs[..., 2], obs_valid[..., 2],
-                                 pix.h[..., 2], front_var, cfg, observed)
-        reg = shape.update_region(reg, observed, so.front, so.reason == shape.REASON_OCCLUDED, so.front_share, cfg)
+                                 pix.h[..., 2], front_var, cfg, observed, likely)
+        reg = shape.update_region(reg, observed, so.front, so.reason == shape.REASON_OCCLUDED, so.front_share,
+                                  cfg, likely, so.seen)
     # (11): pixel observations on the stride grid inside S_t, then [W_s, p_B].
     with _stage(timer, "ekf"):
         got = _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg)

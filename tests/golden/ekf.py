@@ -16,8 +16,11 @@ def free_names(free):
     return [c for c in POSE_ORDER if c in free]
 
 
-def motion_model(free, acc_rot, acc_trans):
-    """Eq. (9): F = [[I, I], [0, I]], U = a^2 [[1/4, 1/2], [1/2, 1]] per component."""
+def motion_model(free, acc_rot, acc_trans, vertical_rate_decay=1.0):
+    """Eq. (9): F = [[I, I], [0, I]], U = a^2 [[1/4, 1/2], [1/2, 1]] per component.
+
+    The rate of ``ty`` is multiplied by ``vertical_rate_decay`` (``F[v, v]``; 1: constant velocity).
+    """
     names = free_names(free)
     nf = len(names)
     n = 2 * nf
@@ -28,7 +31,7 @@ def motion_model(free, acc_rot, acc_trans):
         p, v = i, nf + i
         F[p, p] = 1.0
         F[p, v] = 1.0
-        F[v, v] = 1.0
+        F[v, v] = vertical_rate_decay if c == "ty" else 1.0
         U[p, p] = a * a / 4.0
         U[p, v] = U[v, p] = a * a / 2.0
         U[v, v] = a * a

@@ -62,18 +62,22 @@ def mean_var(values, floor):
 def observe_shape(region, x0, y0, shoulder_row, shoulder_centre, shoulder_width_pred, head_band, d_tc,
                   silhouette, disp_obs, disp_valid, disp_pred, disp_var_pred,
                   n_rows=5, gap=2, var_floor=0.25, n_top=3, occl_ratio=0.5, occl_front_ratio=0.3,
-                  occl_sigma=3.0, merge_ratio=1.3, observed=None, occl_basis="all", with_front=False):
+                  occl_sigma=3.0, merge_ratio=1.3, observed=None, occl_basis="all", with_front=False,
+                  likely=None):
     """Returns ``(y (3,), var (3,), reason)``; ``y`` zeros and ``var`` the floor when the region failed.
 
     ``occl_basis = "observed"`` (with ``observed``, pixels with every cue valid): the share in
     the region is over the observed silhouette pixels, the share in front over those with a
-    valid disparity. ``with_front``: also return the front mask and the front share.
+    valid disparity. ``occl_basis = "likely"`` (with ``likely``, pixels whose observation agrees
+    with the target): as ``observed``, the seen share counting ``likely`` instead of the region.
+    ``with_front``: also return the front mask and the front share.
     """
     Hc, Wc = region.shape
     # Occlusion.
     n_sil = n_seen = n_front = n_base = n_dvalid = 0
     front = np.zeros((Hc, Wc), dtype=bool)
-    by_observed = occl_basis == "observed" and observed is not None
+    by_observed = occl_basis in ("observed", "likely") and observed is not None
+    hit = likely if occl_basis == "likely" and likely is not None and by_observed else region
     for v in range(Hc):
         for u in range(Wc):
             front[v, u] = disp_valid[v, u] and disp_obs[v, u] > disp_pred[v, u] + occl_sigma * math.sqrt(
@@ -84,7 +88,7 @@ def observe_shape(region, x0, y0, shoulder_row, shoulder_centre, shoulder_width_
                 n_dvalid += bool(disp_valid[v, u])
                 if not by_observed or observed[v, u]:
                     n_base += 1
-                    if region[v, u]:
+                    if hit[v, u]:
                         n_seen += 1
     if by_observed:
         seen_share, front_share = n_seen / max(n_base, 1), n_front / max(n_dvalid, 1)

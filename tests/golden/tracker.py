@@ -126,6 +126,7 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
     d_obs, d_valid, d_pred, d_var = (np.zeros((hc, wc)) for _ in range(4))
     d_valid = d_valid.astype(bool)
     observed = np.zeros((hc, wc), dtype=bool)
+    likely = np.zeros((hc, wc), dtype=bool)
     obs_at = []
     for i, (u, v) in enumerate(pixels):
         o = np.array([m["flow"][v, u, 0], m["flow"][v, u, 1], m["disp"][v, u]])
@@ -147,6 +148,11 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
         d_var[v - y0, u - x0] = {"prediction": spread, "innovation": spread + v_obs,
                                  "observation": v_obs}[cfg.shape.occl_front_var]
         observed[v - y0, u - x0] = all(valid[c] for c in range(3) if used[c])
+        # The pixel agrees with the target: every cue observed, each component within occl_sigma
+        # of the innovation std of the likelihood (5).
+        likely[v - y0, u - x0] = observed[v - y0, u - x0] and all(
+            (o[c] - h[i][c]) ** 2 <= cfg.shape.occl_sigma ** 2 * (jac[i][c] @ cov @ jac[i][c] + var_like[c])
+            for c in range(3) if valid[c])
         obs_at.append((o, valid, var))
     # Section 6: shape observations.
     sh, sJ, s_row, s_centre, band, d_tc = gobs.predict_shape(cam.f, cam.cx, cam.cy, cam.Q_cw, mean, free, model)
@@ -155,11 +161,21 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
         region, x0, y0, s_row, s_centre, sh[0], band, d_tc, sil, d_obs, d_valid, d_pred, d_var,
         n_rows=sc.n_shoulder_rows, gap=sc.gap, var_floor=sc.var_floor, n_top=sc.n_top,
         occl_ratio=sc.occl_ratio, occl_front_ratio=sc.occl_front_ratio, occl_sigma=sc.occl_sigma,
-        merge_ratio=sc.merge_ratio, observed=observed, occl_basis=sc.occl_basis, with_front=True)
-    # An occluded hypothesis: only observed pixels not in front, none when mostly in front.
-    if sc.occl_pixels == "observed" and reason == 2:
+        merge_ratio=sc.merge_ratio, observed=observed, occl_basis=sc.occl_basis, with_front=True,
+        likely=likely)
+    # An occluded hypothesis: only observed pixels not in front (and agreeing with the target),
+    # none when mostly in front or when too little of the silhouette is seen.
+    if sc.occl_pixels in ("observed", "likely") and reason == 2:
+        region_st = region
         region = region & observed & ~front
-        if front_share > sc.occl_predict_ratio:
+        if sc.occl_pixels == "likely":
+            region = region & likely
+        if sc.occl_basis in ("observed", "likely"):
+            base = sil & observed
+            seen = (base & (likely if sc.occl_basis == "likely" else region_st)).sum() / max(base.sum(), 1)
+        else:
+            seen = (sil & region_st).sum() / max(sil.sum(), 1)
+        if front_share > sc.occl_predict_ratio or seen < sc.occl_min_seen:
             region = np.zeros_like(region)
     shape_used = reason == 0 and cfg.ekf.use_shape
     # (11): pixel observations of S_t on the stride grid, then [W_s, p_B]; the gate; (12)-(13).
@@ -263,7 +279,7 @@ def step(state, cam, m, H, W, cfg):
     (set of pixels), ``box`` and the ``reported`` slot.
     """
     free = cfg.state.free
-    F, U = gekf.motion_model(free, cfg.ekf.acc_rot, cfg.ekf.acc_trans)
+    F, U = gekf.motion_model(free, cfg.ekf.acc_rot, cfg.ekf.acc_trans, cfg.ekf.vertical_rate_decay)
     K = len(state["alive"])
     n = F.shape[0]
     means, covs = [], []
@@ -351,7 +367,8 @@ def step(state, cam, m, H, W, cfg):
 
 def roi_of(state, cam, cfg, H, W):
     """Half-open box holding every alive hypothesis' box at the prediction (where matching is needed)."""
-    F, U = gekf.motion_model(cfg.state.free, cfg.ekf.acc_rot, cfg.ekf.acc_trans)
+    F, U = gekf.motion_model(cfg.state.free, cfg.ekf.acc_rot, cfg.ekf.acc_trans,
+                             cfg.ekf.vertical_rate_decay)
     n = F.shape[0]
     boxes = []
     for k in range(len(state["alive"])):
