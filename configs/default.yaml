@@ -31,6 +31,7 @@ matching:              # SPEC 3, (16)-(18)
   reference_width: 320
   scale_with_width: true
   subpixel: true
+  disparity_subpixel: equiangular  # parabola (SPEC 3) | equiangular: V fit, less pixel-locking (docs/tracking.md)
   c_v: 2.0             # (16), tuned (docs/matching.md)
   c_d: 0.5             # (17), tuned (docs/matching.md)
   k_v: 50.0            # (18)

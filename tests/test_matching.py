@@ -109,6 +109,7 @@ class TestDisparity:
     @pytest.mark.parametrize("kw", [
         {},
         {"subpixel": False, "uniqueness": -1.0},
+        {"disparity_subpixel": "parabola"},
         {"chunk": 1, "uniqueness": 0.2, "c_sad": 8.0},
         {"chunk": 16, "sad_window": 5, "c_d": 200.0, "k_d": 500.0},
         {"sad_window": 3, "d_max": 9, "chunk": 4},
@@ -328,6 +329,44 @@ class TestMatch:
             assert torch.equal(a, b)
         with pytest.raises(MatchingInputError, match="prev_left"):
             match(prev_left[:1], left, right, cfg)
+
+
+def test_equiangular_fit_recovers_a_v_shaped_minimum():
+    from torchtrack.matching import _equiangular, _parabola
+
+    delta = torch.tensor([-0.45, -0.3, 0.0, 0.1, 0.3, 0.45])
+    lo, mid, hi = 7 * (1 + delta), 7 * delta.abs(), 7 * (1 - delta)
+    torch.testing.assert_close(_equiangular(lo, mid, hi), delta)
+    # the parabola pulls a V's vertex towards the integer (pixel-locking): 0.3 -> 0.21
+    assert (_parabola(lo, mid, hi).abs() < delta.abs() - 0.02)[delta.abs() > 0.05].all()
+    # a missing neighbour (window out of the image) gives no offset, as the parabola
+    inf = torch.tensor([float("inf")])
+    assert float(_equiangular(inf, torch.tensor([1.0]), torch.tensor([3.0]))) == 0.0
+
+
+def _subpixel_pair(shift: float, h: int = 40, w: int = 80):
+    """A smooth random texture and its copy shifted by a fractional ``shift`` (linear interpolation)."""
+    rng = np.random.default_rng(5)
+    base = rng.normal(0, 1, (h, w + 16))
+    k = np.exp(-0.5 * (np.arange(-3, 4) / 1.2) ** 2)
+    base = np.apply_along_axis(lambda r: np.convolve(r, k / k.sum(), "same"), 1, base)
+    base = 128 + 60 * base / base.std()
+    x = np.arange(w) + 8.0
+    left = np.stack([np.interp(x - shift, np.arange(w + 16), row) for row in base])
+    right = base[:, 8:8 + w]
+    return (torch.from_numpy(left.astype(np.float32))[None], torch.from_numpy(right.astype(np.float32))[None])
+
+
+def test_equiangular_disparity_has_less_pixel_locking():
+    # left(x) = right(x - d) with d = 3.3: the parabola's estimate is pulled towards 3
+    left, right = _subpixel_pair(3.3)
+    bias = {}
+    for fit in ("parabola", "equiangular"):
+        res = disparity(left, right, make_cfg(disparity_subpixel=fit, uniqueness=-1.0))
+        inner = res.disp_valid[0, 4:-4, 12:-12]
+        bias[fit] = float((res.disp[0, 4:-4, 12:-12][inner] - 3.3).mean())
+    assert bias["parabola"] < -0.03
+    assert abs(bias["equiangular"]) < 0.5 * abs(bias["parabola"])
 
 
 def test_search_range_scales_with_width():

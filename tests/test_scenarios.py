@@ -17,9 +17,8 @@ SCENARIOS = ("rotate", "cross", "overlap", "approach", "occlude")
 # Measured with today's defaults (docs/tracking.md); a target listed here is not reached yet.
 NOT_YET = {
     ("rotate", "rmse"),
-    ("cross", "reported"), ("overlap", "reported"),
     ("occlude", "rmse"), ("occlude", "survival"), ("occlude", "reported"),
-    ("rotate", "no_shape"), ("overlap", "flow_only"), ("cross", "depth_only"),
+    ("rotate", "no_shape"), ("cross", "depth_only"),
 }
 
 

@@ -103,7 +103,11 @@ class MatchingConfig:
     flow_radius: int = _f(10, lo=0, doc="flow search radius R at reference_width")
     reference_width: int = _f(320, lo=1, doc="image width that d_max and flow_radius refer to")
     scale_with_width: bool = _f(True, doc="scale d_max and flow_radius with the image width")
-    subpixel: bool = _f(True, doc="parabola sub-pixel refinement")
+    subpixel: bool = _f(True, doc="sub-pixel refinement (flow: parabola; disparity: disparity_subpixel)")
+    disparity_subpixel: str = _f("equiangular", choices=("parabola", "equiangular"),
+                                 doc="sub-pixel fit of the disparity through the two neighbouring costs: a "
+                                     "parabola (SPEC 3) or equiangular lines (less pixel-locking on SAD's "
+                                     "V-shaped costs; docs/tracking.md)")
     c_v: float = _f(2.0, lo=0, doc="(16) flow contrast threshold")
     c_d: float = _f(0.5, lo=0, doc="(17) disparity contrast threshold")
     k_v: float = _f(50.0, lo=0, lo_open=True, doc="(18) flow variance numerator")

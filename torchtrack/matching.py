@@ -655,6 +655,21 @@ def _parabola(lo: torch.Tensor, mid: torch.Tensor, hi: torch.Tensor) -> torch.Te
     return torch.where(ok, (lo - hi) / (2 * torch.where(ok, den, 1.0)), 0.0)
 
 
+def _equiangular(lo: torch.Tensor, mid: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
+    """Vertex offset of the two lines of opposite slopes through ``(-1, lo), (0, mid), (1, hi)``.
+
+    The equiangular (V) fit of Shimizu and Okutomi: a SAD cost is V-shaped near its
+    minimum, and a parabola through it pulls the vertex towards the integer
+    disparity (pixel-locking: a true offset of 0.3 px comes out as 0.21). The
+    steeper side sets the slope: ``(lo - hi) / (2 (max(lo, hi) - mid))``, in
+    ``[-0.5, 0.5]`` when ``mid`` is the smallest. 0 where a neighbour is missing
+    (as :func:`_parabola`).
+    """
+    den = torch.maximum(lo, hi) - mid
+    ok = (lo < _FAR / 2) & (hi < _FAR / 2) & (den > 0)
+    return torch.where(ok, (lo - hi) / (2 * torch.where(ok, den, 1.0)), 0.0)
+
+
 # ---------------------------------------------------------------- tiles and regions of interest
 
 
@@ -823,7 +838,8 @@ def _disparity(left: torch.Tensor, right: torch.Tensor, cfg: Config,
             m.chunk, step=step))
         d = best.index.float()
         if m.subpixel:
-            d = d + _parabola(best.prev, best.cost, best.next)
+            fit = _equiangular if m.disparity_subpixel == "equiangular" else _parabola
+            d = d + fit(best.prev, best.cost, best.next)
         ok = best.cost <= m.c_sad * win * win
         if m.uniqueness >= 0:
             ok &= best.far > best.cost * (1 + m.uniqueness)

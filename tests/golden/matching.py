@@ -16,7 +16,9 @@ filter written out, float64. It defines what ``torchtrack.matching`` computes:
 - uniqueness: invalid if a candidate more than one step away (|d' - d| > 1, or
   max(|u' - u|, |v' - v|) > 1) costs <= best * (1 + uniqueness);
 - sub-pixel: parabola through the costs at -1, 0, +1 (offset 0 when a
-  neighbour is not a candidate);
+  neighbour is not a candidate); for the disparity with
+  ``disparity_subpixel = "equiangular"``, the two lines of opposite slopes
+  through them, the steeper side's slope: (lo - hi) / (2 (max(lo, hi) - mid));
 - invalid pixels: value 0, variance inf.
 """
 from __future__ import annotations
@@ -97,6 +99,13 @@ def parabola(lo, mid, hi):
     return (lo - hi) / (2 * den) if den > 0 else 0.0
 
 
+def equiangular(lo, mid, hi):
+    if lo is None or hi is None:
+        return 0.0
+    den = max(lo, hi) - mid
+    return (lo - hi) / (2 * den) if den > 0 else 0.0
+
+
 def inside_box(roi, y, x):
     if roi is None:
         return True
@@ -141,7 +150,8 @@ def disparity(left, right, p, roi=None):
                 continue
             d = float(best_d)
             if p["subpixel"]:
-                d += parabola(costs.get(best_d - 1), best, costs.get(best_d + 1))
+                fit = equiangular if p.get("disparity_subpixel", "parabola") == "equiangular" else parabola
+                d += fit(costs.get(best_d - 1), best, costs.get(best_d + 1))
             disp[y, x] = d
             valid[y, x] = True
             var[y, x] = max(p["k_d"] / s_x, p["var_min"])  # (18)
