@@ -650,22 +650,25 @@ def _parabola(lo: torch.Tensor, mid: torch.Tensor, hi: torch.Tensor) -> torch.Te
 
     A neighbour is missing when its cost is ``inf`` or at least ``_FAR / 2`` (its window left the image).
     """
-    den = lo - 2 * mid + hi
-    ok = (lo < _FAR / 2) & (hi < _FAR / 2) & (den > 0)
-    return torch.where(ok, (lo - hi) / (2 * torch.where(ok, den, 1.0)), 0.0)
+    return _vertex_offset(lo, hi, lo - 2 * mid + hi)
 
 
 def _equiangular(lo: torch.Tensor, mid: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
     """Vertex offset of the two lines of opposite slopes through ``(-1, lo), (0, mid), (1, hi)``.
 
-    The equiangular (V) fit of Shimizu and Okutomi: a SAD cost is V-shaped near its
-    minimum, and a parabola through it pulls the vertex towards the integer
-    disparity (pixel-locking: a true offset of 0.3 px comes out as 0.21). The
+    SPEC 3's sub-pixel refinement, **[choice]** for the disparity
+    (``matching.disparity_subpixel``). The equiangular (V) fit of Shimizu and
+    Okutomi: a SAD cost is V-shaped near its minimum, and a parabola through it
+    pulls the vertex towards the integer disparity (pixel-locking: a true offset of 0.3 px comes out as 0.21). The
     steeper side sets the slope: ``(lo - hi) / (2 (max(lo, hi) - mid))``, in
     ``[-0.5, 0.5]`` when ``mid`` is the smallest. 0 where a neighbour is missing
     (as :func:`_parabola`).
     """
-    den = torch.maximum(lo, hi) - mid
+    return _vertex_offset(lo, hi, torch.maximum(lo, hi) - mid)
+
+
+def _vertex_offset(lo: torch.Tensor, hi: torch.Tensor, den: torch.Tensor) -> torch.Tensor:
+    """``(lo - hi) / (2 den)`` where both neighbours exist (below ``_FAR / 2``) and ``den > 0``, else 0."""
     ok = (lo < _FAR / 2) & (hi < _FAR / 2) & (den > 0)
     return torch.where(ok, (lo - hi) / (2 * torch.where(ok, den, 1.0)), 0.0)
 
@@ -684,6 +687,12 @@ class _Tiles(NamedTuple):
     inside: torch.Tensor  # (B, H, W) bool: the centre is in its box and its window in the image
 
 
+def _box_pixels(roi: torch.Tensor, device: torch.device) -> torch.Tensor:
+    """``(B, 4)`` long half-open pixel boxes of a ROI, float corners rounded outwards."""
+    box = roi.to(device)
+    return torch.cat([box[:, :2].floor(), box[:, 2:].ceil()], 1).long() if box.is_floating_point() else box.long()
+
+
 def _tiles(roi: torch.Tensor | None, b: int, h: int, w: int, win: int, flip_y: bool, rows: int, cols: int,
            device: torch.device) -> _Tiles:
     """Tiles of ``rows x cols`` centres (fewer when the image is smaller) covering each sequence's box.
@@ -698,8 +707,7 @@ def _tiles(roi: torch.Tensor | None, b: int, h: int, w: int, win: int, flip_y: b
     if roi is None:
         box = torch.tensor([[0, 0, w, h]], device=device).expand(b, 4)
     else:
-        box = roi.to(device)
-        box = torch.cat([box[:, :2].floor(), box[:, 2:].ceil()], 1).long() if box.is_floating_point() else box.long()
+        box = _box_pixels(roi, device)
     x0, y0, x1, y1 = box.unbind(1)
     x0, x1 = w - x1, w - x0  # the search runs on x-flipped images
     if flip_y:
@@ -759,8 +767,7 @@ def _crops(roi: torch.Tensor | None, b: int, h: int, w: int, margin: int, device
     """
     if roi is None:
         return None
-    box = roi.to(device)
-    box = torch.cat([box[:, :2].floor(), box[:, 2:].ceil()], 1).long() if box.is_floating_point() else box.long()
+    box = _box_pixels(roi, device)
     x0, y0 = box[:, 0].clamp(0, w), box[:, 1].clamp(0, h)
     x1, y1 = torch.maximum(box[:, 2].clamp(0, w), x0), torch.maximum(box[:, 3].clamp(0, h), y0)
     hh = min(h, int((y1 - y0).max()) + 2 * margin)
