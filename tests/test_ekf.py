@@ -81,6 +81,19 @@ class TestMotionModel:
             x = F @ x
         assert x[2].item() == pytest.approx(0.01 / 0.2, rel=1e-9)
 
+    @pytest.mark.parametrize("free", FREE_SETS)
+    def test_unobserved_noise_equals_golden(self, free):
+        cfg = cfg_for(free).replace(**{"ekf.acc_trans_unobserved": 0.003})
+        F, U = motion_model(cfg, dtype=F64, unobserved=True)
+        Fg, Ug = golden.motion_model(free, 0.01, 0.003)
+        np.testing.assert_allclose(F.numpy(), Fg, rtol=0, atol=0)
+        np.testing.assert_allclose(U.numpy(), Ug, rtol=1e-15, atol=1e-20)
+        # Only the translations' noise changes; rotations keep acc_rot.
+        _, U_obs = motion_model(cfg, dtype=F64)
+        changed = (U != U_obs).any(0).tolist()
+        names = free_pose_names(free)
+        assert changed == [not c.startswith("r") for c in names] * 2
+
     def test_layout_is_canonical_order(self):
         assert free_pose_names(("tz", "ry", "tx")) == ("ry", "tx", "tz")
         _, U = motion_model(cfg_for(("tz", "ry"), acc_rot=0.1, acc_trans=1.0), dtype=F64)

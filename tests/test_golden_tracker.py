@@ -37,7 +37,8 @@ def frames():
 def _golden_state(trk):
     est, track = trk.state.est, trk.state.track
     return golden.state_of(est.mean[0].double().numpy(), est.cov[0].double().numpy(),
-                           *(t[0].numpy() for t in track), reported=int(trk.state.reported[0]))
+                           *(t[0].numpy() for t in track), reported=int(trk.state.reported[0]),
+                           observed=trk.state.observed[0].numpy())
 
 
 def _numpy_match(m):
@@ -54,12 +55,15 @@ def test_tracker_frame_agrees_with_the_golden(frames):
     H, W = SIZE[1], SIZE[0]
     compared = 0
     for t in (2, 3):
+        if t == 3:  # as if frame 2 had no observation: both predict with ekf.acc_trans_unobserved
+            trk.state = trk.state._replace(observed=torch.zeros_like(trk.state.observed))
         state = _golden_state(trk)
         m = _numpy_match(match(left[t - 1][None], left[t][None], right[t][None], CFG))
         g_state, g_out = golden.step(state, cam, m, H, W, CFG)
         out = trk.update(left[t][None], right[t][None])
         alive = out.alive[0].tolist()
         assert alive == g_state["alive"]
+        assert trk.state.observed[0].tolist() == g_state["observed"]
         assert int(out.reported[0]) == g_out["reported"]
         for k in range(len(alive)):
             if not state["alive"][k]:

@@ -186,7 +186,7 @@ def _started(demo, frames=4):
 def test_bad_frame_is_prediction_only(demo, kind):
     trk = _started(demo)
     before = trk.state.est
-    F, _ = trk.motion
+    F = trk.motion[0]
     left, right = demo["left"][None, 4], demo["right"][None, 4]
     if kind == "textureless":
         left = right = torch.full((1, 120, 160), 128.0)
@@ -208,6 +208,30 @@ def test_bad_frame_is_prediction_only(demo, kind):
     trk.match = Tracker.match.__get__(trk)
     nxt = trk.update(demo["left"][None, 5], demo["right"][None, 5])
     assert torch.isfinite(nxt.state).all()
+
+
+def test_unobserved_hypotheses_are_predicted_with_their_own_noise(demo):
+    """After a frame without observations a slot is predicted with ``ekf.acc_trans_unobserved``."""
+    trk = _started(demo)
+    assert trk.state.observed[trk.state.track.alive].all()   # the last real frame was observed
+    F, U, U_hidden = trk.motion
+    assert (U_hidden[1, 1] / U[1, 1]).item() == pytest.approx((0.003 / 0.01) ** 2)
+    real = trk.match
+
+    def invalid(left_, right_, roi=None):
+        m = real(left_, right_, roi)
+        return m._replace(flow_valid=torch.zeros_like(m.flow_valid), disp_valid=torch.zeros_like(m.disp_valid))
+
+    trk.match = invalid
+    before = trk.state.est
+    trk.update(demo["left"][None, 4], demo["right"][None, 4])
+    alive = trk.state.track.alive[0]
+    cov1 = trk.state.est.cov[0, alive]
+    # The first blind frame follows an observed one: the SPEC's noise.
+    torch.testing.assert_close(cov1, F @ before.cov[0, alive] @ F.T + U)
+    assert not trk.state.observed.any()
+    trk.update(demo["left"][None, 5], demo["right"][None, 5])
+    torch.testing.assert_close(trk.state.est.cov[0, alive], F @ cov1 @ F.T + U_hidden)
 
 
 def test_target_leaving_the_image(demo):

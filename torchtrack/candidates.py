@@ -134,6 +134,7 @@ class CandidateStep(NamedTuple):
         track: the track for the next frame.
         reported: ``(...)`` int64, slot of the reported candidate.
         added, dropped, removed: ``(..., K)`` bool, what happened this frame.
+        source: ``(..., K)`` int64, for added slots the slot they were mirrored from, else -1.
     """
 
     state: GaussianState
@@ -142,6 +143,7 @@ class CandidateStep(NamedTuple):
     added: Tensor
     dropped: Tensor
     removed: Tensor
+    source: Tensor
 
 
 def wrap_angle(angle: Tensor) -> Tensor:
@@ -545,4 +547,4 @@ def step_candidates(state: GaussianState, track: CandidateTrack, extrema: Extrem
     elim = update_elimination(cleared, criterion, observed & track.alive, cfg, backwards)
     keep = previous if cfg.candidates.keep_reported else None
     reported, _ = reported_candidate(elim.track, backwards, keep, mir.state, cfg, observed & track.alive)
-    return CandidateStep(mir.state, elim.track, reported, mir.added, mir.dropped, elim.removed)
+    return CandidateStep(mir.state, elim.track, reported, mir.added, mir.dropped, elim.removed, mir.source)

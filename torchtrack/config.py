@@ -86,6 +86,9 @@ class EKFConfig:
 
     acc_rot: float = _f(0.01, lo=0, doc="acceleration std, rad/frame^2")
     acc_trans: float = _f(0.01, lo=0, doc="acceleration std, m/frame^2")
+    acc_trans_unobserved: float = _f(0.003, lo=0,
+                                     doc="acceleration std of the translation, m/frame^2, for a hypothesis "
+                                         "with no observation on the previous frame (acc_trans: SPEC (9))")
     vertical_rate_decay: float = _f(1.0, lo=0, hi=1,
                                     doc="the t_y rate is multiplied by this at each prediction (9) "
                                         "(1: constant velocity, SPEC)")

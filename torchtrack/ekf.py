@@ -132,7 +132,7 @@ def free_pose_names(free: Sequence[str]) -> tuple[str, ...]:
 
 
 def motion_model(cfg: Config, n_free: int | None = None, dtype: torch.dtype | None = None,
-                 device: torch.device | str | None = None) -> tuple[Tensor, Tensor]:
+                 device: torch.device | str | None = None, unobserved: bool = False) -> tuple[Tensor, Tensor]:
     """Constant-velocity model of Eq. (9): ``F (n, n)`` and ``U (n, n)``.
 
     ``F = [[I, I], [0, I]]`` (dt = 1 frame); ``U`` is the discrete white-noise
@@ -146,6 +146,8 @@ def motion_model(cfg: Config, n_free: int | None = None, dtype: torch.dtype | No
         n_free: number of free pose components; checked against ``cfg.state.free``
             when given.
         dtype, device: of the returned tensors (default dtype, CPU).
+        unobserved: the ``U`` of a hypothesis that had no observation on the previous
+            frame: ``cfg.ekf.acc_trans_unobserved`` for the translations (``F`` is the same).
 
     Example:
         >>> F, U = motion_model(Config().replace(**{"state.free": ["ry"], "ekf.acc_rot": 0.1}))
@@ -153,6 +155,9 @@ def motion_model(cfg: Config, n_free: int | None = None, dtype: torch.dtype | No
         [[1.0, 1.0], [0.0, 1.0]]
         >>> [[round(v, 6) for v in row] for row in U.tolist()]
         [[0.0025, 0.005], [0.005, 0.01]]
+        >>> _, U_hidden = motion_model(Config().replace(**{"state.free": ["tx"]}), unobserved=True)
+        >>> round(U_hidden[1, 1].item(), 9)  # acc_trans_unobserved^2
+        9e-06
     """
     names = free_pose_names(cfg.state.free)
     if n_free is not None and n_free != len(names):
@@ -165,7 +170,8 @@ def motion_model(cfg: Config, n_free: int | None = None, dtype: torch.dtype | No
     decay = torch.tensor([cfg.ekf.vertical_rate_decay if c == "ty" else 1.0 for c in names], dtype=dtype,
                          device=device)
     F = torch.cat([torch.cat([eye, eye], 1), torch.cat([zero, torch.diag(decay)], 1)], 0)
-    acc = torch.tensor([cfg.ekf.acc_rot if c.startswith("r") else cfg.ekf.acc_trans for c in names],
+    a_trans = cfg.ekf.acc_trans_unobserved if unobserved else cfg.ekf.acc_trans
+    acc = torch.tensor([cfg.ekf.acc_rot if c.startswith("r") else a_trans for c in names],
                        dtype=dtype, device=device)
     # u = G a with G = [1/2, 1] per component (position gets a/2, rate gets a).
     G = torch.cat([torch.diag(0.5 * acc), torch.diag(acc)], 0)

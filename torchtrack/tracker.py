@@ -74,11 +74,15 @@ class TrackerState(NamedTuple):
         est: filtered free states ``(B, K, n)`` and covariances.
         track: candidate bookkeeping (:class:`torchtrack.candidates.CandidateTrack`).
         reported: ``(B,)`` slot of the reported candidate.
+        observed: ``(B, K)`` bool, the slot's hypothesis had observations on this frame (a
+            candidate added by (14) takes its source's); the next prediction of a slot
+            without uses ``ekf.acc_trans_unobserved``. ``None``: every slot counts as observed.
     """
 
     est: ekf.GaussianState
     track: cand.CandidateTrack
     reported: Tensor
+    observed: Tensor | None = None
 
 
 class FrameOutput(NamedTuple):
@@ -238,7 +242,9 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         image_size: ``(H, W)``.
         seq: ``(B,)`` long, the sequence of each target.
         cfg: configuration.
-        motion: ``(F, U)`` of Eq. (9) (:func:`torchtrack.ekf.motion_model`).
+        motion: ``(F, U)`` of Eq. (9) (:func:`torchtrack.ekf.motion_model`), or
+            ``(F, U, U_unobserved)``: slots not observed on the previous frame
+            (``state.observed``) are predicted with ``U_unobserved``.
         active: ``(B,)`` bool, targets whose sequence has this frame (others are frozen).
         num_sequences: ``S`` (default ``seq.max() + 1``).
         timer: optional :data:`StageTimer` around each stage (``None``: no cost).
@@ -248,9 +254,11 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         the next :class:`TrackerState` and this frame's :class:`FrameOutput`.
     """
     H, W = image_size
-    F, U = motion
+    F, U = motion[:2]
     B, K, n = state.est.mean.shape
-    # (10) prediction.
+    # (10) prediction; a hypothesis unobserved on the previous frame with its own process noise.
+    if len(motion) > 2 and state.observed is not None:
+        U = torch.where(state.observed[..., None, None], U, motion[2])
     pred = ekf.predict(state.est, F, U)
     # Only alive candidates of running sequences are observed: gather them into a batch of
     # N hypotheses (one host sync per frame), then scatter the results back into the K slots.
@@ -294,9 +302,12 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
             extrema = cand.extrema_of_width(observation.ry_width_curve(cam, est.mean, cfg, grid), grid)
             cs = cand.step_candidates(est, state.track, extrema, criterion, observed, cfg, state.reported)
             est, track, reported = cs.state, cs.track, cs.reported
+            seen = torch.where(cs.added, observed.gather(-1, cs.source.clamp(min=0)), observed)
         else:
             track = cand.update_elimination(state.track, criterion, observed & state.track.alive, cfg).track
             reported = cand.reported_candidate(track)[0]
+            seen = observed
+        seen = seen & track.alive
     # Targets whose sequence has ended keep their last state.
     if active is not None:
         keep = ~active
@@ -305,6 +316,8 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         track = cand.CandidateTrack(*(torch.where(keep.view((-1,) + (1,) * (new.dim() - 1)), old, new)
                                       for old, new in zip(state.track, track)))
         reported = torch.where(keep, state.reported, reported)
+        if state.observed is not None:
+            seen = torch.where(keep[:, None], state.observed, seen)
     b_idx = torch.arange(B, device=reported.device)
     flags = torch.where(n_obs[b_idx, reported] == 0, FLAG_NO_OBSERVATION, 0)
     flags = flags | torch.where(~in_image[b_idx, reported], FLAG_OUT_OF_IMAGE, 0)
@@ -317,7 +330,7 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         n_obs=n_obs, region=region_out.reshape((B, K) + region_out.shape[1:]),
         window_x0=x0.reshape(B, K), window_y0=y0.reshape(B, K), shape_obs=shape_obs.reshape(B, K, 3),
         posterior=posterior.reshape((B, K) + posterior.shape[1:]))
-    return TrackerState(est, track, reported), out
+    return TrackerState(est, track, reported, seen), out
 
 
 class _Observed(NamedTuple):
@@ -487,7 +500,7 @@ def start(cam: Camera, m: MatchResult, seq: Tensor, cfg: Config,
         n_obs=izeros, region=region0, window_x0=izeros, window_y0=izeros,
         shape_obs=torch.zeros(B, K, 3, dtype=est.mean.dtype, device=est.mean.device),
         posterior=torch.full(region0.shape, math.nan, dtype=est.mean.dtype, device=est.mean.device))
-    return TrackerState(est, track, reported), out
+    return TrackerState(est, track, reported, init.alive.clone()), out
 
 
 class Tracker:
@@ -519,7 +532,8 @@ class Tracker:
         self.cam = cameras.index(self.seq)
         self.boxes = boxes
         dtype = cameras.f.dtype
-        self.motion = ekf.motion_model(cfg, dtype=dtype, device=cameras.f.device)
+        self.motion = ekf.motion_model(cfg, dtype=dtype, device=cameras.f.device) + (
+            ekf.motion_model(cfg, dtype=dtype, device=cameras.f.device, unobserved=True)[1],)
         self.state: TrackerState | None = None
         self._prev: Tensor | None = None
         self.frame_index = -1

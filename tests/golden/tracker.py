@@ -279,14 +279,14 @@ def step(state, cam, m, H, W, cfg):
     (set of pixels), ``box`` and the ``reported`` slot.
     """
     free = cfg.state.free
-    F, U = gekf.motion_model(free, cfg.ekf.acc_rot, cfg.ekf.acc_trans, cfg.ekf.vertical_rate_decay)
     K = len(state["alive"])
-    n = F.shape[0]
     means, covs = [], []
     for k in range(K):
+        F, U = motion_of(state, k, cfg)
         x, X = gekf.predict(state["mean"][k], state["cov"][k], F, U)
         means.append(x)
         covs.append(X)
+    n = F.shape[0]
     crit, n_obs, reason, regions, boxes = [0.0] * K, [0] * K, [0] * K, [set()] * K, [None] * K
     for k in range(K):
         if not state["alive"][k]:
@@ -317,7 +317,16 @@ def step(state, cam, m, H, W, cfg):
         added = [False] * K
     # The smoothed walking velocity; an added candidate starts from its source's (the
     # alive slot of last frame with the same translation and velocity, (14) copies them).
+    # An added candidate's "observed" flag is its source's too.
     walk = [np.asarray(w, dtype=np.float64).copy() for w in state["walk"]]
+    source = [None] * K
+    for k in range(K):
+        if added[k]:
+            keep = [i for i in range(n) if i not in (i_ry, i_ry + n // 2)]
+            src = [j for j in range(K) if state["alive"][j] and not added[j]
+                   and np.allclose(before[j][keep], means[k][keep], rtol=0, atol=1e-12)]
+            source[k] = src[0] if src else None
+    seen = [observed[k] if source[k] is None else observed[source[k]] for k in range(K)]
     a = cfg.candidates.walk_smoothing
     for k in range(K):
         v = horizontal_velocity(means[k], cfg)
@@ -325,10 +334,7 @@ def step(state, cam, m, H, W, cfg):
             walk[k] = np.zeros(2)
             continue
         if added[k]:
-            keep = [i for i in range(n) if i not in (i_ry, i_ry + n // 2)]
-            src = [j for j in range(K) if state["alive"][j] and not added[j]
-                   and np.allclose(before[j][keep], means[k][keep], rtol=0, atol=1e-12)]
-            walk[k] = walk[src[0]].copy() if src else np.zeros(2)
+            walk[k] = walk[source[k]].copy() if source[k] is not None else np.zeros(2)
         walk[k] = (1 - a) * walk[k] + a * v
     back = [walking_backwards(means[k], cfg) for k in range(K)]
     plausible_exists = any(alive[k] and not back[k] for k in range(K))
@@ -359,20 +365,27 @@ def step(state, cam, m, H, W, cfg):
     if any(eligible[k] and any(h is not None for h in hist[k]) for k in range(K)):
         reported = facing_report(reported, eligible, hist, means, walk, cfg, obs)
     new = {"mean": means, "cov": covs, "alive": alive, "was_inside": inside, "over_count": over, "history": hist,
-           "reported": reported, "walk": walk}
+           "reported": reported, "walk": walk, "observed": [seen[k] and alive[k] for k in range(K)]}
     out = {"criterion": crit, "n_obs": n_obs, "reason": reason, "region": regions, "box": boxes,
            "reported": reported, "removed": removed}
     return new, out
 
 
+def motion_of(state, k, cfg):
+    """``(F, U)`` of slot ``k``: the translation's acceleration std is ``ekf.acc_trans``, or
+    ``ekf.acc_trans_unobserved`` when the slot had no observation on the previous frame."""
+    observed = state.get("observed")
+    a = cfg.ekf.acc_trans if observed is None or observed[k] else cfg.ekf.acc_trans_unobserved
+    return gekf.motion_model(cfg.state.free, cfg.ekf.acc_rot, a, cfg.ekf.vertical_rate_decay)
+
+
 def roi_of(state, cam, cfg, H, W):
     """Half-open box holding every alive hypothesis' box at the prediction (where matching is needed)."""
-    F, U = gekf.motion_model(cfg.state.free, cfg.ekf.acc_rot, cfg.ekf.acc_trans,
-                             cfg.ekf.vertical_rate_decay)
-    n = F.shape[0]
     boxes = []
     for k in range(len(state["alive"])):
         if state["alive"][k]:
+            F, U = motion_of(state, k, cfg)
+            n = F.shape[0]
             x, X = gekf.predict(state["mean"][k], state["cov"][k], F, U)
             points, _ = gregion.cubature(x, X, n // 2, cfg.region.cubature_w0)
             b = hypothesis_box(cam, points, cfg.state.free, cfg.model, H, W)
@@ -391,11 +404,16 @@ def track_frame(state, cam, prev, left, right, cfg):
     return step(state, cam, m, H, W, cfg)
 
 
-def state_of(mean, cov, alive, was_inside, over_count, history, history_valid, walk=None, reported=None):
-    """A target's state dict from per-slot arrays (e.g. one target of the torch tracker's state)."""
+def state_of(mean, cov, alive, was_inside, over_count, history, history_valid, walk=None, reported=None,
+             observed=None):
+    """A target's state dict from per-slot arrays (e.g. one target of the torch tracker's state).
+
+    ``observed``: per slot, it had observations on the last frame (default: all).
+    """
     K = len(alive)
     walk = np.zeros((K, 2)) if walk is None else np.asarray(walk, dtype=np.float64)
-    return {"walk": [walk[k].copy() for k in range(K)],
+    observed = [True] * K if observed is None else [bool(o) for o in observed]
+    return {"walk": [walk[k].copy() for k in range(K)], "observed": observed,
             "reported": None if reported is None else int(reported),"mean": [np.asarray(mean[k], dtype=np.float64) for k in range(K)],
             "cov": [np.asarray(cov[k], dtype=np.float64) for k in range(K)],
             "alive": [bool(a) for a in alive], "was_inside": [bool(a) for a in was_inside],
