@@ -21,6 +21,7 @@ ekf:                   # SPEC 2 and 7, (9)-(13)
   acc_trans: 0.01      # m/frame^2
   acc_trans_unobserved: 0.003  # m/frame^2, after a frame without observation (= acc_trans: SPEC)
   vertical_rate_decay: 1.0  # t_y's rate x this per prediction (1: constant velocity, SPEC)
+  vertical_rate_decay_unobserved: 1.0  # the same, after a frame without observation
   obs_stride: 2        # every n-th pixel in x and y
   use_shape: true      # W_s and p_B in (11)
   gate_sigma: 3.0      # validation gate, innovation stds (0: off)
@@ -86,7 +87,7 @@ candidates:            # SPEC 8, (14)-(15)
   facing_speed: 0.01   # m/frame; a candidate walking backwards is dropped (0: off)
   walk_smoothing: 0.2  # weight of this frame's velocity in the smoothed walking direction (0: report by criterion only)
   facing_position: 0.1 # m; near-tied candidates this close to the best: report the one facing the walking direction
-  keep_reported: true  # no candidate observed over elim_frames keeps the reported one (false: first alive)
+  keep_reported: true  # no candidate observed this frame (or none over elim_frames): keep the reported one
 
 init:                  # SPEC 9
   init_flow: 1.0

@@ -439,6 +439,22 @@ def test_reported_candidate_is_kept_while_nothing_is_observed():
     assert reported_candidate(seen, previous=torch.tensor([0]))[0].tolist() == [1]
 
 
+def test_reported_candidate_is_kept_on_a_frame_without_observations():
+    """The window holds criteria, but nothing was observed this frame: the report does not change."""
+    track = new_track(torch.tensor([[True, True, True]]), 5, torch.float64)
+    track = track._replace(history=torch.tensor([[[3.0] * 5, [1.0] * 5, [2.0] * 5]], dtype=torch.float64),
+                           history_valid=torch.ones(1, 3, 5, dtype=torch.bool))
+    none = torch.zeros(1, 3, dtype=torch.bool)
+    prev = torch.tensor([2])
+    assert reported_candidate(track, previous=prev)[0].tolist() == [1]            # the ranking alone
+    assert reported_candidate(track, previous=prev, observed=none)[0].tolist() == [2]
+    # One candidate observed: the ranking decides again.
+    assert reported_candidate(track, previous=prev, observed=torch.tensor([[False, False, True]]))[0].tolist() == [1]
+    # The previous one is dead: the ranking decides.
+    dead = track._replace(alive=torch.tensor([[True, True, False]]))
+    assert reported_candidate(dead, previous=prev, observed=none)[0].tolist() == [1]
+
+
 class TestFacing:
     """The facing tie-break of the reported candidate (``candidates.walk_smoothing``, ``facing_position``)."""
 

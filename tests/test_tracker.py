@@ -214,7 +214,8 @@ def test_unobserved_hypotheses_are_predicted_with_their_own_noise(demo):
     """After a frame without observations a slot is predicted with ``ekf.acc_trans_unobserved``."""
     trk = _started(demo)
     assert trk.state.observed[trk.state.track.alive].all()   # the last real frame was observed
-    F, U, U_hidden = trk.motion
+    F, U, F_hidden, U_hidden = trk.motion
+    assert torch.equal(F_hidden, F)   # the default decay_unobserved is 1
     assert (U_hidden[1, 1] / U[1, 1]).item() == pytest.approx((0.003 / 0.01) ** 2)
     real = trk.match
 

@@ -480,8 +480,10 @@ def reported_candidate(track: CandidateTrack, implausible: Tensor | None = None,
     smoothed horizontal velocity of the best one is above ``facing_speed``, the one
     whose heading ``r_y`` is nearest the direction of its smoothed velocity is
     reported. With ``observed`` (``(..., K)`` bool) only the candidates observed this
-    frame take part (on a prediction-only frame the criterion's ranking stands, as
-    without the tie-break). A walking person faces where they go (the rule of
+    frame take part; with ``observed`` and ``previous``, a frame on which no eligible
+    candidate was observed keeps ``previous`` when it is eligible (**[choice]**:
+    without it the criterion's ranking would stand alone there, and the window's mean
+    still moves as old entries drop out). A walking person faces where they go (the rule of
     :func:`walking_backwards`, here among mirror candidates a few tens of degrees
     apart, which (11) cannot tell apart near a side view: see docs/tracking.md).
     """
@@ -501,6 +503,11 @@ def reported_candidate(track: CandidateTrack, implausible: Tensor | None = None,
             and cfg.candidates.walk_smoothing > 0):
         index = torch.where(ranked, _facing_tiebreak(index, key, alive, state, track.walk, cfg, observed),
                             index)
+    if previous is not None and observed is not None:
+        # A frame on which no candidate was observed says nothing new about which one is right
+        # (the window's mean only moves by old entries dropping out): the report stands.
+        unseen = ~(observed & alive).any(-1)
+        index = torch.where(prev_ok & unseen, previous, index)
     return index, alive.any(-1)
 
 

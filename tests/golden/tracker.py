@@ -364,6 +364,9 @@ def step(state, cam, m, H, W, cfg):
     walk = [walk[k] if alive[k] else np.zeros(2) for k in range(K)]
     if any(eligible[k] and any(h is not None for h in hist[k]) for k in range(K)):
         reported = facing_report(reported, eligible, hist, means, walk, cfg, obs)
+    # No eligible candidate observed this frame: the previous report stands (keep_reported).
+    if previous is not None and eligible[previous] and not any(obs[k] and eligible[k] for k in range(K)):
+        reported = previous
     new = {"mean": means, "cov": covs, "alive": alive, "was_inside": inside, "over_count": over, "history": hist,
            "reported": reported, "walk": walk, "observed": [seen[k] and alive[k] for k in range(K)]}
     out = {"criterion": crit, "n_obs": n_obs, "reason": reason, "region": regions, "box": boxes,
@@ -372,11 +375,14 @@ def step(state, cam, m, H, W, cfg):
 
 
 def motion_of(state, k, cfg):
-    """``(F, U)`` of slot ``k``: the translation's acceleration std is ``ekf.acc_trans``, or
-    ``ekf.acc_trans_unobserved`` when the slot had no observation on the previous frame."""
+    """``(F, U)`` of slot ``k``; when the slot had no observation on the previous frame, the
+    translation's acceleration std is ``ekf.acc_trans_unobserved`` and the ``t_y`` rate also
+    decays by ``ekf.vertical_rate_decay_unobserved``."""
     observed = state.get("observed")
-    a = cfg.ekf.acc_trans if observed is None or observed[k] else cfg.ekf.acc_trans_unobserved
-    return gekf.motion_model(cfg.state.free, cfg.ekf.acc_rot, a, cfg.ekf.vertical_rate_decay)
+    if observed is None or observed[k]:
+        return gekf.motion_model(cfg.state.free, cfg.ekf.acc_rot, cfg.ekf.acc_trans, cfg.ekf.vertical_rate_decay)
+    return gekf.motion_model(cfg.state.free, cfg.ekf.acc_rot, cfg.ekf.acc_trans_unobserved,
+                             cfg.ekf.vertical_rate_decay * cfg.ekf.vertical_rate_decay_unobserved)
 
 
 def roi_of(state, cam, cfg, H, W):
