@@ -215,7 +215,7 @@ def test_unobserved_hypotheses_are_predicted_with_their_own_noise(demo):
     trk = _started(demo)
     assert trk.state.observed[trk.state.track.alive].all()   # the last real frame was observed
     F, U, F_hidden, U_hidden = trk.motion
-    assert torch.equal(F_hidden, F)   # the default decay_unobserved is 1
+    assert torch.equal(F_hidden, F)   # only the noise differs
     assert (U_hidden[1, 1] / U[1, 1]).item() == pytest.approx((0.003 / 0.01) ** 2)
     real = trk.match
 

@@ -92,9 +92,6 @@ class EKFConfig:
     vertical_rate_decay: float = _f(1.0, lo=0, hi=1,
                                     doc="the t_y rate is multiplied by this at each prediction (9) "
                                         "(1: constant velocity, SPEC)")
-    vertical_rate_decay_unobserved: float = _f(1.0, lo=0, hi=1,
-                                               doc="the same for a hypothesis with no observation on the "
-                                                   "previous frame (applied on top of vertical_rate_decay)")
     obs_stride: int = _f(2, lo=1, doc="use every n-th pixel in x and y")
     use_shape: bool = _f(True, doc="use W_s and p_B in (11) (False: the paper's Fig. 10 ablation)")
     gate_sigma: float = _f(3.0, lo=0, doc="validation gate in innovation stds (0: off)")

@@ -147,8 +147,8 @@ def motion_model(cfg: Config, n_free: int | None = None, dtype: torch.dtype | No
             when given.
         dtype, device: of the returned tensors (default dtype, CPU).
         unobserved: the model of a hypothesis that had no observation on the previous
-            frame: ``cfg.ekf.acc_trans_unobserved`` for the translations in ``U``, and the
-            ``t_y`` rate's decay times ``cfg.ekf.vertical_rate_decay_unobserved`` in ``F``.
+            frame: ``cfg.ekf.acc_trans_unobserved`` for the translations in ``U`` (``F`` is
+            the same).
 
     Example:
         >>> F, U = motion_model(Config().replace(**{"state.free": ["ry"], "ekf.acc_rot": 0.1}))
@@ -168,8 +168,7 @@ def motion_model(cfg: Config, n_free: int | None = None, dtype: torch.dtype | No
     dtype = dtype or torch.get_default_dtype()
     eye = torch.eye(nf, dtype=dtype, device=device)
     zero = torch.zeros(nf, nf, dtype=dtype, device=device)
-    v_decay = cfg.ekf.vertical_rate_decay * (cfg.ekf.vertical_rate_decay_unobserved if unobserved else 1.0)
-    decay = torch.tensor([v_decay if c == "ty" else 1.0 for c in names], dtype=dtype,
+    decay = torch.tensor([cfg.ekf.vertical_rate_decay if c == "ty" else 1.0 for c in names], dtype=dtype,
                          device=device)
     F = torch.cat([torch.cat([eye, eye], 1), torch.cat([zero, torch.diag(decay)], 1)], 0)
     a_trans = cfg.ekf.acc_trans_unobserved if unobserved else cfg.ekf.acc_trans

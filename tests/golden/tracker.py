@@ -375,14 +375,13 @@ def step(state, cam, m, H, W, cfg):
 
 
 def motion_of(state, k, cfg):
-    """``(F, U)`` of slot ``k``; when the slot had no observation on the previous frame, the
-    translation's acceleration std is ``ekf.acc_trans_unobserved`` and the ``t_y`` rate also
-    decays by ``ekf.vertical_rate_decay_unobserved``."""
+    """``(F, U)`` of slot ``k``: the translation's acceleration std is ``ekf.acc_trans``, or
+    ``ekf.acc_trans_unobserved`` when the slot had no observation on the previous frame."""
     observed = state.get("observed")
     if observed is None or observed[k]:
         return gekf.motion_model(cfg.state.free, cfg.ekf.acc_rot, cfg.ekf.acc_trans, cfg.ekf.vertical_rate_decay)
     return gekf.motion_model(cfg.state.free, cfg.ekf.acc_rot, cfg.ekf.acc_trans_unobserved,
-                             cfg.ekf.vertical_rate_decay * cfg.ekf.vertical_rate_decay_unobserved)
+                             cfg.ekf.vertical_rate_decay)
 
 
 def roi_of(state, cam, cfg, H, W):
