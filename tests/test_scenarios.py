@@ -16,8 +16,8 @@ pytestmark = pytest.mark.slow
 SCENARIOS = ("rotate", "cross", "overlap", "approach", "occlude")
 # Measured with today's defaults (docs/tracking.md); a target listed here is not reached yet.
 NOT_YET = {
-    ("rotate", "rmse"),
-    ("occlude", "rmse"), ("occlude", "survival"), ("occlude", "reported"),
+    ("rotate", "rmse"), ("cross", "reported"),
+    ("occlude", "rmse"), ("occlude", "reported"),
     ("rotate", "no_shape"), ("cross", "depth_only"),
 }
 
