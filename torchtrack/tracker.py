@@ -258,8 +258,8 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
     B, K, n = state.est.mean.shape
     # (10) prediction; a hypothesis unobserved on the previous frame with its own model.
     if len(motion) == 4 and state.observed is not None:
-        seen = state.observed[..., None, None]
-        F, U = torch.where(seen, F, motion[2]), torch.where(seen, U, motion[3])
+        was_seen = state.observed[..., None, None]
+        F, U = torch.where(was_seen, F, motion[2]), torch.where(was_seen, U, motion[3])
     pred = ekf.predict(state.est, F, U)
     # Only alive candidates of running sequences are observed: gather them into a batch of
     # N hypotheses (one host sync per frame), then scatter the results back into the K slots.
