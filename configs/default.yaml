@@ -59,7 +59,7 @@ region:                # SPEC 5, (3)-(8)
   t_T: 0.5
   cues: both           # both | flow | disparity
   partial: prior       # prior | marginal: pixels with some invalid components
-  prior_max: 1.0       # cap on the prior (1: none, SPEC); 0.9 costs rotate its heading (docs/tracking.md)
+  prior_max: 0.9       # cap on the prior (1: none, SPEC): observations can take a pixel out of S_t
   obs_var_scale: 0.05  # W_i of the likelihood (5): max(scale x (18), var_min), SPEC 1; the EKF keeps (18)
   window_fill: 0.6     # hypotheses share a window size while their boxes fill this share of it (0: one size)
 

@@ -143,7 +143,7 @@ class RegionConfig:
                    doc="which observations make the likelihood (ablations)")
     partial: str = _f("prior", choices=("prior", "marginal"),
                       doc="a pixel with some components invalid: keeps its prior, or uses the valid ones")
-    prior_max: float = _f(1.0, lo=0, hi=1, lo_open=True,
+    prior_max: float = _f(0.9, lo=0, hi=1, lo_open=True,
                           doc="cap on the prior (6), (1: none, SPEC); below 1 observations can take a pixel out of S_t")
     obs_var_scale: float = _f(0.05, lo=0, hi=1, lo_open=True,
                               doc="W_i of the likelihood (5) is max(scale x (18), var_min); the EKF keeps (18)")
