@@ -16,10 +16,8 @@ pytestmark = pytest.mark.slow
 SCENARIOS = ("rotate", "cross", "overlap", "approach", "occlude")
 # Measured with today's defaults (docs/tracking.md); a target listed here is not reached yet.
 NOT_YET = {
-    ("rotate", "rmse"),
-    ("cross", "reported"),  # at the edge: 0.95 with two torch threads, 0.94 with one
     ("occlude", "rmse"), ("occlude", "reported"),
-    ("rotate", "no_shape"), ("cross", "depth_only"),
+    ("cross", "depth_only"),
 }
 
 
