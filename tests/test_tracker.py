@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from torchtrack.camera import Camera
+from torchtrack import ekf
 from torchtrack.config import Config
 from torchtrack.evaluation import heading_error_deg, position_error_m
 from torchtrack.synth.scenarios import load_scenario
@@ -214,7 +215,8 @@ def test_unobserved_hypotheses_are_predicted_with_their_own_noise(demo):
     """After a frame without observations a slot is predicted with ``ekf.acc_trans_unobserved``."""
     trk = _started(demo)
     assert trk.state.observed[trk.state.track.alive].all()   # the last real frame was observed
-    F, U, F_hidden, U_hidden = trk.motion
+    F, U, U_hidden = trk.motion
+    F_hidden = ekf.motion_model(CFG, unobserved=True)[0]
     assert torch.equal(F_hidden, F)   # only the noise differs
     assert (U_hidden[1, 1] / U[1, 1]).item() == pytest.approx((0.003 / 0.01) ** 2)
     real = trk.match

@@ -326,9 +326,13 @@ def occlusion(region: Tensor, silhouette: Tensor, disp_obs: Tensor, disp_valid: 
     above ``d~ + occl_sigma sqrt(disp_var_pred)`` (:func:`in_front`; the variance is chosen by
     :func:`front_variance`). An empty silhouette counts as occluded.
     """
-    sc = cfg.shape
     front = in_front(disp_obs, disp_valid, disp_pred, disp_var_pred, cfg)
-    seen, front_share, n = occlusion_shares(region, silhouette, front, disp_valid, observed, cfg, likely)
+    return _occluded(*occlusion_shares(region, silhouette, front, disp_valid, observed, cfg, likely), cfg)
+
+
+def _occluded(seen: Tensor, front_share: Tensor, n: Tensor, cfg: Config) -> Tensor:
+    """The occlusion rule on the shares of :func:`occlusion_shares`."""
+    sc = cfg.shape
     return (n == 0) | (seen < sc.occl_ratio) | (front_share > sc.occl_front_ratio)
 
 
@@ -449,8 +453,7 @@ def observe_shape(region: Tensor, window: Window, shoulder_row: Tensor, shoulder
     likely = None if likely is None else likely & inside
     seen, front_share, n_sil = occlusion_shares(region, silhouette, front, disp_valid & inside, observed, cfg,
                                                 likely)
-    sc = cfg.shape
-    occluded = (n_sil == 0) | (seen < sc.occl_ratio) | (front_share > sc.occl_front_ratio)
+    occluded = _occluded(seen, front_share, n_sil, cfg)
     merged = ~failed & (w > cfg.shape.merge_ratio * shoulder_width_pred)
     reason = torch.full_like(failed, REASON_USED, dtype=torch.int8)
     reason = torch.where(merged, torch.full_like(reason, REASON_MERGED), reason)
