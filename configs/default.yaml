@@ -21,6 +21,7 @@ ekf:                   # SPEC 2 and 7, (9)-(13)
   acc_trans: 0.01      # m/frame^2
   acc_trans_unobserved: 0.003  # m/frame^2, after a frame without observation (= acc_trans: SPEC)
   vertical_rate_decay: 1.0  # t_y's rate x this per prediction (1: constant velocity, SPEC)
+  vertical_rate_decay_unobserved: 0.8  # the same after a frame without observation (1: as above, SPEC)
   obs_stride: 2        # every n-th pixel in x and y
   use_shape: true      # W_s and p_B in (11)
   gate_sigma: 3.0      # validation gate, innovation stds (0: off)
@@ -69,13 +70,13 @@ shape:                 # SPEC 6
   var_floor: 4.0        # px^2; SPEC 0.25, raised: see docs/tracking.md
   n_top: 3
   occl_ratio: 0.8          # SPEC 0.5, on the observed basis (docs/tracking.md)
-  occl_front_ratio: 0.2    # SPEC 0.3
+  occl_front_ratio: 0.3    # SPEC 0.3; more in front: behind an occluder
   occl_sigma: 3.0
   occl_front_var: observation  # prediction (as before) | innovation | observation
-  occl_basis: observed     # all (SPEC) | observed | likely (seen = agrees with the target)
-  occl_pixels: observed    # region (SPEC) | observed | likely (only pixels agreeing with the target)
-  occl_predict_ratio: 0.2  # occluded with more in front: prediction only (1: never)
-  occl_min_seen: 0.0       # occluded with less of the silhouette seen: prediction only (0: never)
+  occl_basis: likely       # all (SPEC) | observed | likely (seen = agrees with the target)
+  occl_pixels: likely      # region (SPEC) | observed | likely (behind an occluder: pixels agreeing with the target)
+  occl_predict_ratio: 0.2  # occluded, not behind an occluder, more in front: prediction only (1: never)
+  occl_min_seen: 0.2       # behind an occluder with less of the silhouette seen: prediction only (0: never)
   merge_ratio: 1.3
 
 candidates:            # SPEC 8, (14)-(15)

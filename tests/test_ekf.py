@@ -83,15 +83,18 @@ class TestMotionModel:
 
     @pytest.mark.parametrize("free", FREE_SETS)
     def test_unobserved_noise_equals_golden(self, free):
-        cfg = cfg_for(free).replace(**{"ekf.acc_trans_unobserved": 0.003})
+        cfg = cfg_for(free).replace(**{"ekf.acc_trans_unobserved": 0.003, "ekf.vertical_rate_decay_unobserved": 0.8})
         F, U = motion_model(cfg, dtype=F64, unobserved=True)
-        Fg, Ug = golden.motion_model(free, 0.01, 0.003)
+        Fg, Ug = golden.motion_model(free, 0.01, 0.003, 0.8)
         np.testing.assert_allclose(F.numpy(), Fg, rtol=0, atol=0)
         np.testing.assert_allclose(U.numpy(), Ug, rtol=1e-15, atol=1e-20)
-        # Only the translations' noise changes; rotations keep acc_rot.
-        _, U_obs = motion_model(cfg, dtype=F64)
-        changed = (U != U_obs).any(0).tolist()
+        # Only the translations' noise and t_y's rate change; rotations keep acc_rot.
+        F_obs, U_obs = motion_model(cfg, dtype=F64)
         names = free_pose_names(free)
+        iy = len(names) + names.index("ty") if "ty" in names else None
+        diff = (F != F_obs).nonzero().tolist()
+        assert diff == ([[iy, iy]] if iy is not None else [])
+        changed = (U != U_obs).any(0).tolist()
         assert changed == [not c.startswith("r") for c in names] * 2
 
     def test_layout_is_canonical_order(self):

@@ -25,9 +25,8 @@ SIZE = (120, 90)
 FRAMES = 4
 
 
-@pytest.fixture(scope="module")
-def frames():
-    sc = load_scenario("demo", frames=FRAMES, size=SIZE)
+def _frames(name, size, n):
+    sc = load_scenario(name, frames=n, size=size)
     fr = list(iter_frames(sc))
     b = init_box(fr[0].mask, sc.target)
     box = torch.tensor([b[0], b[1], b[2] + 1, b[3] + 1], dtype=torch.float32)
@@ -45,17 +44,26 @@ def _numpy_match(m):
     return {k: getattr(m, k)[0].double().numpy() for k in m._fields}
 
 
+# (scenario, image size, frames compared, frames whose "observed" flags are cleared first):
+# the demo's first frames, one of them predicted as if the last frame had no observation; and
+# occlude at the pillar's edge, where hypotheses are behind the occluder (updated from the pixels
+# agreeing with the target, or prediction only once too little of them is seen).
+CASES = {"demo": ("demo", SIZE, (2, 3), (3,)), "occluder": ("occlude", (160, 120), (34, 35), ())}
+
+
 @pytest.mark.slow
-def test_tracker_frame_agrees_with_the_golden(frames):
-    cam_t, left, right, box = frames
+@pytest.mark.parametrize("case", list(CASES))
+def test_tracker_frame_agrees_with_the_golden(case):
+    name, size, compare, unobserved = CASES[case]
+    cam_t, left, right, box = _frames(name, size, max(compare) + 1)
     trk = Tracker(CFG, cam_t, boxes=box[None])
-    trk.update(left[0][None], right[0][None])
-    trk.update(left[1][None], right[1][None])
+    for t in range(compare[0]):
+        trk.update(left[t][None], right[t][None])
     cam = golden.Camera(cam_t.f[0], cam_t.cx[0], cam_t.cy[0], cam_t.baseline[0], cam_t.Q_cw[0].double().numpy())
-    H, W = SIZE[1], SIZE[0]
-    compared = 0
-    for t in (2, 3):
-        if t == 3:  # as if frame 2 had no observation: both predict with ekf.acc_trans_unobserved
+    H, W = size[1], size[0]
+    compared, behind = 0, []
+    for t in compare:
+        if t in unobserved:  # as if the last frame had no observation: the unobserved motion model
             trk.state = trk.state._replace(observed=torch.zeros_like(trk.state.observed))
         state = _golden_state(trk)
         m = _numpy_match(match(left[t - 1][None], left[t][None], right[t][None], CFG))
@@ -69,6 +77,8 @@ def test_tracker_frame_agrees_with_the_golden(frames):
             if not state["alive"][k]:
                 continue
             compared += 1
+            if g_out["behind"][k]:
+                behind.append((g_out["blind"][k], g_out["n_obs"][k]))
             n_t, n_g = int(out.n_obs[0, k]), g_out["n_obs"][k]
             # Thresholds (S_t, the gate) may flip for a pixel or two between float32 and float64.
             assert abs(n_t - n_g) <= max(3, 0.02 * n_g), (t, k, n_t, n_g)
@@ -85,3 +95,5 @@ def test_tracker_frame_agrees_with_the_golden(frames):
             np.testing.assert_allclose(mean_t, g_state["mean"][k], atol=2e-3, rtol=1e-2)
             np.testing.assert_allclose(cov_t, g_state["cov"][k], atol=1e-5, rtol=2e-2)
     assert compared >= 2
+    if case == "occluder":   # the case covers both outcomes behind the occluder
+        assert any(not b and n > 0 for b, n in behind) and any(b for b, _ in behind), behind

@@ -353,16 +353,27 @@ def test_update_region_likely_and_min_seen():
     front = torch.zeros_like(region)
     likely = observed.clone()
     likely[..., 0, :] = False                      # one row's observations do not fit the target
-    cfg = Config().replace(**{"shape.occl_pixels": "likely", "shape.occl_predict_ratio": 1.0,
-                              "shape.occl_min_seen": 0.05})
+    cfg = Config().replace(**{"shape.occl_pixels": "likely", "shape.occl_front_ratio": 0.3,
+                              "shape.occl_predict_ratio": 0.2, "shape.occl_min_seen": 0.05})
     yes, no = torch.tensor([[True]]), torch.tensor([[False]])
-    share = torch.tensor([[0.9]])
-    assert torch.equal(update_region(region, observed, front, no, share, cfg, likely, torch.tensor([[0.0]])),
+    behind, entering, little = torch.tensor([[0.9]]), torch.tensor([[0.25]]), torch.tensor([[0.1]])
+    seen = lambda v: torch.tensor([[v]])
+    assert torch.equal(update_region(region, observed, front, no, behind, cfg, likely, seen(0.0)),
                        region)                      # not occluded: all of S_t
-    got = update_region(region, observed, front, yes, share, cfg, likely, torch.tensor([[0.5]]))
+    # Behind an occluder (more than occl_front_ratio in front): the pixels agreeing with the target,
+    # however much is in front; prediction only once less than occl_min_seen is seen.
+    got = update_region(region, observed, front, yes, behind, cfg, likely, seen(0.5))
     assert torch.equal(got, region & observed & likely)
-    hidden = update_region(region, observed, front, yes, share, cfg, likely, torch.tensor([[0.01]]))
-    assert not hidden.any()                        # wholly hidden: prediction only
-    obs_mode = cfg.replace(**{"shape.occl_pixels": "observed"})
-    assert torch.equal(update_region(region, observed, front, yes, share, obs_mode, likely, torch.tensor([[0.5]])),
+    assert not update_region(region, observed, front, yes, behind, cfg, likely, seen(0.01)).any()
+    # Occluded with less in front: the observed pixels (agreeing or not), prediction only above
+    # occl_predict_ratio in front, and the seen share does not blind it.
+    assert torch.equal(update_region(region, observed, front, yes, little, cfg, likely, seen(0.01)),
                        region & observed)
+    assert not update_region(region, observed, front, yes, entering, cfg, likely, seen(0.5)).any()
+    # Without likely: the observed pixels of every occluded hypothesis; both rules blind it.
+    obs_mode = cfg.replace(**{"shape.occl_pixels": "observed"})
+    assert torch.equal(update_region(region, observed, front, yes, behind, obs_mode, likely, seen(0.5)),
+                       torch.zeros_like(region))    # more than occl_predict_ratio in front
+    assert torch.equal(update_region(region, observed, front, yes, little, obs_mode, likely, seen(0.5)),
+                       region & observed)
+    assert not update_region(region, observed, front, yes, little, obs_mode, likely, seen(0.01)).any()

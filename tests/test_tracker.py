@@ -212,13 +212,18 @@ def test_bad_frame_is_prediction_only(demo, kind):
 
 
 def test_unobserved_hypotheses_are_predicted_with_their_own_noise(demo):
-    """After a frame without observations a slot is predicted with ``ekf.acc_trans_unobserved``."""
+    """After a frame without observations a slot is predicted with ``ekf.acc_trans_unobserved``
+    and ``ekf.vertical_rate_decay_unobserved``."""
     trk = _started(demo)
     assert trk.state.observed[trk.state.track.alive].all()   # the last real frame was observed
-    F, U, U_hidden = trk.motion
-    F_hidden = ekf.motion_model(CFG, unobserved=True)[0]
-    assert torch.equal(F_hidden, F)   # only the noise differs
+    F, U, F_hidden, U_hidden = trk.motion
     assert (U_hidden[1, 1] / U[1, 1]).item() == pytest.approx((0.003 / 0.01) ** 2)
+    names = ekf.free_pose_names(CFG.state.free)
+    iy = len(names) + names.index("ty")   # t_y's rate
+    assert F[iy, iy].item() == 1.0 and F_hidden[iy, iy].item() == pytest.approx(0.8)
+    F_same = F_hidden.clone()
+    F_same[iy, iy] = 1.0
+    assert torch.equal(F_same, F)   # the rest of F is the same
     real = trk.match
 
     def invalid(left_, right_, roi=None):
@@ -233,8 +238,10 @@ def test_unobserved_hypotheses_are_predicted_with_their_own_noise(demo):
     # The first blind frame follows an observed one: the SPEC's noise.
     torch.testing.assert_close(cov1, F @ before.cov[0, alive] @ F.T + U)
     assert not trk.state.observed.any()
+    mean1 = trk.state.est.mean[0, alive]
     trk.update(demo["left"][None, 5], demo["right"][None, 5])
-    torch.testing.assert_close(trk.state.est.cov[0, alive], F @ cov1 @ F.T + U_hidden)
+    torch.testing.assert_close(trk.state.est.cov[0, alive], F_hidden @ cov1 @ F_hidden.T + U_hidden)
+    torch.testing.assert_close(trk.state.est.mean[0, alive], mean1 @ F_hidden.T)
 
 
 def test_target_leaving_the_image(demo):

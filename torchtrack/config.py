@@ -92,6 +92,9 @@ class EKFConfig:
     vertical_rate_decay: float = _f(1.0, lo=0, hi=1,
                                     doc="the t_y rate is multiplied by this at each prediction (9) "
                                         "(1: constant velocity, SPEC)")
+    vertical_rate_decay_unobserved: float = _f(0.8, lo=0, hi=1,
+                                               doc="the same for a hypothesis with no observation on the "
+                                                   "previous frame (1: vertical_rate_decay, SPEC (9))")
     obs_stride: int = _f(2, lo=1, doc="use every n-th pixel in x and y")
     use_shape: bool = _f(True, doc="use W_s and p_B in (11) (False: the paper's Fig. 10 ablation)")
     gate_sigma: float = _f(3.0, lo=0, doc="validation gate in innovation stds (0: off)")
@@ -160,22 +163,24 @@ class ShapeConfig:
     var_floor: float = _f(4.0, lo=0, lo_open=True, doc="variance floor, px^2 (about the SAD outline fattening)")
     n_top: int = _f(3, lo=1, doc="N_t: pixels needed on the vertex row")
     occl_ratio: float = _f(0.8, lo=0, hi=1, doc="occluded if fewer of the silhouette are in S_t (SPEC 0.5)")
-    occl_front_ratio: float = _f(0.2, lo=0, hi=1, doc="occluded if more see a nearer disparity (SPEC 0.3)")
+    occl_front_ratio: float = _f(0.3, lo=0, hi=1, doc="occluded if more see a nearer disparity (SPEC 0.3); "
+                                                         "behind an occluder (shape.update_region)")
     occl_sigma: float = _f(3.0, lo=0, doc="sigmas for 'nearer than predicted'")
     occl_front_var: str = _f("observation", choices=("prediction", "innovation", "observation"),
                              doc="variance of 'nearer than predicted': H X~ H^T, plus V_d^2, or V_d^2 alone")
-    occl_basis: str = _f("observed", choices=("all", "observed", "likely"),
+    occl_basis: str = _f("likely", choices=("all", "observed", "likely"),
                          doc="occlusion shares over all silhouette pixels (SPEC) or the observed ones; "
                              "'likely': seen = observed and each cue within occl_sigma of the prediction")
-    occl_pixels: str = _f("observed", choices=("region", "observed", "likely"),
+    occl_pixels: str = _f("likely", choices=("region", "observed", "likely"),
                           doc="pixels of an occluded hypothesis that enter (11): all of S_t (SPEC), the observed "
-                              "ones not in front, or of those the ones whose every cue is within occl_sigma "
-                              "of the prediction (shape.agrees_with_target)")
+                              "ones not in front, or behind an occluder of those the ones whose every cue is "
+                              "within occl_sigma of the prediction (shape.update_region)")
     occl_predict_ratio: float = _f(0.2, lo=0, hi=1,
-                                   doc="occluded and more of the silhouette in front: prediction only (1: never)")
-    occl_min_seen: float = _f(0.0, lo=0, hi=1,
-                              doc="occluded and less of the observed silhouette seen as the target: wholly "
-                                  "hidden, prediction only (0: never)")
+                                   doc="occluded, not behind an occluder, and more of the silhouette in front: "
+                                       "prediction only (1: never)")
+    occl_min_seen: float = _f(0.2, lo=0, hi=1,
+                              doc="occluded (behind an occluder with occl_pixels = likely) and less of the "
+                                  "observed silhouette seen as the target: prediction only (0: never)")
     merge_ratio: float = _f(1.3, lo=1, doc="merged if W_s exceeds this x predicted")
 
 

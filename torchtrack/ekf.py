@@ -147,8 +147,10 @@ def motion_model(cfg: Config, n_free: int | None = None, dtype: torch.dtype | No
             when given.
         dtype, device: of the returned tensors (default dtype, CPU).
         unobserved: the model of a hypothesis that had no observation on the previous
-            frame: ``cfg.ekf.acc_trans_unobserved`` for the translations in ``U`` (``F`` is
-            the same).
+            frame: ``cfg.ekf.acc_trans_unobserved`` for the translations in ``U``, and in ``F``
+            the ``t_y`` rate multiplied by ``cfg.ekf.vertical_rate_decay_unobserved`` instead of
+            ``cfg.ekf.vertical_rate_decay`` (a walker's height does not trend: the bob's rate,
+            extrapolated while hidden, would; see docs/ekf.md).
 
     Example:
         >>> F, U = motion_model(Config().replace(**{"state.free": ["ry"], "ekf.acc_rot": 0.1}))
@@ -159,6 +161,9 @@ def motion_model(cfg: Config, n_free: int | None = None, dtype: torch.dtype | No
         >>> _, U_hidden = motion_model(Config().replace(**{"state.free": ["tx"]}), unobserved=True)
         >>> round(U_hidden[1, 1].item(), 9)  # acc_trans_unobserved^2
         9e-06
+        >>> F_hidden, _ = motion_model(Config().replace(**{"state.free": ["ty"]}), unobserved=True)
+        >>> F_hidden.tolist()  # vertical_rate_decay_unobserved on the t_y rate
+        [[1.0, 1.0], [0.0, 0.800000011920929]]
     """
     names = free_pose_names(cfg.state.free)
     if n_free is not None and n_free != len(names):
@@ -168,7 +173,8 @@ def motion_model(cfg: Config, n_free: int | None = None, dtype: torch.dtype | No
     dtype = dtype or torch.get_default_dtype()
     eye = torch.eye(nf, dtype=dtype, device=device)
     zero = torch.zeros(nf, nf, dtype=dtype, device=device)
-    decay = torch.tensor([cfg.ekf.vertical_rate_decay if c == "ty" else 1.0 for c in names], dtype=dtype,
+    vdecay = cfg.ekf.vertical_rate_decay_unobserved if unobserved else cfg.ekf.vertical_rate_decay
+    decay = torch.tensor([vdecay if c == "ty" else 1.0 for c in names], dtype=dtype,
                          device=device)
     F = torch.cat([torch.cat([eye, eye], 1), torch.cat([zero, torch.diag(decay)], 1)], 0)
     a_trans = cfg.ekf.acc_trans_unobserved if unobserved else cfg.ekf.acc_trans

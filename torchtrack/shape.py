@@ -367,14 +367,22 @@ def update_region(region: Tensor, observed: Tensor, front: Tensor, occluded: Ten
 
     ``region`` (SPEC 6): all of ``S_t`` whatever the occlusion test says. ``observed``: for an
     occluded hypothesis only the pixels of ``S_t`` with every cue observed and not in front (a
-    pixel that kept its prior, or sees the occluder, is not evidence of the target; default).
-    ``likely`` (opt-in): those of them that agree with the target by their observation alone,
-    ``likely`` (:func:`agrees_with_target`): where the prior is 1 the posterior is 1 whatever is
-    observed, so ``S_t`` holds the occluder and the background behind it, and only the
-    observation can tell the target's visible part from them. Without ``likely`` the mode acts as
-    ``observed``. In every mode but ``region``, an occluded hypothesis is prediction only when
-    more than ``occl_predict_ratio`` of the silhouette's disparities are in front (1: never) or
-    less than ``occl_min_seen`` of it is seen (``seen``, :func:`occlusion_shares`; 0: never).
+    pixel that kept its prior, or sees the occluder, is not evidence of the target); it is
+    prediction only when more than ``occl_predict_ratio`` of the silhouette's disparities are in
+    front (1: never) or less than ``occl_min_seen`` of it is seen (``seen``,
+    :func:`occlusion_shares`; 0: never).
+
+    ``likely`` (default) tells two kinds of occluded hypothesis apart. *Behind an occluder* (more
+    than ``occl_front_ratio`` of the silhouette in front): only the observed pixels not in front
+    that also agree with the target by their observation alone (``likely``,
+    :func:`agrees_with_target`) -- where the prior is 1 the posterior is 1 whatever is observed, so
+    ``S_t`` holds the occluder and the background behind it, and only the observation can tell
+    the target's visible part from them; prediction only when less than ``occl_min_seen`` of the
+    silhouette is seen (a sliver at the occluder's edge, where a few pixels would turn the state).
+    *Otherwise* (the silhouette is poorly seen with less in front, e.g. a prediction that is
+    off, or an occluder's edge only entering): the observed pixels not in front, prediction only
+    when more than ``occl_predict_ratio`` is in front. Without ``likely`` the mode acts as
+    ``observed``.
 
     Args:
         region: ``(..., Hc, Wc)`` bool ``S_t``.
@@ -392,20 +400,25 @@ def update_region(region: Tensor, observed: Tensor, front: Tensor, occluded: Ten
         >>> lik = torch.tensor([[[[True, False, True]]]])
         >>> occ = torch.tensor([[True]])
         >>> cfg = Config().replace(**{"shape.occl_pixels": "likely"})
-        >>> update_region(reg, obs, ~reg, occ, torch.zeros(1, 1), cfg, lik).int().tolist()
+        >>> update_region(reg, obs, ~reg, occ, torch.full((1, 1), 0.5), cfg, lik).int().tolist()  # behind
         [[[[1, 0, 0]]]]
+        >>> update_region(reg, obs, ~reg, occ, torch.zeros(1, 1), cfg, lik).int().tolist()  # nothing in front
+        [[[[1, 1, 0]]]]
     """
     mode = cfg.shape.occl_pixels
     if mode == "region":
         return region
-    occ = occluded[..., None, None]
+    sc = cfg.shape
     keep = region & observed & ~front
+    few_seen = torch.zeros_like(occluded) if seen is None else occluded & (seen < sc.occl_min_seen)
+    by_front = occluded & (front_share > sc.occl_predict_ratio)
     if mode == "likely" and likely is not None:
-        keep = keep & likely
-    out = torch.where(occ, keep, region)
-    hidden = occluded & (front_share > cfg.shape.occl_predict_ratio)
-    if seen is not None:
-        hidden = hidden | (occluded & (seen < cfg.shape.occl_min_seen))
+        behind = occluded & (front_share > sc.occl_front_ratio)
+        keep = keep & (likely | ~behind[..., None, None])
+        hidden = torch.where(behind, few_seen, by_front)
+    else:
+        hidden = by_front | few_seen
+    out = torch.where(occluded[..., None, None], keep, region)
     return out & ~hidden[..., None, None]
 
 

@@ -76,7 +76,8 @@ class TrackerState(NamedTuple):
         reported: ``(B,)`` slot of the reported candidate.
         observed: ``(B, K)`` bool, the slot's hypothesis had observations on this frame (a
             candidate added by (14) takes its source's); the next prediction of a slot
-            without uses ``ekf.acc_trans_unobserved``. ``None``: every slot counts as observed.
+            without uses ``ekf.acc_trans_unobserved`` and ``ekf.vertical_rate_decay_unobserved``.
+            ``None``: every slot counts as observed.
     """
 
     est: ekf.GaussianState
@@ -243,8 +244,8 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         seq: ``(B,)`` long, the sequence of each target.
         cfg: configuration.
         motion: ``(F, U)`` of Eq. (9) (:func:`torchtrack.ekf.motion_model`), or
-            ``(F, U, U_unobserved)``: slots not observed on the previous frame
-            (``state.observed``) are predicted with ``U_unobserved``.
+            ``(F, U, F_unobserved, U_unobserved)``: slots not observed on the previous frame
+            (``state.observed``) are predicted with ``F_unobserved`` and ``U_unobserved``.
         active: ``(B,)`` bool, targets whose sequence has this frame (others are frozen).
         num_sequences: ``S`` (default ``seq.max() + 1``).
         timer: optional :data:`StageTimer` around each stage (``None``: no cost).
@@ -257,8 +258,9 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
     F, U = motion[:2]
     B, K, n = state.est.mean.shape
     # (10) prediction; a hypothesis unobserved on the previous frame with its own model.
-    if len(motion) == 3 and state.observed is not None:
-        U = torch.where(state.observed[..., None, None], U, motion[2])
+    if len(motion) == 4 and state.observed is not None:
+        seen = state.observed[..., None, None]
+        F, U = torch.where(seen, F, motion[2]), torch.where(seen, U, motion[3])
     pred = ekf.predict(state.est, F, U)
     # Only alive candidates of running sequences are observed: gather them into a batch of
     # N hypotheses (one host sync per frame), then scatter the results back into the K slots.
@@ -532,8 +534,8 @@ class Tracker:
         self.cam = cameras.index(self.seq)
         self.boxes = boxes
         dtype = cameras.f.dtype
-        self.motion = ekf.motion_model(cfg, dtype=dtype, device=cameras.f.device) + (
-            ekf.motion_model(cfg, dtype=dtype, device=cameras.f.device, unobserved=True)[1],)
+        self.motion = (ekf.motion_model(cfg, dtype=dtype, device=cameras.f.device)
+                       + ekf.motion_model(cfg, dtype=dtype, device=cameras.f.device, unobserved=True))
         self.state: TrackerState | None = None
         self._prev: Tensor | None = None
         self.frame_index = -1

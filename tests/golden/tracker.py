@@ -163,19 +163,27 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
         occl_ratio=sc.occl_ratio, occl_front_ratio=sc.occl_front_ratio, occl_sigma=sc.occl_sigma,
         merge_ratio=sc.merge_ratio, observed=observed, occl_basis=sc.occl_basis, with_front=True,
         likely=likely)
-    # An occluded hypothesis: only observed pixels not in front (and agreeing with the target),
-    # none when mostly in front or when too little of the silhouette is seen.
+    # An occluded hypothesis: only observed pixels not in front. Behind an occluder (with
+    # occl_pixels = likely: more than occl_front_ratio in front) only those agreeing with the
+    # target, none when too little of the silhouette is seen; otherwise none when more than
+    # occl_predict_ratio is in front (or, without likely, too little is seen).
+    behind = blind = False
     if sc.occl_pixels in ("observed", "likely") and reason == 2:
         region_st = region
         region = region & observed & ~front
-        if sc.occl_pixels == "likely":
+        behind = sc.occl_pixels == "likely" and front_share > sc.occl_front_ratio
+        if behind:
             region = region & likely
         if sc.occl_basis in ("observed", "likely"):
             base = sil & observed
             seen = (base & (likely if sc.occl_basis == "likely" else region_st)).sum() / max(base.sum(), 1)
         else:
             seen = (sil & region_st).sum() / max(sil.sum(), 1)
-        if front_share > sc.occl_predict_ratio or seen < sc.occl_min_seen:
+        if sc.occl_pixels == "likely":
+            blind = seen < sc.occl_min_seen if behind else front_share > sc.occl_predict_ratio
+        else:
+            blind = front_share > sc.occl_predict_ratio or seen < sc.occl_min_seen
+        if blind:
             region = np.zeros_like(region)
     shape_used = reason == 0 and cfg.ekf.use_shape
     # (11): pixel observations of S_t on the stride grid, then [W_s, p_B]; the gate; (12)-(13).
@@ -208,7 +216,7 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
             x_new[i_ry] = gekf.wrap(x_new[i_ry])
     reg_pixels = {(u, v) for (u, v) in pixels if region[v - y0, u - x0]}
     return {"mean": x_new, "cov": X_new, "criterion": C, "n_obs": n_obs, "reason": reason,
-            "region": reg_pixels, "shape_used": bool(shape_used)}
+            "region": reg_pixels, "shape_used": bool(shape_used), "behind": bool(behind), "blind": bool(blind)}
 
 
 def _ry_slot(cfg):
@@ -276,7 +284,8 @@ def step(state, cam, m, H, W, cfg):
 
     ``m`` is the frame's matching (:func:`match`) covering every alive hypothesis'
     box. The output holds per slot ``criterion``, ``n_obs``, ``reason``, ``region``
-    (set of pixels), ``box`` and the ``reported`` slot.
+    (set of pixels), ``box``, ``behind`` (occluded behind an occluder) and ``blind`` (an occluded
+    hypothesis left to prediction only), and the ``reported`` slot.
     """
     free = cfg.state.free
     K = len(state["alive"])
@@ -288,6 +297,7 @@ def step(state, cam, m, H, W, cfg):
         covs.append(X)
     n = F.shape[0]
     crit, n_obs, reason, regions, boxes = [0.0] * K, [0] * K, [0] * K, [set()] * K, [None] * K
+    behind, blind = [False] * K, [False] * K
     for k in range(K):
         if not state["alive"][k]:
             continue
@@ -300,6 +310,7 @@ def step(state, cam, m, H, W, cfg):
         got = observe_hypothesis(cam, means[k], covs[k], box, m, cfg, W)
         means[k], covs[k] = got["mean"], got["cov"]
         crit[k], n_obs[k], reason[k], regions[k] = got["criterion"], got["n_obs"], got["reason"], got["region"]
+        behind[k], blind[k] = got["behind"], got["blind"]
     # (14), (15): candidates.
     observed = [n_obs[k] > 0 for k in range(K)]
     i_ry = _ry_slot(cfg)
@@ -370,18 +381,19 @@ def step(state, cam, m, H, W, cfg):
     new = {"mean": means, "cov": covs, "alive": alive, "was_inside": inside, "over_count": over, "history": hist,
            "reported": reported, "walk": walk, "observed": [seen[k] and alive[k] for k in range(K)]}
     out = {"criterion": crit, "n_obs": n_obs, "reason": reason, "region": regions, "box": boxes,
-           "reported": reported, "removed": removed}
+           "reported": reported, "removed": removed, "behind": behind, "blind": blind}
     return new, out
 
 
 def motion_of(state, k, cfg):
-    """``(F, U)`` of slot ``k``: the translation's acceleration std is ``ekf.acc_trans``, or
-    ``ekf.acc_trans_unobserved`` when the slot had no observation on the previous frame."""
+    """``(F, U)`` of slot ``k``: the translation's acceleration std is ``ekf.acc_trans`` and the
+    ``t_y`` rate's factor ``ekf.vertical_rate_decay``, or ``ekf.acc_trans_unobserved`` and
+    ``ekf.vertical_rate_decay_unobserved`` when the slot had no observation on the previous frame."""
     observed = state.get("observed")
     if observed is None or observed[k]:
         return gekf.motion_model(cfg.state.free, cfg.ekf.acc_rot, cfg.ekf.acc_trans, cfg.ekf.vertical_rate_decay)
     return gekf.motion_model(cfg.state.free, cfg.ekf.acc_rot, cfg.ekf.acc_trans_unobserved,
-                             cfg.ekf.vertical_rate_decay)
+                             cfg.ekf.vertical_rate_decay_unobserved)
 
 
 def roi_of(state, cam, cfg, H, W):
