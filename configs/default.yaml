@@ -21,7 +21,7 @@ ekf:                   # SPEC 2 and 7, (9)-(13)
   acc_trans: 0.01      # m/frame^2
   acc_trans_unobserved: 0.003  # m/frame^2, after a frame without observation (= acc_trans: SPEC)
   vertical_rate_decay: 1.0  # t_y's rate x this per prediction (1: constant velocity, SPEC)
-  vertical_rate_decay_unobserved: 0.8  # the same after a frame without observation (1: as above, SPEC)
+  vertical_rate_decay_unobserved: 0.65  # the same after a frame without observation (1: as above, SPEC)
   obs_stride: 2        # every n-th pixel in x and y
   use_shape: true      # W_s and p_B in (11)
   gate_sigma: 3.0      # validation gate, innovation stds (0: off)

@@ -16,7 +16,7 @@ pytestmark = pytest.mark.slow
 SCENARIOS = ("rotate", "cross", "overlap", "approach", "occlude")
 # Measured with today's defaults (docs/tracking.md); a target listed here is not reached yet.
 NOT_YET = {
-    ("occlude", "rmse"), ("occlude", "reported"),
+    ("occlude", "rmse"),
     ("cross", "depth_only"),
 }
 

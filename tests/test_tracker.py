@@ -220,7 +220,8 @@ def test_unobserved_hypotheses_are_predicted_with_their_own_noise(demo):
     assert (U_hidden[1, 1] / U[1, 1]).item() == pytest.approx((0.003 / 0.01) ** 2)
     names = ekf.free_pose_names(CFG.state.free)
     iy = len(names) + names.index("ty")   # t_y's rate
-    assert F[iy, iy].item() == 1.0 and F_hidden[iy, iy].item() == pytest.approx(0.8)
+    decay = CFG.ekf.vertical_rate_decay_unobserved
+    assert decay < 1 and F[iy, iy].item() == 1.0 and F_hidden[iy, iy].item() == pytest.approx(decay)
     F_same = F_hidden.clone()
     F_same[iy, iy] = 1.0
     assert torch.equal(F_same, F)   # the rest of F is the same

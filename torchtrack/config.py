@@ -92,7 +92,7 @@ class EKFConfig:
     vertical_rate_decay: float = _f(1.0, lo=0, hi=1,
                                     doc="the t_y rate is multiplied by this at each prediction (9) "
                                         "(1: constant velocity, SPEC)")
-    vertical_rate_decay_unobserved: float = _f(0.8, lo=0, hi=1,
+    vertical_rate_decay_unobserved: float = _f(0.65, lo=0, hi=1,
                                                doc="the same for a hypothesis with no observation on the "
                                                    "previous frame (1: vertical_rate_decay, SPEC (9))")
     obs_stride: int = _f(2, lo=1, doc="use every n-th pixel in x and y")

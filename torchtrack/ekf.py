@@ -163,7 +163,7 @@ def motion_model(cfg: Config, n_free: int | None = None, dtype: torch.dtype | No
         9e-06
         >>> F_hidden, _ = motion_model(Config().replace(**{"state.free": ["ty"]}), unobserved=True)
         >>> F_hidden.tolist()  # vertical_rate_decay_unobserved on the t_y rate
-        [[1.0, 1.0], [0.0, 0.800000011920929]]
+        [[1.0, 1.0], [0.0, 0.6499999761581421]]
     """
     names = free_pose_names(cfg.state.free)
     if n_free is not None and n_free != len(names):
