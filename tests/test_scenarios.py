@@ -36,10 +36,16 @@ def _check(name, what, ok, figure):
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_targets(report, name):
     e = report[name]
-    _check(name, "survival", e["survival"] == 1.0, f"survival {e['survival']:.2f}")
-    _check(name, "rmse", e["rmse_m"] <= 0.05, f"RMSE {100 * e['rmse_m']:.1f} cm")
-    _check(name, "heading", e["heading_median_deg"] <= 10.0, f"heading {e['heading_median_deg']:.1f} deg")
-    _check(name, "reported", e["reported_share"] >= 0.95, f"reported share {e['reported_share']:.2f}")
+    checks = [
+        ("survival", e["survival"] == 1.0, f"survival {e['survival']:.2f}"),
+        ("rmse", e["rmse_m"] <= 0.05, f"RMSE {100 * e['rmse_m']:.1f} cm"),
+        ("heading", e["heading_median_deg"] <= 10.0, f"heading {e['heading_median_deg']:.1f} deg"),
+        ("reported", e["reported_share"] >= 0.95, f"reported share {e['reported_share']:.2f}"),
+    ]
+    # Every target is asserted, the ones not yet reached last, so that one of them does not
+    # hide a regression of another.
+    for what, ok, figure in sorted(checks, key=lambda c: (name, c[0]) in NOT_YET):
+        _check(name, what, ok, figure)
 
 
 def test_without_shape_rotate_drifts(report):
