@@ -427,12 +427,11 @@ def _observe_window(pred: ekf.GaussianState, cam: Camera, seq: Tensor, m: MatchR
     # Section 6: shape observations.
     with _stage(timer, "features"):
         sp = observation.predict_shape(cam, pred.mean, cfg)
-        disp_var_pred = torch.einsum("bkhwn,bknm,bkhwm->bkhw", pix.jac[..., 2, :], pred.cov,
-                                     pix.jac[..., 2, :])
-        front_var = shape.front_variance(disp_var_pred, obs_var[..., 2], obs_valid[..., 2], cfg)
+        # H_i X~ H_i^T per pixel and cue (the diagonal of the O_i of (5)), once for both tests.
+        spread = torch.einsum("bkhwcn,bknm,bkhwcm->bkhwc", pix.jac, pred.cov, pix.jac)
+        front_var = shape.front_variance(spread[..., 2], obs_var[..., 2], obs_valid[..., 2], cfg)
         likely = None
         if cfg.shape.occl_basis == "likely" or cfg.shape.occl_pixels == "likely":
-            spread = torch.einsum("bkhwcn,bknm,bkhwcm->bkhwc", pix.jac, pred.cov, pix.jac)
             likely = shape.agrees_with_target(obs, obs_valid, pix.h, spread + lik_var, observed, cfg)
         so = shape.observe_shape(reg, win, sp.shoulder_row, sp.shoulder_centre, sp.h[..., 0], sp.head_band,
                                  sp.d_tc, pix.on_model & win.inside, obs[..., 2], obs_valid[..., 2],
