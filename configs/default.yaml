@@ -20,8 +20,12 @@ ekf:                   # SPEC 2 and 7, (9)-(13)
   acc_rot: 0.01        # rad/frame^2
   acc_trans: 0.01      # m/frame^2
   acc_trans_unobserved: 0.003  # m/frame^2, after a frame without observation (= acc_trans: SPEC)
+  acc_rot_unobserved: 0.005  # rad/frame^2, after a frame without observation (= acc_rot: SPEC)
   vertical_rate_decay: 1.0  # t_y's rate x this per prediction (1: constant velocity, SPEC)
   vertical_rate_decay_unobserved: 0.65  # the same after a frame without observation (1: as above, SPEC)
+  height_return_unobserved: 0.5  # after height_return_after frames without observation, t_y keeps this share
+  height_return_after: 2         #   of its offset from the mean height per prediction (1: off, SPEC)
+  height_mean_weight: 0.1        # the mean height: exponential average of t_y over observed frames
   obs_stride: 2        # every n-th pixel in x and y
   use_shape: true      # W_s and p_B in (11)
   gate_sigma: 3.0      # validation gate, innovation stds (0: off)

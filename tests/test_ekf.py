@@ -83,18 +83,21 @@ class TestMotionModel:
 
     @pytest.mark.parametrize("free", FREE_SETS)
     def test_unobserved_noise_equals_golden(self, free):
-        cfg = cfg_for(free).replace(**{"ekf.acc_trans_unobserved": 0.003, "ekf.vertical_rate_decay_unobserved": 0.8})
+        cfg = cfg_for(free).replace(**{"ekf.acc_trans_unobserved": 0.003, "ekf.vertical_rate_decay_unobserved": 0.8,
+                                       "ekf.acc_rot_unobserved": 0.004})
         F, U = motion_model(cfg, dtype=F64, unobserved=True)
-        Fg, Ug = golden.motion_model(free, 0.01, 0.003, 0.8)
+        Fg, Ug = golden.motion_model(free, 0.004, 0.003, 0.8)
         np.testing.assert_allclose(F.numpy(), Fg, rtol=0, atol=0)
         np.testing.assert_allclose(U.numpy(), Ug, rtol=1e-15, atol=1e-20)
-        # Only the translations' noise and t_y's rate change; rotations keep acc_rot.
+        # Only the noise and t_y's rate change; with acc_rot_unobserved = acc_rot the rotations keep theirs.
         F_obs, U_obs = motion_model(cfg, dtype=F64)
         names = free_pose_names(free)
         iy = len(names) + names.index("ty") if "ty" in names else None
         diff = (F != F_obs).nonzero().tolist()
         assert diff == ([[iy, iy]] if iy is not None else [])
-        changed = (U != U_obs).any(0).tolist()
+        assert (U != U_obs).any(0).all()
+        same_rot = cfg.replace(**{"ekf.acc_rot_unobserved": cfg.ekf.acc_rot})
+        changed = (motion_model(same_rot, dtype=F64, unobserved=True)[1] != U_obs).any(0).tolist()
         assert changed == [not c.startswith("r") for c in names] * 2
 
     def test_layout_is_canonical_order(self):

@@ -37,15 +37,16 @@ def _golden_state(trk):
     est, track = trk.state.est, trk.state.track
     return golden.state_of(est.mean[0].double().numpy(), est.cov[0].double().numpy(),
                            *(t[0].numpy() for t in track), reported=int(trk.state.reported[0]),
-                           observed=trk.state.observed[0].numpy())
+                           unobserved=trk.state.unobserved[0].numpy(),
+                           height=trk.state.height[0].double().numpy())
 
 
 def _numpy_match(m):
     return {k: getattr(m, k)[0].double().numpy() for k in m._fields}
 
 
-# (scenario, image size, frames compared, frames whose "observed" flags are cleared first):
-# the demo's first frames, one of them predicted as if the last frame had no observation; and
+# (scenario, image size, frames compared, frames predicted as if the last ones had no observation):
+# the demo's first frames, one of them predicted as if its slots had been hidden for a while; and
 # occlude at the pillar's edge, where hypotheses are behind the occluder (updated from the pixels
 # agreeing with the target, or prediction only once too little of them is seen).
 CASES = {"demo": ("demo", SIZE, (2, 3), (3,)), "occluder": ("occlude", (160, 120), (34, 35), ())}
@@ -63,15 +64,19 @@ def test_tracker_frame_agrees_with_the_golden(case):
     H, W = size[1], size[0]
     compared, behind = 0, []
     for t in compare:
-        if t in unobserved:  # as if the last frame had no observation: the unobserved motion model
-            trk.state = trk.state._replace(observed=torch.zeros_like(trk.state.observed))
+        if t in unobserved:  # as if the last frames had no observation: the unobserved motion model
+            # and the height's return towards its mean (5 cm below, so that the return shows)
+            blind = torch.full_like(trk.state.unobserved, CFG.ekf.height_return_after)
+            trk.state = trk.state._replace(unobserved=blind, height=trk.state.height - 0.05)
         state = _golden_state(trk)
         m = _numpy_match(match(left[t - 1][None], left[t][None], right[t][None], CFG))
         g_state, g_out = golden.step(state, cam, m, H, W, CFG)
         out = trk.update(left[t][None], right[t][None])
         alive = out.alive[0].tolist()
         assert alive == g_state["alive"]
-        assert trk.state.observed[0].tolist() == g_state["observed"]
+        assert trk.state.unobserved[0].tolist() == g_state["unobserved"]
+        np.testing.assert_allclose(trk.state.height[0].double().numpy()[alive], np.array(g_state["height"])[alive],
+                                   atol=2e-3, rtol=1e-2)
         assert int(out.reported[0]) == g_out["reported"]
         for k in range(len(alive)):
             if not state["alive"][k]:

@@ -16,7 +16,6 @@ pytestmark = pytest.mark.slow
 SCENARIOS = ("rotate", "cross", "overlap", "approach", "occlude")
 # Measured with today's defaults (docs/tracking.md); a target listed here is not reached yet.
 NOT_YET = {
-    ("occlude", "rmse"),
     ("cross", "depth_only"),
 }
 

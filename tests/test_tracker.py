@@ -212,14 +212,27 @@ def test_bad_frame_is_prediction_only(demo, kind):
 
 
 def test_unobserved_hypotheses_are_predicted_with_their_own_noise(demo):
-    """After a frame without observations a slot is predicted with ``ekf.acc_trans_unobserved``
-    and ``ekf.vertical_rate_decay_unobserved``."""
-    trk = _started(demo)
-    assert trk.state.observed[trk.state.track.alive].all()   # the last real frame was observed
-    F, U, F_hidden, U_hidden = trk.motion
-    assert (U_hidden[1, 1] / U[1, 1]).item() == pytest.approx((0.003 / 0.01) ** 2)
+    """After a frame without observations a slot is predicted with ``ekf.acc_rot_unobserved``,
+    ``ekf.acc_trans_unobserved`` and ``ekf.vertical_rate_decay_unobserved``; from
+    ``ekf.height_return_after`` blind frames on, its ``t_y`` returns towards its mean height
+    (``ekf.height_return_unobserved``), which observed frames average and blind ones leave alone."""
+    trk = _started(demo, frames=3)
     names = ekf.free_pose_names(CFG.state.free)
-    iy = len(names) + names.index("ty")   # t_y's rate
+    py = names.index("ty")
+    iy = len(names) + py   # t_y's rate
+    # An observed frame: the mean height is the exponential average of the filtered t_y.
+    alive0 = trk.state.track.alive[0].clone()
+    h0 = trk.state.height[0].clone()
+    trk.update(demo["left"][None, 3], demo["right"][None, 3])
+    both = alive0 & trk.state.track.alive[0] & (trk.state.unobserved[0] == 0)
+    assert both.any()
+    w = CFG.ekf.height_mean_weight
+    torch.testing.assert_close(trk.state.height[0, both],
+                               (1 - w) * h0[both] + w * trk.state.est.mean[0, both, py])
+    assert (trk.state.unobserved[0][trk.state.track.alive[0]] == 0).all()   # observed
+    F, U, F_hidden, U_hidden = trk.motion
+    assert (U_hidden[1, 1] / U[1, 1]).item() == pytest.approx((0.003 / 0.01) ** 2)   # t_x
+    assert (U_hidden[0, 0] / U[0, 0]).item() == pytest.approx((0.005 / 0.01) ** 2)   # r_y
     decay = CFG.ekf.vertical_rate_decay_unobserved
     assert decay < 1 and F[iy, iy].item() == 1.0 and F_hidden[iy, iy].item() == pytest.approx(decay)
     F_same = F_hidden.clone()
@@ -233,16 +246,38 @@ def test_unobserved_hypotheses_are_predicted_with_their_own_noise(demo):
 
     trk.match = invalid
     before = trk.state.est
+    height = trk.state.height.clone()
     trk.update(demo["left"][None, 4], demo["right"][None, 4])
     alive = trk.state.track.alive[0]
     cov1 = trk.state.est.cov[0, alive]
     # The first blind frame follows an observed one: the SPEC's noise.
     torch.testing.assert_close(cov1, F @ before.cov[0, alive] @ F.T + U)
-    assert not trk.state.observed.any()
+    assert (trk.state.unobserved[0, alive] == 1).all()
+    torch.testing.assert_close(trk.state.height, height)   # not observed: unchanged
+    # The second: the hidden model, no return yet (one blind frame so far).
     mean1 = trk.state.est.mean[0, alive]
     trk.update(demo["left"][None, 5], demo["right"][None, 5])
-    torch.testing.assert_close(trk.state.est.cov[0, alive], F_hidden @ cov1 @ F_hidden.T + U_hidden)
-    torch.testing.assert_close(trk.state.est.mean[0, alive], mean1 @ F_hidden.T)
+    cov2 = trk.state.est.cov[0, alive]
+    torch.testing.assert_close(cov2, F_hidden @ cov1 @ F_hidden.T + U_hidden)
+    mean2 = trk.state.est.mean[0, alive]
+    torch.testing.assert_close(mean2, mean1 @ F_hidden.T)
+    assert CFG.ekf.height_return_after == 2 and (trk.state.unobserved[0, alive] == 2).all()
+    # The third: t_y returns towards the mean height (set 5 cm below the constant-velocity
+    # prediction, so that the return shows); the covariance is the hidden model's.
+    low = trk.state.height.clone()
+    low[0, alive] = (mean2 @ F_hidden.T)[:, py] - 0.05
+    trk.state = trk.state._replace(height=low)
+    trk.update(demo["left"][None, 6], demo["right"][None, 6])
+    torch.testing.assert_close(trk.state.est.cov[0, alive], F_hidden @ cov2 @ F_hidden.T + U_hidden)
+    expected = mean2 @ F_hidden.T
+    keep = CFG.ekf.height_return_unobserved
+    assert 0 < keep < 1
+    h = low[0, alive]
+    expected[:, py] = h + keep * (expected[:, py] - h)
+    torch.testing.assert_close(trk.state.est.mean[0, alive], expected)
+    torch.testing.assert_close(trk.state.est.mean[0, alive, py] - (mean2 @ F_hidden.T)[:, py],
+                               torch.full_like(h, -0.05 * (1 - keep)))
+    torch.testing.assert_close(trk.state.height, low)
 
 
 def test_target_leaving_the_image(demo):

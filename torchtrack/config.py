@@ -89,12 +89,23 @@ class EKFConfig:
     acc_trans_unobserved: float = _f(0.003, lo=0,
                                      doc="acceleration std of the translation, m/frame^2, for a hypothesis "
                                          "with no observation on the previous frame (acc_trans: SPEC (9))")
+    acc_rot_unobserved: float = _f(0.005, lo=0,
+                                   doc="acceleration std of the rotation, rad/frame^2, for a hypothesis "
+                                       "with no observation on the previous frame (acc_rot: SPEC (9))")
     vertical_rate_decay: float = _f(1.0, lo=0, hi=1,
                                     doc="the t_y rate is multiplied by this at each prediction (9) "
                                         "(1: constant velocity, SPEC)")
     vertical_rate_decay_unobserved: float = _f(0.65, lo=0, hi=1,
                                                doc="the same for a hypothesis with no observation on the "
                                                    "previous frame (1: vertical_rate_decay, SPEC (9))")
+    height_return_unobserved: float = _f(0.5, lo=0, hi=1, lo_open=True,
+                                         doc="a hypothesis with no observation on the last "
+                                             "height_return_after frames keeps this share of its predicted "
+                                             "t_y's offset from its mean height (1: off, SPEC (9))")
+    height_return_after: int = _f(2, lo=1, doc="frames in a row without observation before the height returns")
+    height_mean_weight: float = _f(0.1, lo=0, hi=1, lo_open=True,
+                                   doc="weight of the filtered t_y of an observed frame in the mean height "
+                                       "(exponential average)")
     obs_stride: int = _f(2, lo=1, doc="use every n-th pixel in x and y")
     use_shape: bool = _f(True, doc="use W_s and p_B in (11) (False: the paper's Fig. 10 ablation)")
     gate_sigma: float = _f(3.0, lo=0, doc="validation gate in innovation stds (0: off)")

@@ -53,6 +53,8 @@ __all__ = [
     "free_pose_names",
     "motion_model",
     "predict",
+    "return_to_level",
+    "update_level",
     "update_information",
     "gate",
     "observation_stride_mask",
@@ -147,7 +149,7 @@ def motion_model(cfg: Config, n_free: int | None = None, dtype: torch.dtype | No
             when given.
         dtype, device: of the returned tensors (default dtype, CPU).
         unobserved: the model of a hypothesis that had no observation on the previous
-            frame: ``cfg.ekf.acc_trans_unobserved`` for the translations in ``U``, and in ``F``
+            frame: ``cfg.ekf.acc_rot_unobserved`` and ``cfg.ekf.acc_trans_unobserved`` in ``U``, and in ``F``
             the ``t_y`` rate multiplied by ``cfg.ekf.vertical_rate_decay_unobserved`` instead of
             ``cfg.ekf.vertical_rate_decay`` (a walker's height does not trend: the bob's rate,
             extrapolated while hidden, would; see docs/ekf.md).
@@ -178,7 +180,8 @@ def motion_model(cfg: Config, n_free: int | None = None, dtype: torch.dtype | No
                          device=device)
     F = torch.cat([torch.cat([eye, eye], 1), torch.cat([zero, torch.diag(decay)], 1)], 0)
     a_trans = cfg.ekf.acc_trans_unobserved if unobserved else cfg.ekf.acc_trans
-    acc = torch.tensor([cfg.ekf.acc_rot if c.startswith("r") else a_trans for c in names],
+    a_rot = cfg.ekf.acc_rot_unobserved if unobserved else cfg.ekf.acc_rot
+    acc = torch.tensor([a_rot if c.startswith("r") else a_trans for c in names],
                        dtype=dtype, device=device)
     # u = G a with G = [1/2, 1] per component (position gets a/2, rate gets a).
     G = torch.cat([torch.diag(0.5 * acc), torch.diag(acc)], 0)
@@ -210,6 +213,45 @@ def predict(state: GaussianState, F: Tensor, U: Tensor) -> GaussianState:
     mean = (F @ state.mean.unsqueeze(-1)).squeeze(-1)
     cov = _symmetrise(F @ state.cov @ F.transpose(-1, -2) + U)
     return GaussianState(mean, cov)
+
+
+def return_to_level(state: GaussianState, index: int, level: Tensor, keep: float,
+                    where: Tensor) -> GaussianState:
+    """Mean reversion of one component of a prediction: ``x[index] <- level + keep (x[index] - level)``.
+
+    Applied where ``where`` holds; the covariance is left as predicted (wider than the linear
+    map's ``keep^2``, so the prediction is not made surer than (10) made it). The tracker uses it
+    for a hidden walker's height, which bobs about a mean instead of trending
+    (``ekf.height_return_unobserved``, docs/ekf.md).
+
+    Args:
+        state: predicted ``mean (..., n)``, ``cov (..., n, n)``.
+        index: the component (e.g. ``t_y``'s slot in the state vector).
+        level: ``(...)`` the level it returns to.
+        keep: share of the offset from ``level`` kept, in ``(0, 1]`` (1: unchanged).
+        where: ``(...)`` bool.
+
+    Example:
+        >>> s = GaussianState(torch.tensor([[1.0, 0.5], [1.0, 0.5]]), torch.eye(2).expand(2, 2, 2))
+        >>> r = return_to_level(s, 0, torch.zeros(2), 0.5, torch.tensor([True, False]))
+        >>> r.mean.tolist()
+        [[0.5, 0.5], [1.0, 0.5]]
+    """
+    x = state.mean[..., index]
+    mean = state.mean.clone()
+    mean[..., index] = torch.where(where, level + keep * (x - level), x)
+    return GaussianState(mean, state.cov)
+
+
+def update_level(level: Tensor, value: Tensor, weight: float, where: Tensor) -> Tensor:
+    """Exponential average ``level <- (1 - weight) level + weight value`` where ``where`` holds.
+
+    Example:
+        >>> update_level(torch.tensor([1.0, 1.0]), torch.tensor([2.0, 2.0]), 0.25,
+        ...              torch.tensor([True, False])).tolist()
+        [1.25, 1.0]
+    """
+    return torch.where(where, (1 - weight) * level + weight * value, level)
 
 
 def update_information(state: GaussianState, H: Tensor, W_diag: Tensor, residual: Tensor,

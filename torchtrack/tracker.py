@@ -32,7 +32,7 @@ from torchtrack.camera import Camera, check_camera
 from torchtrack.config import Config
 from torchtrack.initialisation import initialise
 from torchtrack.matching import MatchResult, match
-from torchtrack.rigid import free_indices, to_full
+from torchtrack.rigid import POSE_NAMES, free_indices, to_full
 from torchtrack.window import Window, gather_windows, hypothesis_window, size_groups
 
 __all__ = [
@@ -74,16 +74,23 @@ class TrackerState(NamedTuple):
         est: filtered free states ``(B, K, n)`` and covariances.
         track: candidate bookkeeping (:class:`torchtrack.candidates.CandidateTrack`).
         reported: ``(B,)`` slot of the reported candidate.
-        observed: ``(B, K)`` bool, the slot's hypothesis had observations on this frame (a
-            candidate added by (14) takes its source's); the next prediction of a slot
-            without uses ``ekf.acc_trans_unobserved`` and ``ekf.vertical_rate_decay_unobserved``.
+        unobserved: ``(B, K)`` int, frames in a row up to this one on which the slot's
+            hypothesis had no observation (0: observed on this frame; a candidate added by (14)
+            takes its source's). The next prediction of a slot with a count uses
+            ``ekf.acc_rot_unobserved``, ``ekf.acc_trans_unobserved`` and
+            ``ekf.vertical_rate_decay_unobserved``, and from ``ekf.height_return_after`` frames on
+            it returns ``t_y`` towards the mean height (``ekf.height_return_unobserved``).
             ``None``: every slot counts as observed.
+        height: ``(B, K)`` the slot's mean height, an exponential average of its filtered
+            ``t_y`` over the frames it was observed (``ekf.height_mean_weight``; a candidate
+            added by (14) starts from its source's). ``None``: no mean height.
     """
 
     est: ekf.GaussianState
     track: cand.CandidateTrack
     reported: Tensor
-    observed: Tensor | None = None
+    unobserved: Tensor | None = None
+    height: Tensor | None = None
 
 
 class FrameOutput(NamedTuple):
@@ -182,10 +189,11 @@ def _stages(compiled: bool) -> tuple[Callable, Callable]:
     return _COMPILED_STAGES["prior"], _COMPILED_STAGES["posterior"]
 
 
-def _ry_slot(cfg: Config) -> int | None:
-    """Index of ``r_y`` in the free state, or ``None`` when it is not free."""
+def _pose_slot(cfg: Config, component: str) -> int | None:
+    """Index of a pose component (``"ry"``, ``"ty"``, ...) in the free state, or ``None`` when it is not free."""
     idx = free_indices(cfg.state.free)
-    return idx.index(1) if 1 in idx else None
+    i = POSE_NAMES.index(component)
+    return idx.index(i) if i in idx else None
 
 
 def _stride_mask(window: Window, stride: int) -> Tensor:
@@ -245,7 +253,7 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         cfg: configuration.
         motion: ``(F, U)`` of Eq. (9) (:func:`torchtrack.ekf.motion_model`), or
             ``(F, U, F_unobserved, U_unobserved)``: slots not observed on the previous frame
-            (``state.observed``) are predicted with ``F_unobserved`` and ``U_unobserved``.
+            (``state.unobserved``) are predicted with ``F_unobserved`` and ``U_unobserved``.
         active: ``(B,)`` bool, targets whose sequence has this frame (others are frozen).
         num_sequences: ``S`` (default ``seq.max() + 1``).
         timer: optional :data:`StageTimer` around each stage (``None``: no cost).
@@ -257,11 +265,16 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
     H, W = image_size
     F, U = motion[:2]
     B, K, n = state.est.mean.shape
-    # (10) prediction; a hypothesis unobserved on the previous frame with its own model.
-    if len(motion) == 4 and state.observed is not None:
-        seen = state.observed[..., None, None]
+    # (10) prediction; a hypothesis unobserved on the previous frame with its own model, and
+    # after a few such frames with its height returning towards its mean.
+    if len(motion) == 4 and state.unobserved is not None:
+        seen = (state.unobserved == 0)[..., None, None]
         F, U = torch.where(seen, F, motion[2]), torch.where(seen, U, motion[3])
     pred = ekf.predict(state.est, F, U)
+    iy = _pose_slot(cfg, "ty")
+    if state.height is not None and state.unobserved is not None and iy is not None:
+        pred = ekf.return_to_level(pred, iy, state.height, cfg.ekf.height_return_unobserved,
+                                   state.unobserved >= cfg.ekf.height_return_after)
     # Only alive candidates of running sequences are observed: gather them into a batch of
     # N hypotheses (one host sync per frame), then scatter the results back into the K slots.
     work = state.track.alive if active is None else state.track.alive & active[:, None]
@@ -295,7 +308,7 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
     est = ekf.GaussianState(mean.reshape(B, K, n), cov.reshape(B, K, n, n))
     criterion, n_obs = criterion.reshape(B, K), n_obs.reshape(B, K)
     shape_used, in_image = shape_used.reshape(B, K), in_image.reshape(B, K)
-    ry = _ry_slot(cfg)
+    ry = _pose_slot(cfg, "ry")
     # (14), (15): candidates.
     observed = n_obs > 0
     with _stage(timer, "ekf"):
@@ -304,12 +317,21 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
             extrema = cand.extrema_of_width(observation.ry_width_curve(cam, est.mean, cfg, grid), grid)
             cs = cand.step_candidates(est, state.track, extrema, criterion, observed, cfg, state.reported)
             est, track, reported = cs.state, cs.track, cs.reported
-            seen = torch.where(cs.added, observed.gather(-1, cs.source.clamp(min=0)), observed)
+            src = cs.source.clamp(min=0)
+            seen = torch.where(cs.added, observed.gather(-1, src), observed)
+            before = [None if t is None else torch.where(cs.added, t.gather(-1, src), t)
+                      for t in (state.unobserved, state.height)]
         else:
             track = cand.update_elimination(state.track, criterion, observed & state.track.alive, cfg).track
             reported = cand.reported_candidate(track)[0]
             seen = observed
+            before = [state.unobserved, state.height]
         seen = seen & track.alive
+        unobserved, height = before
+        if unobserved is not None:
+            unobserved = torch.where(seen, 0, unobserved + 1)
+        if height is not None and iy is not None:
+            height = ekf.update_level(height, est.mean[..., iy], cfg.ekf.height_mean_weight, seen)
     # Targets whose sequence has ended keep their last state.
     if active is not None:
         keep = ~active
@@ -318,8 +340,10 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         track = cand.CandidateTrack(*(torch.where(keep.view((-1,) + (1,) * (new.dim() - 1)), old, new)
                                       for old, new in zip(state.track, track)))
         reported = torch.where(keep, state.reported, reported)
-        if state.observed is not None:
-            seen = torch.where(keep[:, None], state.observed, seen)
+        if unobserved is not None:
+            unobserved = torch.where(keep[:, None], state.unobserved, unobserved)
+        if height is not None:
+            height = torch.where(keep[:, None], state.height, height)
     b_idx = torch.arange(B, device=reported.device)
     flags = torch.where(n_obs[b_idx, reported] == 0, FLAG_NO_OBSERVATION, 0)
     flags = flags | torch.where(~in_image[b_idx, reported], FLAG_OUT_OF_IMAGE, 0)
@@ -332,7 +356,7 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         n_obs=n_obs, region=region_out.reshape((B, K) + region_out.shape[1:]),
         window_x0=x0.reshape(B, K), window_y0=y0.reshape(B, K), shape_obs=shape_obs.reshape(B, K, 3),
         posterior=posterior.reshape((B, K) + posterior.shape[1:]))
-    return TrackerState(est, track, reported, seen), out
+    return TrackerState(est, track, reported, unobserved, height), out
 
 
 class _Observed(NamedTuple):
@@ -459,7 +483,7 @@ def _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) -> _Obser
     v_all = ekf.gate(pred, H_all, W_all, r_all, v_all, cfg.ekf.gate_sigma)
     upd = ekf.update_information(pred, H_all, W_all, r_all, v_all)
     est = upd.state
-    ry = _ry_slot(cfg)
+    ry = _pose_slot(cfg, "ry")
     if ry is not None:
         wrapped = est.mean.clone()
         wrapped[..., ry] = cand.wrap_angle(wrapped[..., ry])
@@ -501,7 +525,10 @@ def start(cam: Camera, m: MatchResult, seq: Tensor, cfg: Config,
         n_obs=izeros, region=region0, window_x0=izeros, window_y0=izeros,
         shape_obs=torch.zeros(B, K, 3, dtype=est.mean.dtype, device=est.mean.device),
         posterior=torch.full(region0.shape, math.nan, dtype=est.mean.dtype, device=est.mean.device))
-    return TrackerState(est, track, reported, init.alive.clone()), out
+    iy = _pose_slot(cfg, "ty")
+    height = None if iy is None else est.mean[..., iy].clone()
+    unobserved = torch.zeros(B, K, dtype=torch.long, device=est.mean.device)
+    return TrackerState(est, track, reported, unobserved, height), out
 
 
 class Tracker:

@@ -224,6 +224,11 @@ def _ry_slot(cfg):
     return names.index("ry") if "ry" in names else None
 
 
+def _ty_slot(cfg):
+    names = gekf.free_names(cfg.state.free)
+    return names.index("ty") if "ty" in names else None
+
+
 def walking_backwards(mean, cfg):
     """The chest faces away from the horizontal velocity at a speed above ``facing_speed``."""
     names = gekf.free_names(cfg.state.free)
@@ -290,9 +295,17 @@ def step(state, cam, m, H, W, cfg):
     free = cfg.state.free
     K = len(state["alive"])
     means, covs = [], []
+    i_ty = _ty_slot(cfg)
+    height = state.get("height")
     for k in range(K):
         F, U = motion_of(state, k, cfg)
         x, X = gekf.predict(state["mean"][k], state["cov"][k], F, U)
+        # Unobserved on the last height_return_after frames: t_y returns towards the slot's mean
+        # height (covariance as predicted).
+        if (height is not None and i_ty is not None
+                and state["unobserved"][k] >= cfg.ekf.height_return_after):
+            x = x.copy()
+            x[i_ty] = height[k] + cfg.ekf.height_return_unobserved * (x[i_ty] - height[k])
         means.append(x)
         covs.append(X)
     n = F.shape[0]
@@ -338,6 +351,16 @@ def step(state, cam, m, H, W, cfg):
                    and np.allclose(before[j][keep], means[k][keep], rtol=0, atol=1e-12)]
             source[k] = src[0] if src else None
     seen = [observed[k] if source[k] is None else observed[source[k]] for k in range(K)]
+    # Frames in a row without observation (an added candidate continues its source's count).
+    count = [state["unobserved"][k if source[k] is None else source[k]] for k in range(K)]
+    unobserved = [0 if seen[k] and alive[k] else count[k] + 1 for k in range(K)]
+    # The mean height: an added candidate starts from its source's; an exponential average of the
+    # filtered t_y over observed frames.
+    if height is not None and i_ty is not None:
+        w = cfg.ekf.height_mean_weight
+        height = [height[k] if source[k] is None else height[source[k]] for k in range(K)]
+        height = [(1 - w) * height[k] + w * means[k][i_ty] if seen[k] and alive[k] else height[k]
+                  for k in range(K)]
     a = cfg.candidates.walk_smoothing
     for k in range(K):
         v = horizontal_velocity(means[k], cfg)
@@ -379,20 +402,20 @@ def step(state, cam, m, H, W, cfg):
     if previous is not None and eligible[previous] and not any(obs[k] and eligible[k] for k in range(K)):
         reported = previous
     new = {"mean": means, "cov": covs, "alive": alive, "was_inside": inside, "over_count": over, "history": hist,
-           "reported": reported, "walk": walk, "observed": [seen[k] and alive[k] for k in range(K)]}
+           "reported": reported, "walk": walk, "unobserved": unobserved, "height": height}
     out = {"criterion": crit, "n_obs": n_obs, "reason": reason, "region": regions, "box": boxes,
            "reported": reported, "removed": removed, "behind": behind, "blind": blind}
     return new, out
 
 
 def motion_of(state, k, cfg):
-    """``(F, U)`` of slot ``k``: the translation's acceleration std is ``ekf.acc_trans`` and the
-    ``t_y`` rate's factor ``ekf.vertical_rate_decay``, or ``ekf.acc_trans_unobserved`` and
-    ``ekf.vertical_rate_decay_unobserved`` when the slot had no observation on the previous frame."""
-    observed = state.get("observed")
-    if observed is None or observed[k]:
+    """``(F, U)`` of slot ``k``: the acceleration stds are ``ekf.acc_rot`` and ``ekf.acc_trans`` and the
+    ``t_y`` rate's factor ``ekf.vertical_rate_decay``, or ``ekf.acc_rot_unobserved``,
+    ``ekf.acc_trans_unobserved`` and ``ekf.vertical_rate_decay_unobserved`` when the slot had no
+    observation on the previous frame."""
+    if state["unobserved"][k] == 0:
         return gekf.motion_model(cfg.state.free, cfg.ekf.acc_rot, cfg.ekf.acc_trans, cfg.ekf.vertical_rate_decay)
-    return gekf.motion_model(cfg.state.free, cfg.ekf.acc_rot, cfg.ekf.acc_trans_unobserved,
+    return gekf.motion_model(cfg.state.free, cfg.ekf.acc_rot_unobserved, cfg.ekf.acc_trans_unobserved,
                              cfg.ekf.vertical_rate_decay_unobserved)
 
 
@@ -422,15 +445,17 @@ def track_frame(state, cam, prev, left, right, cfg):
 
 
 def state_of(mean, cov, alive, was_inside, over_count, history, history_valid, walk=None, reported=None,
-             observed=None):
+             unobserved=None, height=None):
     """A target's state dict from per-slot arrays (e.g. one target of the torch tracker's state).
 
-    ``observed``: per slot, it had observations on the last frame (default: all).
+    ``unobserved``: per slot, frames in a row up to the last without observation (default: 0,
+    all observed). ``height``: per slot, the mean height (default: none, no height return).
     """
     K = len(alive)
     walk = np.zeros((K, 2)) if walk is None else np.asarray(walk, dtype=np.float64)
-    observed = [True] * K if observed is None else [bool(o) for o in observed]
-    return {"walk": [walk[k].copy() for k in range(K)], "observed": observed,
+    unobserved = [0] * K if unobserved is None else [int(c) for c in unobserved]
+    return {"walk": [walk[k].copy() for k in range(K)], "unobserved": unobserved,
+            "height": None if height is None else [float(h) for h in height],
             "reported": None if reported is None else int(reported),"mean": [np.asarray(mean[k], dtype=np.float64) for k in range(K)],
             "cov": [np.asarray(cov[k], dtype=np.float64) for k in range(K)],
             "alive": [bool(a) for a in alive], "was_inside": [bool(a) for a in was_inside],
