@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from torchtrack.config import Config
 from torchtrack.ekf import (GaussianState, free_pose_names, motion_model, observation_stride_mask,
-                            predict, update_information)
+                            predict, return_to_level, update_information, update_level)
 
 try:
     from tests.golden import ekf as golden
@@ -150,6 +150,25 @@ class TestPredict:
         assert (torch.logdet(p.cov) > torch.logdet(s.cov)).all()
         diag = GaussianState(torch.zeros(8, dtype=F64), torch.eye(8, dtype=F64) * 1e-2)
         assert (predict(diag, F, U).cov.diagonal() > diag.cov.diagonal()).all()
+
+    def test_return_to_level(self):
+        gen = torch.Generator().manual_seed(3)
+        s = GaussianState(torch.randn(5, 3, 8, generator=gen, dtype=F64), random_spd(gen, (5, 3), 8))
+        level = torch.randn(5, 3, generator=gen, dtype=F64)
+        where = torch.rand(5, 3, generator=gen) < 0.5
+        r = return_to_level(s, 2, level, 0.25, where)
+        # Only component 2 where asked: level + 0.25 (x - level); the covariance is left as it is.
+        expected = s.mean.clone()
+        expected[..., 2] = torch.where(where, 0.75 * level + 0.25 * s.mean[..., 2], s.mean[..., 2])
+        torch.testing.assert_close(r.mean, expected, rtol=1e-14, atol=1e-15)
+        assert r.cov is s.cov
+        assert return_to_level(s, 2, level, 1.0, where) is s   # 1: off, exactly the prediction
+
+    def test_update_level(self):
+        level = torch.tensor([[1.0, 2.0, 3.0]], dtype=F64)
+        value = torch.tensor([[3.0, 4.0, 5.0]], dtype=F64)
+        got = update_level(level, value, 0.1, torch.tensor([[True, False, True]]))
+        torch.testing.assert_close(got, torch.tensor([[1.2, 2.0, 3.2]], dtype=F64))
 
     def test_bad_model_shape(self):
         F, U = motion_model(Config())

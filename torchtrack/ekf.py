@@ -228,7 +228,7 @@ def return_to_level(state: GaussianState, index: int, level: Tensor, keep: float
         state: predicted ``mean (..., n)``, ``cov (..., n, n)``.
         index: the component (e.g. ``t_y``'s slot in the state vector).
         level: ``(...)`` the level it returns to.
-        keep: share of the offset from ``level`` kept, in ``(0, 1]`` (1: unchanged).
+        keep: share of the offset from ``level`` kept, in ``(0, 1]`` (1: the state itself).
         where: ``(...)`` bool.
 
     Example:
@@ -237,6 +237,8 @@ def return_to_level(state: GaussianState, index: int, level: Tensor, keep: float
         >>> r.mean.tolist()
         [[0.5, 0.5], [1.0, 0.5]]
     """
+    if keep == 1:
+        return state
     x = state.mean[..., index]
     mean = state.mean.clone()
     mean[..., index] = torch.where(where, level + keep * (x - level), x)
