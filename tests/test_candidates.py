@@ -8,7 +8,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from torchtrack.candidates import (CandidateTrack, Extrema, extrema_of_width, mirror_candidates,
+from torchtrack.candidates import (CandidateTrack, Extrema, extrema_of_width, inherit, mirror_candidates,
                                    nearest_extremum, new_track, reported_candidate,
                                    select_candidate, step_candidates, update_elimination,
                                    wrap_angle)
@@ -519,3 +519,14 @@ class TestFacing:
         v = torch.tensor([0.03, 0.01], dtype=F64)
         assert torch.allclose(out2.track.walk[0, 1], (1 - a) * out.track.walk[0, 0] + a * v)
         assert torch.allclose(out2.track.walk[0, 0], out2.track.walk[0, 1])
+
+
+def test_inherit_takes_the_source_slot_with_trailing_dims():
+    values = torch.arange(2 * 3 * 2).view(2, 3, 2)
+    added = torch.tensor([[False, True, False], [False, False, True]])
+    source = torch.tensor([[-1, 2, -1], [-1, -1, 0]])
+    got = inherit(values, added, source)
+    expected = values.clone()
+    expected[0, 1] = values[0, 2]
+    expected[1, 2] = values[1, 0]
+    assert torch.equal(got, expected)

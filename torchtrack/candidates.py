@@ -63,6 +63,7 @@ __all__ = [
     "reported_candidate",
     "walking_backwards",
     "smooth_walk",
+    "inherit",
     "select_candidate",
     "step_candidates",
 ]
@@ -410,6 +411,22 @@ def _horizontal_velocity(state: GaussianState, cfg: Config) -> Tensor | None:
     return torch.stack([state.mean[..., m + names.index("tx")], state.mean[..., m + names.index("tz")]], -1)
 
 
+def inherit(values: Tensor, added: Tensor, source: Tensor) -> Tensor:
+    """Per-slot ``values (..., K, *rest)`` with each slot added by (14) taking its source's.
+
+    ``added``, ``source``: ``(..., K)`` (:class:`CandidateStep`); ``source`` is ignored where
+    nothing was added.
+
+    Example:
+        >>> inherit(torch.tensor([[1, 2, 3]]), torch.tensor([[False, False, True]]),
+        ...         torch.tensor([[-1, -1, 0]])).tolist()
+        [[1, 2, 1]]
+    """
+    rest = (1,) * (values.dim() - source.dim())
+    idx = source.clamp(min=0).view(source.shape + rest).expand_as(values)
+    return torch.where(added.view(added.shape + rest), values.gather(source.dim() - 1, idx), values)
+
+
 def smooth_walk(walk: Tensor, state: GaussianState, alive: Tensor, added: Tensor, source: Tensor,
                 cfg: Config) -> Tensor:
     """The smoothed horizontal velocities ``(..., K, 2)`` after this frame **[choice]**.
@@ -430,8 +447,7 @@ def smooth_walk(walk: Tensor, state: GaussianState, alive: Tensor, added: Tensor
     v = _horizontal_velocity(state, cfg)
     if v is None:
         return torch.zeros_like(walk)
-    src = source.clamp(min=0).unsqueeze(-1).expand_as(walk)
-    walk = torch.where(added.unsqueeze(-1), walk.gather(-2, src), walk)
+    walk = inherit(walk, added, source)
     a = cfg.candidates.walk_smoothing
     return torch.where(alive.unsqueeze(-1), (1 - a) * walk + a * v.to(walk.dtype), 0)
 

@@ -317,9 +317,8 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
             extrema = cand.extrema_of_width(observation.ry_width_curve(cam, est.mean, cfg, grid), grid)
             cs = cand.step_candidates(est, state.track, extrema, criterion, observed, cfg, state.reported)
             est, track, reported = cs.state, cs.track, cs.reported
-            src = cs.source.clamp(min=0)
-            seen = torch.where(cs.added, observed.gather(-1, src), observed)
-            before = [None if t is None else torch.where(cs.added, t.gather(-1, src), t)
+            seen = cand.inherit(observed, cs.added, cs.source)
+            before = [None if t is None else cand.inherit(t, cs.added, cs.source)
                       for t in (state.unobserved, state.height)]
         else:
             track = cand.update_elimination(state.track, criterion, observed & state.track.alive, cfg).track

@@ -210,7 +210,7 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
     Hm = np.array(rows).reshape(-1, n)
     x_new, X_new, C, n_obs = gekf.update_gain(mean, cov, Hm, np.array(w_diag), np.array(resid), keep)
     if n_obs:
-        i_ry = _ry_slot(cfg)
+        i_ry = _slot(cfg, "ry")
         if i_ry is not None:
             x_new = x_new.copy()
             x_new[i_ry] = gekf.wrap(x_new[i_ry])
@@ -219,14 +219,10 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
             "region": reg_pixels, "shape_used": bool(shape_used), "behind": bool(behind), "blind": bool(blind)}
 
 
-def _ry_slot(cfg):
+def _slot(cfg, component):
+    """Index of a pose component in the free state, or None when it is not free."""
     names = gekf.free_names(cfg.state.free)
-    return names.index("ry") if "ry" in names else None
-
-
-def _ty_slot(cfg):
-    names = gekf.free_names(cfg.state.free)
-    return names.index("ty") if "ty" in names else None
+    return names.index(component) if component in names else None
 
 
 def walking_backwards(mean, cfg):
@@ -295,7 +291,7 @@ def step(state, cam, m, H, W, cfg):
     free = cfg.state.free
     K = len(state["alive"])
     means, covs = [], []
-    i_ty = _ty_slot(cfg)
+    i_ty = _slot(cfg, "ty")
     height = state.get("height")
     for k in range(K):
         F, U = motion_of(state, k, cfg)
@@ -326,7 +322,7 @@ def step(state, cam, m, H, W, cfg):
         behind[k], blind[k] = got["behind"], got["blind"]
     # (14), (15): candidates.
     observed = [n_obs[k] > 0 for k in range(K)]
-    i_ry = _ry_slot(cfg)
+    i_ry = _slot(cfg, "ry")
     alive, over, hist = list(state["alive"]), list(state["over_count"]), [list(h) for h in state["history"]]
     inside = list(state["was_inside"])
     before = [m.copy() for m in means]
