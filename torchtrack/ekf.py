@@ -219,7 +219,7 @@ def return_to_level(state: GaussianState, index: int, level: Tensor, keep: float
                     where: Tensor) -> GaussianState:
     """Mean reversion of one component of a prediction: ``x[index] <- level + keep (x[index] - level)``.
 
-    Applied where ``where`` holds; the covariance is left as predicted (wider than the linear
+    **[choice]** beyond SPEC (9)-(10), whose constant-velocity prediction it follows. Applied where ``where`` holds; the covariance is left as predicted (wider than the linear
     map's ``keep^2``, so the prediction is not made surer than (10) made it). The tracker uses it
     for a hidden walker's height, which bobs about a mean instead of trending
     (``ekf.height_return_unobserved``, docs/ekf.md).
