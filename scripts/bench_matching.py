@@ -7,11 +7,13 @@ Usage:
 Disparity at 320x240 with d_max 128 (129 displacements) and W 7; flow with
 R 10 (441 displacements); B = 1, 8, 32; eager and ``torch.compile``d (the
 per-chunk kernels), for a few chunk sizes. OpenCV StereoBM runs on the same
-image with numDisparities 128, blockSize 7. A rate is
+image with numDisparities 128, blockSize 7, with as many OpenCV threads as
+each row's torch threads, so every ratio compares like with like. A rate is
 ``B * H * W * displacements / seconds`` (best of ``--repeat``). ``--json``
-writes ``stereobm_rate``, ``disparity_rate``, ``flow_rate`` (best
-configuration at the largest B), ``ratio`` = disparity_rate / stereobm_rate,
-``peak_rss_gib`` and the full table.
+writes ``stereobm_rate`` (at the thread count of the best disparity
+configuration), ``stereobm_rates`` (per thread count), ``disparity_rate``,
+``flow_rate`` (best configuration at the largest B), ``ratio`` =
+disparity_rate / stereobm_rate, ``peak_rss_gib`` and the full table.
 """
 from __future__ import annotations
 
@@ -74,9 +76,12 @@ def main(argv=None) -> int:
     left1, right1 = scene(1)
     l8, r8 = left1[0].numpy().astype(np.uint8), right1[0].numpy().astype(np.uint8)
     bm = cv2.StereoBM_create(numDisparities=128, blockSize=7)
-    bm.compute(l8, r8)
-    t_bm = timed(lambda: bm.compute(l8, r8), max(args.repeat, 10))
-    stereobm_rate = H * W * 128 / t_bm
+    stereobm = {}  # threads -> (seconds, rate)
+    for threads in args.threads:
+        cv2.setNumThreads(threads)
+        bm.compute(l8, r8)
+        t_bm = timed(lambda: bm.compute(l8, r8), max(args.repeat, 10))
+        stereobm[threads] = (t_bm, H * W * 128 / t_bm)
 
     base = Config().replace(**{"matching.scale_with_width": False, "matching.d_max": 128,
                                "matching.flow_radius": 10, "matching.sad_window": 7})
@@ -84,7 +89,9 @@ def main(argv=None) -> int:
     rows = []
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}, "
           f"load average {os.getloadavg()[0]:.1f}")
-    print(f"StereoBM 320x240 D 128 W 7: {t_bm * 1e3:.2f} ms, {stereobm_rate / 1e6:,.0f} M pixel-disparities/s")
+    for threads, (t_bm, rate) in stereobm.items():
+        print(f"StereoBM 320x240 D 128 W 7, {threads} thread(s): {t_bm * 1e3:.2f} ms, "
+              f"{rate / 1e6:,.0f} M pixel-disparities/s")
     print(f"{'stage':<10} {'mode':<9} {'chunk':>5} {'thr':>3} {'B':>3} {'ms/frame':>9} {'M px-disp/s':>12} "
           f"{'x StereoBM':>10}")
     for b in args.batches:
@@ -93,6 +100,7 @@ def main(argv=None) -> int:
         runs = [("eager", c) for c in args.chunks] + [("compiled", args.compiled_chunk) for _ in modes[1:]]
         for threads in args.threads:
             torch.set_num_threads(threads)
+            bm_rate = stereobm[threads][1]
             for mode, chunk in runs:
                 cfg = base.replace(**{"matching.chunk": chunk, "matching.compile": mode == "compiled"})
                 for stage, fn, n_disp in (
@@ -102,13 +110,15 @@ def main(argv=None) -> int:
                     t = timed(fn, args.repeat)
                     rate = b * H * W * n_disp / t
                     rows.append({"stage": stage, "mode": mode, "chunk": chunk, "threads": threads, "B": b,
-                                 "seconds": t, "rate": rate, "ratio": rate / stereobm_rate})
+                                 "seconds": t, "rate": rate, "ratio": rate / bm_rate})
                     print(f"{stage:<10} {mode:<9} {chunk:>5} {threads:>3} {b:>3} {t / b * 1e3:9.1f} "
-                          f"{rate / 1e6:12,.0f} {rate / stereobm_rate:10.3f}", flush=True)
+                          f"{rate / 1e6:12,.0f} {rate / bm_rate:10.3f}", flush=True)
     big = max(args.batches)
     best = {s: max((r for r in rows if r["stage"] == s and r["B"] == big), key=lambda r: r["rate"])
             for s in ("disparity", "flow")}
-    out = {"stereobm_rate": stereobm_rate, "disparity_rate": best["disparity"]["rate"],
+    stereobm_rate = stereobm[best["disparity"]["threads"]][1]
+    out = {"stereobm_rate": stereobm_rate, "stereobm_rates": {str(k): v[1] for k, v in stereobm.items()},
+           "disparity_rate": best["disparity"]["rate"],
            "flow_rate": best["flow"]["rate"], "ratio": best["disparity"]["rate"] / stereobm_rate,
            "peak_rss_gib": peak_rss_gib(), "best": best, "table": rows,
            "torch": torch.__version__, "load_average": os.getloadavg()[0]}
