@@ -481,7 +481,7 @@ class TestRealImages:
         known = torch.from_numpy(gt > 0)
         valid = res.disp_valid[0] & known
         err = (res.disp[0] - torch.from_numpy(gt)).abs()[valid]
-        # the target: StereoBM (blockSize 7, 64 disparities) has 72 % coverage, 9.1 % bad > 1 px
+        # the target: StereoBM (blockSize 7, 64 disparities) has 72 % coverage, 9.1 % bad > 1 px
         assert valid.sum() / known.sum() > 0.9 * 0.72
         assert (err > 1).float().mean() < 0.091
 
@@ -497,6 +497,6 @@ class TestRealImages:
         known = torch.from_numpy((np.abs(gt) < 1e9).all(-1))
         valid = res.flow_valid[0] & known
         epe = (res.flow[0] + torch.from_numpy(gt)).norm(dim=-1)[valid]
-        # the target: below Farneback's 0.36 px at 40 % coverage or more
+        # the target: below Farneback's 0.36 px at 40 % coverage or more
         assert valid.sum() / known.sum() > 0.4
         assert epe.mean() < 0.36
