@@ -177,6 +177,73 @@ class TestPredict:
             predict(s, F, U)
 
 
+def ill_conditioned_problem(seed, n=8, M=4000):
+    """A float32 update like that of a hypothesis drifted close to the camera: Jacobians of
+    thousands of pixels per unit in some directions, so ``I + L^T J L`` has a condition
+    number of 1e8-1e9."""
+    gen = torch.Generator().manual_seed(seed)
+    Q, _ = torch.linalg.qr(torch.randn(n, n, generator=gen, dtype=F64))
+    ev = torch.tensor([1e-5, 1e-5, 2e-5, 3e-5, 2e-3, 2e-3, 3e-3, 3e-3], dtype=F64)
+    cov = Q @ torch.diag(ev) @ Q.T
+    scale = torch.tensor([5e3, 3e3, 1e3, 1e2, 1.0, 1e-2, 1e-3, 1e-3], dtype=F64)
+    R, _ = torch.linalg.qr(torch.randn(n, n, generator=gen, dtype=F64))
+    H = (torch.randn(M, n, generator=gen, dtype=F64) * scale) @ R.T
+    W = torch.rand(M, generator=gen, dtype=F64) + 0.1
+    r = torch.randn(M, generator=gen, dtype=F64)
+    mean = torch.randn(n, generator=gen, dtype=F64) * 0.1
+    return GaussianState(mean.float(), cov.float()), H.float(), W.float(), r.float()
+
+
+def plain_float32_inner(state, H, W):
+    """``I + L^T J L`` as float32 gives it, and whether float32 Cholesky factorises it."""
+    L = torch.linalg.cholesky(state.cov)
+    inner = torch.eye(state.cov.shape[-1]) + L.T @ ((H.T / W) @ H) @ L
+    return inner, torch.linalg.cholesky_ex(0.5 * (inner + inner.T)).info.item() == 0
+
+
+class TestIllConditionedUpdate:
+    """A lost hypothesis far off (near the camera) must not stop a batch nor come out as garbage."""
+
+    @pytest.mark.parametrize("seed", [0, 1, 2, 4])
+    def test_float32_equals_float64_of_the_same_inputs(self, seed):
+        s, H, W, r = ill_conditioned_problem(seed)
+        inner, factorises = plain_float32_inner(s, H, W)
+        assert inner.diagonal().sum() > 1e6  # beyond what float32 solves reliably
+        valid = torch.ones(H.shape[0], dtype=torch.bool)
+        out = update_information(s, H, W, r, valid)
+        ref = update_information(GaussianState(s.mean.double(), s.cov.double()), H.double(), W.double(),
+                                 r.double(), valid)
+        assert torch.isfinite(out.state.mean).all() and torch.isfinite(out.state.cov).all()
+        torch.testing.assert_close(out.state.cov, out.state.cov.T, rtol=0, atol=0)
+        assert torch.linalg.eigvalsh(out.state.cov.double()).min() > 0
+        scale = ref.state.mean.abs().max().item()
+        torch.testing.assert_close(out.state.mean.double(), ref.state.mean, rtol=0, atol=1e-5 * scale)
+        torch.testing.assert_close(out.state.cov.double(), ref.state.cov, rtol=0,
+                                   atol=1e-5 * ref.state.cov.abs().max().item())
+
+    def test_a_failing_factorisation_is_exercised(self):
+        # seed 1: float32 Cholesky of the inner matrix fails outright (it stopped a batch before)
+        s, H, W, r = ill_conditioned_problem(1)
+        assert not plain_float32_inner(s, H, W)[1]
+        out = update_information(s, H, W, r, torch.ones(H.shape[0], dtype=torch.bool))
+        assert torch.isfinite(out.state.mean).all() and torch.isfinite(out.state.cov).all()
+
+    def test_well_conditioned_neighbours_unchanged(self):
+        # the redone element does not touch the others of the batch
+        bad, Hb, Wb, rb = ill_conditioned_problem(1)
+        gen = torch.Generator().manual_seed(7)
+        good, H, W, r, _ = random_problem(gen, (), 8, Hb.shape[0])
+        good = GaussianState(good.mean.float(), good.cov.float())
+        H, W, r = H.float(), W.float(), r.float()
+        valid = torch.ones(2, Hb.shape[0], dtype=torch.bool)
+        both = update_information(GaussianState(torch.stack([good.mean, bad.mean]), torch.stack([good.cov, bad.cov])),
+                                  torch.stack([H, Hb]), torch.stack([W, Wb]), torch.stack([r, rb]), valid)
+        alone = update_information(good, H, W, r, valid[0])
+        torch.testing.assert_close(both.state.mean[0], alone.state.mean)
+        torch.testing.assert_close(both.state.cov[0], alone.state.cov)
+        assert torch.isfinite(both.state.cov[1]).all()
+
+
 class TestUpdate:
     @pytest.mark.parametrize("seed", range(12))
     def test_information_form_equals_gain_form(self, seed):

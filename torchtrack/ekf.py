@@ -256,6 +256,69 @@ def update_level(level: Tensor, value: Tensor, weight: float, where: Tensor) -> 
     return torch.where(where, (1 - weight) * level + weight * value, level)
 
 
+_COND_EPS = 0.1  # see _posterior: float32 redoes an update whose inner matrix has a trace above ~8e5
+
+
+def _posterior(mean: Tensor, cov: Tensor, Hm: Tensor, w_inv: Tensor, rm: Tensor
+               ) -> tuple[Tensor, Tensor, Tensor]:
+    """``x^, X^`` of :func:`update_information` from the masked ``H``, ``W^-1``, ``r``; and where it factorised."""
+    n = mean.shape[-1]
+    J = torch.einsum("...mi,...m,...mj->...ij", Hm, w_inv, Hm)
+    g = torch.einsum("...mi,...m->...i", Hm, w_inv * rm)
+    L = torch.linalg.cholesky(cov)
+    eye = torch.eye(n, dtype=L.dtype, device=L.device)
+    inner = eye + L.transpose(-1, -2) @ J @ L
+    L_inner, info = torch.linalg.cholesky_ex(_symmetrise(inner))
+    # X^ = L inner^-1 L^T = (L_inner^-1 L^T)^T (L_inner^-1 L^T)
+    A = torch.linalg.solve_triangular(L_inner, L.transpose(-1, -2).expand_as(inner), upper=False)
+    cov_post = _symmetrise(A.transpose(-1, -2) @ A)
+    mean_post = mean + (cov_post @ g.unsqueeze(-1)).squeeze(-1)
+    # inner >= I, so its trace bounds its condition number; beyond _COND_EPS / eps the
+    # float round-off of J and of the factor is no longer small against the posterior
+    cond = inner.diagonal(dim1=-2, dim2=-1).sum(-1)
+    ok = (info == 0) & (cond * torch.finfo(inner.dtype).eps <= _COND_EPS) & torch.isfinite(cond)
+    return mean_post, cov_post, ok
+
+
+def _redo_in_float64(state: GaussianState, Hm: Tensor, w_inv: Tensor, rm: Tensor, bad: Tensor,
+                     mean_post: Tensor, cov_post: Tensor) -> tuple[Tensor, Tensor]:
+    """The elements ``bad`` of the update again, in float64 and through an eigen-decomposition.
+
+    **[choice]** (SPEC 7) ``I + L^T J L`` is never below the identity, but a hypothesis that
+    has drifted somewhere degenerate (tens of centimetres in front of the camera, where the
+    Jacobians reach thousands of pixels per metre) gives it a condition number beyond 1e8;
+    in float32 round-off then makes it indefinite, so that the factorisation fails and would
+    stop the whole batch, or, where it still factorises, leaves a posterior many times off
+    (measured on random problems of that conditioning). The elements whose inner matrix has
+    a trace (a bound of its condition number, its eigenvalues being >= 1) above
+    ``_COND_EPS / eps`` of the dtype (about 8e5 in float32), or that do not factorise, are
+    recomputed, ``J`` and ``g`` included, in float64,
+    with ``X^ = B B^T``, ``B = L V Lambda^-1/2`` from ``I + L^T J L = V Lambda V^T`` and the
+    eigenvalues raised to 1 (their bound in exact arithmetic), so the result is symmetric
+    positive definite whatever is left of the round-off. The others keep the plain factor.
+    """
+    batch = bad.shape
+    n, M = state.mean.shape[-1], Hm.shape[-2]
+    f64 = torch.float64
+    mean = state.mean.expand(batch + (n,))[bad].to(f64)
+    cov = state.cov.expand(batch + (n, n))[bad].to(f64)
+    Hb = Hm.expand(batch + (M, n))[bad].to(f64)
+    wb = w_inv.expand(batch + (M,))[bad].to(f64)
+    rb = rm.expand(batch + (M,))[bad].to(f64)
+    J = torch.einsum("bmi,bm,bmj->bij", Hb, wb, Hb)
+    g = torch.einsum("bmi,bm->bi", Hb, wb * rb)
+    L = torch.linalg.cholesky(cov)
+    inner = torch.eye(n, dtype=f64, device=L.device) + L.transpose(-1, -2) @ J @ L
+    lam, V = torch.linalg.eigh(_symmetrise(inner))
+    B = L @ V * lam.clamp_min(1.0).rsqrt().unsqueeze(-2)
+    cov_b = _symmetrise(B @ B.transpose(-1, -2))
+    mean_b = mean + (cov_b @ g.unsqueeze(-1)).squeeze(-1)
+    mean_post, cov_post = mean_post.clone(), cov_post.clone()
+    mean_post[bad] = mean_b.to(mean_post.dtype)
+    cov_post[bad] = cov_b.to(cov_post.dtype)
+    return mean_post, cov_post
+
+
 def update_information(state: GaussianState, H: Tensor, W_diag: Tensor, residual: Tensor,
                        valid: Tensor) -> UpdateResult:
     """EKF update (12)-(13) in information form, and the criterion (15).
@@ -270,8 +333,10 @@ def update_information(state: GaussianState, H: Tensor, W_diag: Tensor, residual
     equal to ``K = X~ H^T (H X~ H^T + W)^-1``, ``x^ = x~ + K r``,
     ``X^ = (I - K H) X~`` of (12)-(13) without forming the ``m x m`` matrix.
     **[choice]** ``X~^-1`` is never formed: with ``X~ = L L^T`` (Cholesky),
-    ``X^ = L (I + L^T J L)^-1 L^T``, whose inner matrix is ``>= I`` and always
-    well conditioned. The result is symmetrised.
+    ``X^ = L (I + L^T J L)^-1 L^T``, whose inner matrix is ``>= I``; where float32
+    round-off still defeats its factorisation (a hypothesis drifted somewhere degenerate),
+    that element is recomputed in float64 (:func:`_redo_in_float64`). The result is
+    symmetrised.
 
     Elements with no valid observation keep the prediction exactly (masked,
     no branching). Values of ``H``, ``W_diag`` and ``residual`` where ``valid`` is
@@ -315,19 +380,12 @@ def update_information(state: GaussianState, H: Tensor, W_diag: Tensor, residual
     Hm = torch.where(valid.unsqueeze(-1), H, zero)
     rm = torch.where(valid, residual, zero)
 
-    J = torch.einsum("...mi,...m,...mj->...ij", Hm, w_inv, Hm)
-    g = torch.einsum("...mi,...m->...i", Hm, w_inv * rm)
     n_obs = valid.sum(-1)
     criterion = (w_inv * rm * rm).sum(-1) / n_obs.clamp(min=1).to(H.dtype)
 
-    L = torch.linalg.cholesky(state.cov)
-    eye = torch.eye(n, dtype=L.dtype, device=L.device)
-    inner = eye + L.transpose(-1, -2) @ J @ L
-    L_inner = torch.linalg.cholesky(_symmetrise(inner))
-    # X^ = L inner^-1 L^T = (L_inner^-1 L^T)^T (L_inner^-1 L^T)
-    A = torch.linalg.solve_triangular(L_inner, L.transpose(-1, -2).expand_as(inner), upper=False)
-    cov_post = _symmetrise(A.transpose(-1, -2) @ A)
-    mean_post = state.mean + (cov_post @ g.unsqueeze(-1)).squeeze(-1)
+    mean_post, cov_post, ok = _posterior(state.mean, state.cov, Hm, w_inv, rm)
+    if not bool(ok.all()):
+        mean_post, cov_post = _redo_in_float64(state, Hm, w_inv, rm, ~ok, mean_post, cov_post)
 
     observed = n_obs > 0
     mean = torch.where(observed.unsqueeze(-1), mean_post, state.mean)
