@@ -291,6 +291,20 @@ def test_target_leaving_the_image(demo):
     assert out.n_obs[0].sum() == 0
 
 
+@pytest.mark.parametrize("depth", [0.25, -1.0])
+def test_candidates_at_or_behind_the_camera(demo, depth):
+    # a lost candidate that has drifted to the camera (or behind it): prediction only, flagged, finite
+    trk = _started(demo)
+    mean = trk.state.est.mean.clone()
+    mean[..., 3] = depth  # t_z
+    trk.state = trk.state._replace(est=trk.state.est._replace(mean=mean))
+    for t in (4, 5):
+        out = trk.update(demo["left"][None, t], demo["right"][None, t])
+        assert out.flags[0] & FLAG_OUT_OF_IMAGE and out.flags[0] & FLAG_NO_OBSERVATION
+        assert torch.isfinite(out.state).all() and torch.isfinite(out.cov).all()
+        assert out.n_obs[0].sum() == 0
+
+
 def test_nan_image_is_an_error_before_any_state_changes(demo):
     trk = _started(demo)
     before = trk.state
