@@ -14,7 +14,7 @@ from torchtrack.config import Config
 from torchtrack.evaluation import heading_error_deg, position_error_m
 from torchtrack.synth.scenarios import load_scenario
 from torchtrack.synth.sequence import init_box, iter_frames
-from torchtrack.tracker import (FLAG_NO_OBSERVATION, FLAG_OUT_OF_IMAGE, FrameOutput, Tracker,
+from torchtrack.tracker import (FLAG_INCONSISTENT, FLAG_NO_OBSERVATION, FLAG_OUT_OF_IMAGE, FrameOutput, Tracker,
                                 describe_flags)
 
 CFG = Config()
@@ -289,6 +289,37 @@ def test_target_leaving_the_image(demo):
     assert out.flags[0] & FLAG_OUT_OF_IMAGE and out.flags[0] & FLAG_NO_OBSERVATION
     assert torch.isfinite(out.state).all() and torch.isfinite(out.cov).all()
     assert out.n_obs[0].sum() == 0
+
+
+def test_inconsistent_occluded_hypothesis_is_not_updated():
+    # the whole-update test of ekf.consistency_max: pixel observations (the first 6) whose mean
+    # r^2 / innovation is above the limit stop the update of an occluded hypothesis only
+    from torchtrack import shape
+    from torchtrack.tracker import _inconsistent
+    cfg = Config()
+    limit = cfg.ekf.consistency_max
+    assert limit > 0
+    innov = torch.ones(4, 1, 9)
+    r2 = torch.zeros(4, 1, 9)
+    r2[0, 0, :6] = 2 * limit         # inconsistent, occluded
+    r2[1, 0, :6] = 2 * limit         # inconsistent, not occluded
+    r2[2, 0, :6] = 0.5 * limit       # consistent, occluded
+    r2[3, 0, 6:] = 100.0             # only the shape components (not pixels) are off, occluded
+    valid = torch.ones(4, 1, 9, dtype=torch.bool)
+    reason = torch.tensor([[shape.REASON_OCCLUDED], [shape.REASON_USED], [shape.REASON_OCCLUDED],
+                           [shape.REASON_OCCLUDED]], dtype=torch.int8)
+    got = _inconsistent(r2, innov, valid, reason, 6, cfg)
+    assert got[:, 0].tolist() == [True, False, False, False]
+    # the mean is over the valid pixel observations only
+    valid2 = valid.clone()
+    valid2[0, 0, :5] = False
+    r2b = r2.clone()
+    r2b[0, 0, 5] = 0.1 * limit
+    assert not _inconsistent(r2b, innov, valid2, reason, 6, cfg)[0, 0]
+    assert not _inconsistent(r2, innov, torch.zeros_like(valid), reason, 6, cfg).any()   # nothing observed
+    off = cfg.replace(**{"ekf.consistency_max": 0.0})
+    assert not _inconsistent(r2, innov, valid, reason, 6, off).any()
+    assert describe_flags(torch.tensor([FLAG_INCONSISTENT | FLAG_NO_OBSERVATION])) == ["no_observation|inconsistent"]
 
 
 @pytest.mark.parametrize("depth", [0.25, -1.0])

@@ -51,6 +51,8 @@ __all__ = [
     "GaussianState",
     "UpdateResult",
     "free_pose_names",
+    "innovation",
+    "mean_ratio",
     "motion_model",
     "predict",
     "return_to_level",
@@ -420,11 +422,36 @@ def gate(state: GaussianState, H: Tensor, W_diag: Tensor, residual: Tensor, vali
     """
     if sigma <= 0:
         return valid
+    r2, innov = innovation(state, H, W_diag, residual, valid)
+    return valid & (r2 <= sigma * sigma * innov)
+
+
+def innovation(state: GaussianState, H: Tensor, W_diag: Tensor, residual: Tensor,
+               valid: Tensor) -> tuple[Tensor, Tensor]:
+    """``(r_i^2, H_i X~ H_i^T + W_i)`` per scalar observation (``r_i^2 = 0`` where not ``valid``).
+
+    The squared residual and its innovation variance: :func:`gate` keeps the observations
+    with ``r_i^2 <= sigma^2`` times the variance, :func:`mean_ratio` averages their ratio.
+
+    Example:
+        >>> s = GaussianState(torch.zeros(1), torch.eye(1))
+        >>> r2, v = innovation(s, torch.ones(2, 1), torch.ones(2), torch.tensor([2.0, 9.0]),
+        ...                    torch.tensor([True, False]))
+        >>> r2.tolist(), v.tolist()
+        ([4.0, 0.0], [2.0, 1.0])
+    """
     Hm = torch.where(valid.unsqueeze(-1), H, torch.zeros((), dtype=H.dtype, device=H.device))
     spread = torch.einsum("...mi,...ij,...mj->...m", Hm, state.cov, Hm)
     innov = spread + torch.where(valid, W_diag, torch.ones_like(W_diag))
     r = torch.where(valid, residual, torch.zeros_like(residual))
-    return valid & (r * r <= sigma * sigma * innov)
+    return r * r, innov
+
+
+def mean_ratio(r2: Tensor, innov: Tensor, valid: Tensor) -> Tensor:
+    """Mean of ``r_i^2 / innovation_i`` (:func:`innovation`) over the ``valid`` ones ``(..., M) -> (...)``; 0: none."""
+    n = valid.sum(-1)
+    ratio = torch.where(valid, r2 / innov, torch.zeros_like(r2))
+    return ratio.sum(-1) / n.clamp(min=1).to(r2.dtype)
 
 
 def observation_stride_mask(height: int, width: int, stride: int,

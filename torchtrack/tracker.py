@@ -40,6 +40,7 @@ __all__ = [
     "FLAG_OUT_OF_IMAGE",
     "FLAG_NO_SHAPE",
     "FLAG_ENDED",
+    "FLAG_INCONSISTENT",
     "describe_flags",
     "TrackerState",
     "FrameOutput",
@@ -55,8 +56,9 @@ FLAG_NO_OBSERVATION = 1  # no valid observation in the region: prediction only
 FLAG_OUT_OF_IMAGE = 2    # the predicted target is outside the image: prediction only
 FLAG_NO_SHAPE = 4        # shape not observed (failed region, occlusion, merged persons)
 FLAG_ENDED = 8           # the target's sequence has ended: state frozen
+FLAG_INCONSISTENT = 16   # occluded, and the region's observations contradict the prediction: prediction only
 FLAG_NAMES = {FLAG_NO_OBSERVATION: "no_observation", FLAG_OUT_OF_IMAGE: "out_of_image",
-              FLAG_NO_SHAPE: "no_shape", FLAG_ENDED: "ended"}
+              FLAG_NO_SHAPE: "no_shape", FLAG_ENDED: "ended", FLAG_INCONSISTENT: "inconsistent"}
 
 
 def describe_flags(flags: Tensor) -> list[str]:
@@ -287,6 +289,7 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
     reason = torch.zeros(B * K, dtype=torch.int8, device=mean.device)
     shape_obs = torch.zeros(B * K, 3, dtype=mean.dtype, device=mean.device)
     shape_used = torch.zeros(B * K, dtype=torch.bool, device=mean.device)
+    inconsistent = torch.zeros(B * K, dtype=torch.bool, device=mean.device)
     in_image = torch.zeros(B * K, dtype=torch.bool, device=mean.device)
     x0 = torch.zeros(B * K, dtype=torch.long, device=mean.device)
     y0 = torch.zeros_like(x0)
@@ -300,6 +303,7 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         mean[idx], cov[idx] = got.est.mean[:, 0], got.est.cov[:, 0]
         criterion[idx], n_obs[idx] = got.criterion[:, 0], got.n_obs[:, 0]
         reason[idx], shape_obs[idx], shape_used[idx] = got.reason[:, 0], got.shape_obs[:, 0], got.shape_used[:, 0]
+        inconsistent[idx] = got.inconsistent[:, 0]
         in_image[idx], x0[idx], y0[idx] = got.in_image[:, 0], got.x0[:, 0], got.y0[:, 0]
         region_out = torch.zeros((B * K,) + got.region.shape[2:], dtype=torch.bool, device=mean.device)
         region_out[idx] = got.region[:, 0]
@@ -347,6 +351,7 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
     flags = torch.where(n_obs[b_idx, reported] == 0, FLAG_NO_OBSERVATION, 0)
     flags = flags | torch.where(~in_image[b_idx, reported], FLAG_OUT_OF_IMAGE, 0)
     flags = flags | torch.where(~shape_used[b_idx, reported], FLAG_NO_SHAPE, 0)
+    flags = flags | torch.where(inconsistent.reshape(B, K)[b_idx, reported], FLAG_INCONSISTENT, 0)
     if active is not None:
         flags = flags | torch.where(~active, FLAG_ENDED, 0)
     out = FrameOutput(
@@ -372,6 +377,7 @@ class _Observed(NamedTuple):
     shape_used: Tensor
     in_image: Tensor
     posterior: Tensor | None = None
+    inconsistent: Tensor | None = None
 
 
 def _observe_and_update(pred: ekf.GaussianState, cam: Camera, seq: Tensor,
@@ -418,7 +424,8 @@ def _merge_groups(parts: list[_Observed], groups: list[Tensor]) -> _Observed:
 
     est = ekf.GaussianState(joined(lambda p: p.est.mean), joined(lambda p: p.est.cov))
     fields = {name: joined(lambda p, name=name: getattr(p, name))
-              for name in ("criterion", "n_obs", "x0", "y0", "reason", "shape_obs", "shape_used", "in_image")}
+              for name in ("criterion", "n_obs", "x0", "y0", "reason", "shape_obs", "shape_used", "in_image",
+                           "inconsistent")}
     region_ = joined(lambda p: padded(p.region, False))
     posterior = joined(lambda p: padded(p.posterior, math.nan))
     return _Observed(est=est, region=region_, posterior=posterior, **fields)
@@ -479,7 +486,12 @@ def _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) -> _Obser
     r_all = torch.cat([(obs - pix.h).reshape(N, K, -1), so.y - sp.h], -1)
     W_all = torch.cat([obs_var.reshape(N, K, -1), so.var], -1)
     v_all = torch.cat([pix_valid, shape_used.unsqueeze(-1).expand(N, K, 3)], -1)
-    v_all = ekf.gate(pred, H_all, W_all, r_all, v_all, cfg.ekf.gate_sigma)
+    r2, innov = ekf.innovation(pred, H_all, W_all, r_all, v_all)
+    sigma = cfg.ekf.gate_sigma
+    if sigma > 0:  # ekf.gate, sharing the innovations with the test below
+        v_all = v_all & (r2 <= sigma * sigma * innov)
+    inconsistent = _inconsistent(r2, innov, v_all, so.reason, pix_valid.shape[-1], cfg)
+    v_all = v_all & ~inconsistent.unsqueeze(-1)
     upd = ekf.update_information(pred, H_all, W_all, r_all, v_all)
     est = upd.state
     ry = _pose_slot(cfg, "ry")
@@ -487,8 +499,29 @@ def _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) -> _Obser
         wrapped = est.mean.clone()
         wrapped[..., ry] = cand.wrap_angle(wrapped[..., ry])
         est = ekf.GaussianState(wrapped, est.cov)
-    return _Observed(est, upd.criterion, upd.n_obs, reg, win.x0, win.y0, so.reason, so.y, shape_used,
-                     win.inside.flatten(2).any(-1))
+    return _Observed(est, upd.criterion, upd.n_obs, reg, win.x0, win.y0, so.reason, so.y, shape_used & ~inconsistent,
+                     win.inside.flatten(2).any(-1), inconsistent=inconsistent)
+
+
+def _inconsistent(r2: Tensor, innov: Tensor, valid: Tensor, reason: Tensor, n_pixel: int, cfg: Config) -> Tensor:
+    """``(N, K)`` bool: an occluded hypothesis whose pixel observations contradict it as a whole.
+
+    **[choice]** (SPEC 7) The gate tests each observation alone. Behind an occluder, after the
+    blind frames that widen the prediction, the occluder's own pixels can pass it one by one
+    (each at 2-3 innovation stds, with the large variances (18) of poorly textured windows)
+    and together pull the state onto the occluder. With the conservative variances (18) the
+    mean of ``r^2 / (H X~ H^T + W)`` over an update's pixel observations is 0.05-0.3 on the
+    synthetic scenarios, re-acquisitions included, and 1.1-1.5 where the occluder took the
+    state (docs/tracking.md): a hypothesis that the occlusion test of SPEC 6 calls occluded
+    and whose mean is above ``ekf.consistency_max`` is not updated this frame (prediction
+    only, flagged :data:`FLAG_INCONSISTENT`). 0 turns it off.
+    """
+    limit = cfg.ekf.consistency_max
+    if limit <= 0:
+        return torch.zeros(reason.shape, dtype=torch.bool, device=reason.device)
+    pix = valid[..., :n_pixel]
+    mean = ekf.mean_ratio(r2[..., :n_pixel], innov[..., :n_pixel], pix)
+    return (reason == shape.REASON_OCCLUDED) & pix.any(-1) & (mean > limit)
 
 
 def start(cam: Camera, m: MatchResult, seq: Tensor, cfg: Config,
