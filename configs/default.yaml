@@ -29,7 +29,7 @@ ekf:                   # SPEC 2 and 7, (9)-(13)
   obs_stride: 2        # every n-th pixel in x and y
   use_shape: true      # W_s and p_B in (11)
   gate_sigma: 3.0      # validation gate, innovation stds (0: off)
-  consistency_max: 0.5 # occluded: pixel observations with a mean r^2/(HXH^T+W) above this: no update (0: off)
+  consistency_max: 0.8 # occluded: pixel observations with a mean r^2/(HXH^T+W) above this: no update (0: off)
 
 matching:              # SPEC 3, (16)-(18)
   sad_window: 7

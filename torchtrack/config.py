@@ -109,7 +109,7 @@ class EKFConfig:
     obs_stride: int = _f(2, lo=1, doc="use every n-th pixel in x and y")
     use_shape: bool = _f(True, doc="use W_s and p_B in (11) (False: the paper's Fig. 10 ablation)")
     gate_sigma: float = _f(3.0, lo=0, doc="validation gate in innovation stds (0: off)")
-    consistency_max: float = _f(0.5, lo=0, doc="an occluded hypothesis whose pixel observations have a mean "
+    consistency_max: float = _f(0.8, lo=0, doc="an occluded hypothesis whose pixel observations have a mean "
                                                "r^2 / (H X H^T + W) above this is not updated (0: off)")
 
 

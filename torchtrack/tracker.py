@@ -510,11 +510,12 @@ def _inconsistent(r2: Tensor, innov: Tensor, valid: Tensor, reason: Tensor, n_pi
     blind frames that widen the prediction, the occluder's own pixels can pass it one by one
     (each at 2-3 innovation stds, with the large variances (18) of poorly textured windows)
     and together pull the state onto the occluder. With the conservative variances (18) the
-    mean of ``r^2 / (H X~ H^T + W)`` over an update's pixel observations is 0.05-0.3 on the
-    synthetic scenarios, re-acquisitions included, and 1.1-1.5 where the occluder took the
-    state (docs/tracking.md): a hypothesis that the occlusion test of SPEC 6 calls occluded
-    and whose mean is above ``ekf.consistency_max`` is not updated this frame (prediction
-    only, flagged :data:`FLAG_INCONSISTENT`). 0 turns it off.
+    mean of ``r^2 / (H X~ H^T + W)`` over an update's pixel observations has medians of
+    0.09-0.16 on the synthetic scenarios and is at most 0.67 there (at most 0.45 on the
+    hypotheses the occlusion test calls occluded, re-acquisitions included), against 1.1-1.5
+    where an occluder took the state (docs/tracking.md): a hypothesis that the occlusion test
+    of SPEC 6 calls occluded and whose mean is above ``ekf.consistency_max`` is not updated
+    this frame (prediction only, flagged :data:`FLAG_INCONSISTENT`). 0 turns it off.
     """
     limit = cfg.ekf.consistency_max
     if limit <= 0:
