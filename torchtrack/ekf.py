@@ -59,6 +59,7 @@ __all__ = [
     "update_level",
     "update_information",
     "gate",
+    "within_gate",
     "observation_stride_mask",
 ]
 
@@ -221,8 +222,9 @@ def return_to_level(state: GaussianState, index: int, level: Tensor, keep: float
                     where: Tensor) -> GaussianState:
     """Mean reversion of one component of a prediction: ``x[index] <- level + keep (x[index] - level)``.
 
-    **[choice]** beyond SPEC (9)-(10), whose constant-velocity prediction it follows. Applied where ``where`` holds; the covariance is left as predicted (wider than the linear
-    map's ``keep^2``, so the prediction is not made surer than (10) made it). The tracker uses it
+    **[choice]** beyond SPEC (9)-(10), whose constant-velocity prediction it follows. Applied
+    where ``where`` holds; the covariance is left as predicted (wider than the linear map's
+    ``keep^2``, so the prediction is not made surer than (10) made it). The tracker uses it
     for a hidden walker's height, which bobs about a mean instead of trending
     (``ekf.height_return_unobserved``, docs/ekf.md).
 
@@ -261,16 +263,20 @@ def update_level(level: Tensor, value: Tensor, weight: float, where: Tensor) -> 
 _COND_EPS = 0.1  # see _posterior: float32 redoes an update whose inner matrix has a trace above ~8e5
 
 
-def _posterior(mean: Tensor, cov: Tensor, Hm: Tensor, w_inv: Tensor, rm: Tensor
-               ) -> tuple[Tensor, Tensor, Tensor]:
-    """``x^, X^`` of :func:`update_information` from the masked ``H``, ``W^-1``, ``r``; and where it factorised."""
-    n = mean.shape[-1]
+def _inner(cov: Tensor, Hm: Tensor, w_inv: Tensor, rm: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``(I + L^T J L, g, L)`` of :func:`update_information` (``X~ = L L^T``), symmetrised."""
     J = torch.einsum("...mi,...m,...mj->...ij", Hm, w_inv, Hm)
     g = torch.einsum("...mi,...m->...i", Hm, w_inv * rm)
     L = torch.linalg.cholesky(cov)
-    eye = torch.eye(n, dtype=L.dtype, device=L.device)
-    inner = eye + L.transpose(-1, -2) @ J @ L
-    L_inner, info = torch.linalg.cholesky_ex(_symmetrise(inner))
+    eye = torch.eye(cov.shape[-1], dtype=L.dtype, device=L.device)
+    return _symmetrise(eye + L.transpose(-1, -2) @ J @ L), g, L
+
+
+def _posterior(mean: Tensor, cov: Tensor, Hm: Tensor, w_inv: Tensor, rm: Tensor
+               ) -> tuple[Tensor, Tensor, Tensor]:
+    """``x^, X^`` of :func:`update_information` from the masked ``H``, ``W^-1``, ``r``; and where it factorised."""
+    inner, g, L = _inner(cov, Hm, w_inv, rm)
+    L_inner, info = torch.linalg.cholesky_ex(inner)
     # X^ = L inner^-1 L^T = (L_inner^-1 L^T)^T (L_inner^-1 L^T)
     A = torch.linalg.solve_triangular(L_inner, L.transpose(-1, -2).expand_as(inner), upper=False)
     cov_post = _symmetrise(A.transpose(-1, -2) @ A)
@@ -307,11 +313,8 @@ def _redo_in_float64(state: GaussianState, Hm: Tensor, w_inv: Tensor, rm: Tensor
     Hb = Hm.expand(batch + (M, n))[bad].to(f64)
     wb = w_inv.expand(batch + (M,))[bad].to(f64)
     rb = rm.expand(batch + (M,))[bad].to(f64)
-    J = torch.einsum("bmi,bm,bmj->bij", Hb, wb, Hb)
-    g = torch.einsum("bmi,bm->bi", Hb, wb * rb)
-    L = torch.linalg.cholesky(cov)
-    inner = torch.eye(n, dtype=f64, device=L.device) + L.transpose(-1, -2) @ J @ L
-    lam, V = torch.linalg.eigh(_symmetrise(inner))
+    inner, g, L = _inner(cov, Hb, wb, rb)
+    lam, V = torch.linalg.eigh(inner)
     B = L @ V * lam.clamp_min(1.0).rsqrt().unsqueeze(-2)
     cov_b = _symmetrise(B @ B.transpose(-1, -2))
     mean_b = mean + (cov_b @ g.unsqueeze(-1)).squeeze(-1)
@@ -422,8 +425,12 @@ def gate(state: GaussianState, H: Tensor, W_diag: Tensor, residual: Tensor, vali
     """
     if sigma <= 0:
         return valid
-    r2, innov = innovation(state, H, W_diag, residual, valid)
-    return valid & (r2 <= sigma * sigma * innov)
+    return within_gate(*innovation(state, H, W_diag, residual, valid), valid, sigma)
+
+
+def within_gate(r2: Tensor, innov: Tensor, valid: Tensor, sigma: float) -> Tensor:
+    """:func:`gate` from the innovations of :func:`innovation` (``sigma <= 0``: ``valid``)."""
+    return valid & (r2 <= sigma * sigma * innov) if sigma > 0 else valid
 
 
 def innovation(state: GaussianState, H: Tensor, W_diag: Tensor, residual: Tensor,

@@ -486,10 +486,9 @@ def _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) -> _Obser
     r_all = torch.cat([(obs - pix.h).reshape(N, K, -1), so.y - sp.h], -1)
     W_all = torch.cat([obs_var.reshape(N, K, -1), so.var], -1)
     v_all = torch.cat([pix_valid, shape_used.unsqueeze(-1).expand(N, K, 3)], -1)
+    # ekf.gate, its innovations shared with the consistency test
     r2, innov = ekf.innovation(pred, H_all, W_all, r_all, v_all)
-    sigma = cfg.ekf.gate_sigma
-    if sigma > 0:  # ekf.gate, sharing the innovations with the test below
-        v_all = v_all & (r2 <= sigma * sigma * innov)
+    v_all = ekf.within_gate(r2, innov, v_all, cfg.ekf.gate_sigma)
     inconsistent = _inconsistent(r2, innov, v_all, so.reason, pix_valid.shape[-1], cfg)
     v_all = v_all & ~inconsistent.unsqueeze(-1)
     upd = ekf.update_information(pred, H_all, W_all, r_all, v_all)
@@ -499,7 +498,7 @@ def _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) -> _Obser
         wrapped = est.mean.clone()
         wrapped[..., ry] = cand.wrap_angle(wrapped[..., ry])
         est = ekf.GaussianState(wrapped, est.cov)
-    return _Observed(est, upd.criterion, upd.n_obs, reg, win.x0, win.y0, so.reason, so.y, shape_used & ~inconsistent,
+    return _Observed(est, upd.criterion, upd.n_obs, reg, win.x0, win.y0, so.reason, so.y, shape_used,
                      win.inside.flatten(2).any(-1), inconsistent=inconsistent)
 
 
