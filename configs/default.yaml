@@ -29,6 +29,8 @@ ekf:                   # SPEC 2 and 7, (9)-(13)
   obs_stride: 2        # every n-th pixel in x and y
   use_shape: true      # W_s and p_B in (11)
   gate_sigma: 3.0      # validation gate, innovation stds (0: off)
+  facing_std: 20.0     # [choice] deg; the walking direction observes r_y (0: off, the paper's (11))
+  facing_speed: 0.012  # m/frame; slower hypotheses are not observed by their walking direction
   consistency_max: 0.8 # occluded: pixel observations with a mean r^2/(HXH^T+W) above this: no update (0: off)
 
 matching:              # SPEC 3, (16)-(18)
@@ -102,6 +104,7 @@ init:                  # SPEC 9
   std_rate_rot: 0.05
   std_rate_trans: 0.05
   min_pixels: 20       # fewer moving pixels: no motion
-  static_ratio: 0.05   # rectangle moving less than this share: static target
   depth_estimate: mode # mode | mean (Z_m of S_v)
   ry_samples: 360      # r_y grid for W_s(r_y) = W_s
+  extrema: true        # [choice] also a candidate at each extremum of W_s(r_y) in the free slots
+  extrema_gap: 20.0    # deg; an extremum this close to a solution adds none

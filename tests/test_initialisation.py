@@ -9,7 +9,7 @@ from torchtrack.camera import Camera
 from torchtrack.candidates import wrap_angle
 from torchtrack.config import Config
 from torchtrack.initialisation import first_frame, heading_solutions, initial_covariance, initialise
-from torchtrack.person import render_person
+from torchtrack.person import render_person, shoulder_width_curve
 
 try:
     from tests.golden import initialisation as golden
@@ -47,7 +47,7 @@ def model_dict(cfg):
 def golden_params(cfg):
     ic, sc = cfg.init, cfg.shape
     return dict(init_flow=ic.init_flow, init_disp=ic.init_disp, min_pixels=ic.min_pixels,
-                static_ratio=ic.static_ratio, depth_estimate=ic.depth_estimate, n_top=sc.n_top,
+                depth_estimate=ic.depth_estimate, n_top=sc.n_top,
                 gap=sc.gap, n_rows=sc.n_shoulder_rows)
 
 
@@ -120,13 +120,12 @@ class TestHeadingSolutions:
 
 class TestInitialise:
     def test_recovers_translation_and_heading(self):
-        cfg = Config()
+        cfg = Config().replace(**{"init.extrema": False})
         cam, flow, fv, disp, dv, q = scene(POSES, holes=0.02)
         out = initialise(cam, flow, fv, disp, dv, cfg)
         K = cfg.candidates.max_candidates
         assert out.state.mean.shape == (3, K, 8) and out.state.cov.shape == (3, K, 8, 8)
         assert out.alive.shape == (3, K) and out.region.shape == (3, H, W) and out.ok.all()
-        assert not out.alive[:, 4:].any()
         for b, (ry, tx, ty, tz) in enumerate(POSES):
             alive = out.alive[b]
             assert 1 <= int(alive.sum()) <= 4
@@ -138,6 +137,79 @@ class TestInitialise:
             assert float(err_t) < 0.06, (b, cand[k, 1:4])
             assert cand[:, 4:].abs().max() == 0     # rates 0
         assert torch.equal(out.state.cov[0, 0], initial_covariance(cfg))
+
+    def test_extrema_of_the_width_curve_are_extra_candidates(self):
+        cfg = Config()
+        cam, flow, fv, disp, dv, q = scene(POSES, holes=0.02)
+        plain = initialise(cam, flow, fv, disp, dv, cfg.replace(**{"init.extrema": False}))
+        out = initialise(cam, flow, fv, disp, dv, cfg)
+        assert torch.equal(out.alive[:, :4], plain.alive[:, :4])
+        torch.testing.assert_close(out.state.mean[:, :4][plain.alive[:, :4]],
+                                   plain.state.mean[:, :4][plain.alive[:, :4]])
+        gap = math.radians(cfg.init.extrema_gap)
+        grid = torch.linspace(-math.pi, math.pi, 721)[:-1]
+        for b in range(3):
+            extra = out.alive[b, 4:]
+            assert 1 <= int(extra.sum()) <= 4
+            solutions = out.state.mean[b, :4][out.alive[b, :4], 0]
+            for cand in out.state.mean[b, 4:][extra]:
+                # Apart from every solution, and at a local extremum of W_s(r_y) at its own translation.
+                ry, t = cand[0], cand[1:4]
+                assert float(wrap_angle(solutions - ry).abs().min()) >= gap
+                qq = torch.cat([torch.zeros(1), ry[None], torch.zeros(1), t]).reshape(1, 1, 6)
+                w = shoulder_width_curve(cam.index(slice(b, b + 1)), qq, cfg.model,
+                                         ry + torch.tensor([-0.05, 0.0, 0.05])).reshape(3)
+                tol = 1e-3   # px: the side-view minimum of the stadium is flat to float32 rounding
+                assert bool((w[1] >= w[[0, 2]] - tol).all() | (w[1] <= w[[0, 2]] + tol).all()), (b, w)
+
+    def test_few_moving_pixels_in_a_rectangle_start_from_the_depth_layer(self):
+        # Walking towards the camera: only the swinging legs move (more than 5 % of the rectangle).
+        cfg = Config()
+        cam, flow, fv, disp, dv, q = scene([(math.pi, 0.0, 1.0, 3.0)], holes=0.02)
+        box = person_box(q)
+        rows = torch.arange(H)[:, None].expand(H, W)
+        legs = rows > 0.5 * (box[0, 1] + box[0, 3]) + 10
+        flow = flow * legs[None, ..., None]
+        moving = (flow.norm(dim=-1) > cfg.init.init_flow) & fv
+        box_area = (box[0, 2] - box[0, 0] + 1) * (box[0, 3] - box[0, 1] + 1)
+        assert 0.05 < float(moving.sum()) / float(box_area) < 0.3
+        out = initialise(cam, flow, fv, disp, dv, cfg, boxes=box)
+        assert out.ok.all()
+        m = first_frame(cam, flow, fv, disp, dv, cfg, cfg.model, box, torch.ones(1, dtype=torch.bool))
+        on = render_person(cam, q, cfg.model, H, W).hit[0, 0]
+        assert float((m.s_0[0] & on).sum()) > 0.9 * float((on & dv[0]).sum())   # the whole person
+        cand = out.state.mean[0][out.alive[0]]
+        k = wrap_angle(cand[:, 0] - math.pi).abs().argmin()
+        assert math.degrees(float(wrap_angle(cand[k, 0] - math.pi).abs())) < 8.0
+        assert float((cand[k, 1:4] - q[0, 0, 3:]).norm()) < 0.06
+
+    def test_rectangle_layer_matches_golden(self):
+        cfg = Config()
+        cam, flow, fv, disp, dv, q = scene(POSES[:1], dtype=F64, holes=0.05)
+        box = person_box(q, pad=12).to(F64)
+        disp[0, :, int(box[0, 2]) - 4:] = disp[0, 40, 80]          # a wall strip at the person's depth, apart
+        disp[0, :, int(box[0, 2]) - 8:int(box[0, 2]) - 4] = BACKGROUND_DISP
+        got = first_frame(cam, flow, fv, disp, dv, cfg, cfg.model, box, torch.ones(1, dtype=torch.bool))
+        want = golden.first_frame(flow[0].numpy(), fv[0].numpy(), disp[0].numpy(), dv[0].numpy(),
+                                  F, CX, CY, BASE, CAM_H, box[0].tolist(), model_dict(cfg), golden_params(cfg))
+        assert np.array_equal(got.s_v[0].numpy(), want["s_v"])
+        assert float(got.z_m[0]) == pytest.approx(want["z_m"], abs=1e-9)
+        assert np.array_equal(got.s_0[0].numpy(), want["s_0"])
+        strip = torch.zeros(H, W, dtype=torch.bool)
+        strip[:, int(box[0, 2]) - 4:int(box[0, 2]) + 1] = True
+        assert not (got.s_0[0] & strip).any()                    # same depth, not connected: left out
+        assert float(got.width[0]) == pytest.approx(want["width"], abs=1e-9)
+
+    def test_start_outside_the_rectangle_is_not_a_start(self):
+        # A rectangle around a small flat patch: the model's body origin falls below the rectangle.
+        cfg = Config()
+        cam, flow, fv, disp, dv, q = scene(POSES[:1])
+        disp[:] = BACKGROUND_DISP
+        disp[0, 40:60, 70:90] = F * BASE / 3.0
+        flow[:] = 0.0
+        box = torch.tensor([[70.0, 40.0, 89.0, 59.0]])
+        out = initialise(cam, flow, fv, disp, dv, cfg, boxes=box)
+        assert not out.ok.any() and not out.alive.any()
 
     def test_static_target_without_rectangle_is_an_error(self):
         cfg = Config()

@@ -109,6 +109,9 @@ class EKFConfig:
     obs_stride: int = _f(2, lo=1, doc="use every n-th pixel in x and y")
     use_shape: bool = _f(True, doc="use W_s and p_B in (11) (False: the paper's Fig. 10 ablation)")
     gate_sigma: float = _f(3.0, lo=0, doc="validation gate in innovation stds (0: off)")
+    facing_std: float = _f(20.0, lo=0, hi=180, doc="deg; the direction of a walking hypothesis' velocity observes its "
+                                                  "heading r_y with this std (0: off, the paper's (11))")
+    facing_speed: float = _f(0.012, lo=0, doc="m/frame; slower hypotheses are not observed by their walking direction")
     consistency_max: float = _f(0.8, lo=0, doc="an occluded hypothesis whose pixel observations have a mean "
                                                "r^2 / (H X H^T + W) above this is not updated (0: off)")
 
@@ -228,11 +231,12 @@ class InitConfig:
     std_rate_rot: float = _f(0.05, lo=0, lo_open=True, doc="initial std of the rotation rate")
     std_rate_trans: float = _f(0.05, lo=0, lo_open=True, doc="initial std of the velocity")
     min_pixels: int = _f(20, lo=1, doc="fewer moving pixels than this: no motion (a static target)")
-    static_ratio: float = _f(0.05, lo=0, hi=1,
-                             doc="a rectangle with fewer moving pixels than this share is a static target")
     depth_estimate: str = _f("mode", choices=("mode", "mean"),
                              doc="Z_m: the disparity gathering most of S_v within init_disp, or the plain mean")
     ry_samples: int = _f(360, lo=8, doc="grid of r_y over one turn for solving W_s(r_y) = W_s")
+    extrema: bool = _f(True, doc="also start a candidate at each extremum of W_s(r_y) (front, back, sides) that "
+                                 "is not within extrema_gap of a solution, in the free slots")
+    extrema_gap: float = _f(20.0, lo=0, hi=180, doc="deg; an extremum this close to a solution adds no candidate")
 
 
 @dataclass(frozen=True)

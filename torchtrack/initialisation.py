@@ -3,15 +3,16 @@
 The camera is static in the first frame pair, so the moving pixels belong to
 persons. Per target ``b``:
 
-1. ``S_v`` = pixels with valid flow of magnitude ``> init_flow`` (inside the
-   target's rectangle when it has one). A target with a rectangle that shows
-   (almost) no motion -- fewer moving pixels than ``static_ratio`` of the
-   rectangle -- is a static target: ``S_v`` is then the rectangle's pixels with
-   valid disparity (the paper's rectangle case). Without a rectangle, fewer than
-   ``min_pixels`` moving pixels is an error.
-   **[choice]** For a static target ``Z_m`` is taken from the rectangle's
-   central half (half its width and height): a rectangle drawn around a person
-   holds as much wall as person, but its centre is the person.
+1. ``S_v`` = pixels with valid flow of magnitude ``> init_flow`` (without a
+   rectangle: fewer than ``min_pixels`` of them is an error). **[choice]** With
+   a rectangle, moving or not, ``S_v`` is the rectangle's pixels with valid
+   disparity, and ``Z_m`` is taken from its moving pixels and its central half
+   (half its width and height): a rectangle drawn around a person holds as much
+   wall as person, but its centre is the person, and the moving pixels of a
+   person walking towards the camera are only the swinging limbs (a share of
+   moving pixels decided the rectangle case before, and the limbs alone gave a
+   shoulder width of 0). ``S_0`` is then the part of the depth layer that is
+   8-connected to the central half: the dominant connected depth layer.
 2. ``Z_m`` = the disparity of ``S_v``; ``S_0 = {i in S_v : |d_i - Z_m| < init_disp}``.
    **[choice]** (``depth_estimate``) ``mode``: the ``Z_m`` gathering the most
    pixels of ``S_v`` within ``init_disp`` (the mean of those pixels), robust to
@@ -41,8 +42,17 @@ persons. Per target ``b``:
    crossing, the extrema of ``W_s(r_y)`` nearest in width (both of a symmetric
    pair). After the per-candidate depth, each candidate's ``r_y`` is solved
    again on its own curve (the crossing nearest to the first one).
+   **[choice]** (``extrema``) The extrema of ``W_s(r_y)`` (front, back and the
+   two sides) further than ``extrema_gap`` from every solution are candidates
+   too, in the free slots: a shoulder width measured a few pixels off (the SAD
+   window's fattening, an untextured or striped shirt) moves every solution
+   far when the width is near an extremum, and a candidate at an extremum has
+   no gradient to leave it; criterion (15) and the elimination choose.
 6. Rates 0; covariance ``diag(std_rot^2 | std_trans^2 | std_rate_rot^2 | std_rate_trans^2)``
    on the free components.
+7. **[choice]** A candidate whose body origin does not project into the
+   target's rectangle is dropped; a target left without candidates is not
+   initialised (``ok`` False).
 
 Example:
     >>> import math, torch
@@ -57,8 +67,8 @@ Example:
     >>> flow = torch.stack([hit.hit[:, 0] * 2.0, torch.zeros_like(disp)], -1)
     >>> valid = torch.ones(1, 240, 320, dtype=torch.bool)
     >>> init = initialise(cam, flow, valid, disp, valid, cfg)
-    >>> init.ok.tolist(), int(init.alive.sum())
-    ([True], 4)
+    >>> init.ok.tolist(), int(init.alive[0, :4].sum()), int(init.alive[0, 4:].sum())  # 4 solutions, 4 extrema
+    ([True], 4, 4)
     >>> ry = init.state.mean[0, :4, 0]
     >>> bool((ry - 2.2).abs().min() < math.radians(10))
     True
@@ -71,7 +81,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from torchtrack.camera import Camera, back_project, check_camera, transform_points
+from torchtrack.camera import Camera, back_project, check_camera, project, transform_points
 from torchtrack.candidates import extrema_of_width, wrap_angle
 from torchtrack.config import Config, ModelConfig
 from torchtrack.ekf import GaussianState, free_pose_names
@@ -195,6 +205,28 @@ def _depth_mode(disp: Tensor, mask: Tensor, width: float, depth_estimate: str) -
     return (disp * wn).sum(-1) / wn.sum(-1).clamp_min(1)
 
 
+def _connected_to(seed: Tensor, allowed: Tensor, check_every: int = 8) -> Tensor:
+    """Pixels of ``allowed (B, H, W)`` 8-connected within ``allowed`` to a pixel of ``seed``.
+
+    Grown by 3x3 dilations until nothing changes (checked every ``check_every`` steps).
+
+    Example:
+        >>> m = torch.tensor([[[1, 1, 0, 1], [0, 1, 0, 1]]], dtype=torch.bool)
+        >>> s = torch.zeros_like(m); s[0, 0, 0] = True
+        >>> _connected_to(s, m).int().tolist()
+        [[[1, 1, 0, 0], [0, 1, 0, 0]]]
+    """
+    cur = seed & allowed
+    H, W = allowed.shape[-2:]
+    for step in range(H * W):
+        grown = torch.nn.functional.max_pool2d(cur[:, None].to(torch.float32), 3, 1, 1)[:, 0] > 0
+        grown = grown & allowed
+        if step % check_every == check_every - 1 and bool((grown == cur).all()):
+            break
+        cur = grown
+    return cur
+
+
 def _first_row(mask: Tensor, n_top: int) -> tuple[Tensor, Tensor]:
     """Uppermost row ``(B,)`` of ``mask (B, H, W)`` with more than ``n_top`` pixels, and whether one exists."""
     enough = mask.sum(-1) > n_top
@@ -264,6 +296,14 @@ def heading_solutions(cam: Camera, q: Tensor, width: Tensor, model: ModelConfig,
     return wrap_angle(ry), valid
 
 
+def _extrema_headings(cam: Camera, q: Tensor, model: ModelConfig, samples: int, n: int) -> tuple[Tensor, Tensor]:
+    """The first ``n`` extrema of ``W_s(r_y)`` at the poses ``q (B, 1, 6)``: ``ry (B, n)`` and ``valid (B, n)``."""
+    step = 2 * math.pi / samples
+    grid = -math.pi + step * torch.arange(1, samples + 1, dtype=q.dtype, device=q.device)
+    ext = extrema_of_width(shoulder_width_curve(cam, q, model, grid), grid, max_extrema=n)
+    return ext.ry[:, 0], ext.valid[:, 0]
+
+
 def _with_ry(q: Tensor, ry: Tensor) -> Tensor:
     onehot = torch.zeros(6, dtype=q.dtype, device=q.device)
     onehot[1] = 1.0
@@ -274,6 +314,15 @@ def _curve_at(cam: Camera, q: Tensor, ry: Tensor, model: ModelConfig) -> Tensor:
     """``W_s`` at poses ``q (B, K, 6)`` with ``r_y = ry (B, K, E)`` -> ``(B, K, E)``."""
     qe = _with_ry(q.unsqueeze(-2).expand(ry.shape + (6,)), ry)
     return shoulder(cam, qe.reshape(q.shape[0], -1, 6), model).width.reshape(ry.shape)
+
+
+def _in_box(cam: Camera, t_w: Tensor, boxes: Tensor) -> Tensor:
+    """``(B, C)`` bool: world points ``t_w (B, C, 3)`` in front of the camera project into ``boxes (B, 4)``."""
+    p_c = transform_points(cam.Q_wc.reshape(-1, 1, 4, 4), t_w)
+    uv = project(cam, p_c)
+    b = boxes[:, None]
+    return ((p_c[..., 2] > 0) & (uv[..., 0] >= b[..., 0]) & (uv[..., 0] <= b[..., 2])
+            & (uv[..., 1] >= b[..., 1]) & (uv[..., 1] <= b[..., 3]))
 
 
 def _camera_to_world(cam: Camera, p_c: Tensor) -> Tensor:
@@ -341,37 +390,52 @@ def initialise(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp
     s_0, ok, w_obs, p_b, z_s, q0 = m.s_0, m.ok, m.width, m.p_b, m.z_s, m.q0
     ic = cfg.init
 
-    # Headings at the first translation, then per-candidate depth of O_b and headings again.
+    # Headings at the first translation: the crossings of W_s(r_y) = W_s, then (init.extrema)
+    # the extrema of W_s(r_y) as further hypotheses; per-candidate depth of O_b, crossings again.
     ry, valid = heading_solutions(cam, q0, w_obs[:, None], model, ic.ry_samples)       # (B, 1, 4)
     ry, valid = ry[:, 0], valid[:, 0]
+    C = MAX_SOLUTIONS
+    if ic.extrema and K > MAX_SOLUTIONS:
+        ext_ry, ext_valid = _extrema_headings(cam, q0, model, ic.ry_samples, min(K, 2 * MAX_SOLUTIONS) - C)
+        ry, valid = torch.cat([ry, ext_ry], -1), torch.cat([valid, ext_valid], -1)
+        C = ry.shape[-1]
     ray_b = back_project(cam, p_b, torch.ones_like(z_s))                                 # (B, 3), z = 1
-    q_c = _with_ry(q0.expand(B, MAX_SOLUTIONS, 6), ry)
-    for _ in range(2):
-        delta = _surface_offset(cam, q_c, _rays_over_model(cam, q_c, model), model)     # (B, 4)
-        t_c = _camera_to_world(cam, ray_b[:, None] * (z_s[:, None] + delta)[..., None])   # (B, 4, 3)
+    q_c = _with_ry(q0.expand(B, C, 6), ry)
+    for _ in range(2):   # the solutions and the extrema apart: the solutions do not depend on init.extrema
+        delta = torch.cat([_surface_offset(cam, g, _rays_over_model(cam, g, model), model)
+                           for g in q_c.split(MAX_SOLUTIONS, 1)], 1)                   # (B, C)
+        t_c = _camera_to_world(cam, ray_b[:, None] * (z_s[:, None] + delta)[..., None])   # (B, C, 3)
         q_c = torch.cat([q_c[..., :3], t_c], -1)
-    again, valid_again = heading_solutions(cam, q_c, w_obs[:, None].expand(B, MAX_SOLUTIONS), model,
+    q_x = q_c[:, :MAX_SOLUTIONS]
+    again, valid_again = heading_solutions(cam, q_x, w_obs[:, None].expand(B, MAX_SOLUTIONS), model,
                                            ic.ry_samples)                                # (B, 4, 4)
-    gap = wrap_angle(again - ry[..., None]).abs()
+    gap = wrap_angle(again - ry[:, :MAX_SOLUTIONS, None]).abs()
     gap = torch.where(valid_again, gap, torch.full_like(gap, math.inf))
     pick = gap.argmin(-1, keepdim=True)
-    ry = torch.where(valid_again.any(-1), again.gather(-1, pick)[..., 0], ry)
+    ry_x = torch.where(valid_again.any(-1), again.gather(-1, pick)[..., 0], ry[:, :MAX_SOLUTIONS])
+    ry = torch.cat([ry_x, ry[:, MAX_SOLUTIONS:]], -1)
     q_c = _with_ry(q_c, ry)
 
-    # Two first-pass solutions may settle on the same crossing: keep the first.
-    close = wrap_angle(ry[..., :, None] - ry[..., None, :]).abs() < _SAME_RY
-    earlier = torch.ones(MAX_SOLUTIONS, MAX_SOLUTIONS, dtype=torch.bool, device=dev).tril(-1)
+    # Two hypotheses may settle on the same heading: keep the first (crossings before extrema).
+    near = torch.where(torch.arange(C, device=dev) < MAX_SOLUTIONS, _SAME_RY, ic.extrema_gap * math.pi / 180)
+    close = wrap_angle(ry[..., :, None] - ry[..., None, :]).abs() < near[:, None]
+    earlier = torch.ones(C, C, dtype=torch.bool, device=dev).tril(-1)
     valid = valid & ~(close & earlier & valid[..., None, :]).any(-1)
 
+    # A start whose body origin does not project into the target's rectangle is not a start.
+    if boxes is not None:
+        valid = valid & (_in_box(cam, q_c[..., 3:6], boxes.to(dev, dtype)) | ~given[:, None])
+    ok = ok & valid.any(-1)
+
     # States in K slots.
-    alive4 = valid & ok[:, None]
+    alive_c = valid & ok[:, None]
     full = torch.cat([q_c, torch.zeros_like(q_c)], -1)
-    free = to_free(full, cfg.state.free)                                                  # (B, 4, n)
-    first = alive4.to(torch.uint8).argmax(-1)
+    free = to_free(full, cfg.state.free)                                                  # (B, C, n)
+    first = alive_c.to(torch.uint8).argmax(-1)
     fill = free.gather(1, first[:, None, None].expand(B, 1, free.shape[-1]))
-    free = torch.where(alive4[..., None], free, fill)
-    mean = torch.cat([free, fill.expand(B, K - MAX_SOLUTIONS, free.shape[-1])], 1)
-    alive = torch.cat([alive4, torch.zeros(B, K - MAX_SOLUTIONS, dtype=torch.bool, device=dev)], 1)
+    free = torch.where(alive_c[..., None], free, fill)
+    mean = torch.cat([free, fill.expand(B, K - C, free.shape[-1])], 1)
+    alive = torch.cat([alive_c, torch.zeros(B, K - C, dtype=torch.bool, device=dev)], 1)
     cov = initial_covariance(cfg, dtype, dev).expand(B, K, -1, -1).clone()
     return Initialisation(GaussianState(mean, cov), alive, s_0, ok)
 
@@ -396,18 +460,18 @@ def first_frame(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, dis
                  ((v_img - 0.5 * (bx[:, 1] + bx[:, 3])).abs() <= 0.25 * (bx[:, 3] - bx[:, 1]))
         in_box = in_box | ~given[:, None, None]
     moving = flow_valid & (flow.norm(dim=-1) > ic.init_flow) & in_box
-    n_moving = moving.sum((-2, -1))
-    box_pixels = in_box.sum((-2, -1)).to(dtype)
-    static = torch.where(given, n_moving.to(dtype) < ic.static_ratio * box_pixels, n_moving < ic.min_pixels)
-    rect = (static & given)[:, None, None]
+    static = moving.sum((-2, -1)) < ic.min_pixels
+    rect = given[:, None, None]
     s_v = torch.where(rect, in_box & disp_valid, moving)
 
-    # Z_m (from the rectangle's central half for a static target) and S_0.
+    # Z_m: with a rectangle, the disparity of its moving pixels and of its central half; S_0.
     with_disp = (s_v & disp_valid).reshape(B, -1)
-    source = with_disp if boxes is None else torch.where(rect, s_v & centre, s_v).reshape(B, -1)
+    source = with_disp if boxes is None else torch.where(rect, s_v & (centre | moving), s_v).reshape(B, -1)
     source = source & with_disp
     z_m = _depth_mode(disp.reshape(B, -1), source, ic.init_disp, ic.depth_estimate)
     s_0 = s_v & disp_valid & ((disp - z_m[:, None, None]).abs() < ic.init_disp)
+    if boxes is not None:   # the depth layer's part connected to the rectangle's centre
+        s_0 = torch.where(rect, _connected_to(s_0 & centre, s_0), s_0)
     depth_ok = with_disp.any(-1) & (z_m > 0)
     z_s = fb / torch.where(depth_ok, z_m, torch.ones_like(z_m))          # visible-surface depth
 

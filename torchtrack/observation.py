@@ -62,6 +62,7 @@ Example:
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
@@ -69,7 +70,9 @@ from torch import Tensor
 from torch.func import jvp, vmap
 
 from torchtrack.camera import Camera, rigid_inverse
+from torchtrack.candidates import wrap_angle
 from torchtrack.config import Config, ModelConfig
+from torchtrack.ekf import free_pose_names
 from torchtrack.person import (_EPS as _PLANE_EPS, PART_HEAD, PART_LEFT, PART_RIGHT, PART_TORSO, _fallback_plane,
                                body_origin_image, body_to_camera, cast_person, shoulder,
                                shoulder_width_curve, vertex_image)
@@ -418,6 +421,66 @@ def predict_shape(cam: Camera, mean: Tensor, cfg: Config) -> ShapePrediction:
     u = cam.f[:, None, None] * p_c[..., 0] / p_c[..., 2] + cam.cx[:, None, None]
     band = torch.stack([u.amin(-1), u.amax(-1)], -1)
     return ShapePrediction(h, jac, sh.row, sh.centre, band, vx.d_tc)
+
+
+class FacingObservation(NamedTuple):
+    """The walking direction as an observation of ``r_y``; leading dims ``(B, K)``.
+
+    Attributes:
+        residual: ``(B, K)`` ``wrap(atan2(t'_x, t'_z) - r_y)``, rad.
+        jac: ``(B, K, n)`` ``dh/dx`` (1 at ``r_y``).
+        var: ``(B, K)`` ``facing_std^2`` plus the variance of the velocity's direction under ``X``, rad^2.
+        valid: ``(B, K)`` bool, the hypothesis walks faster than ``ekf.facing_speed``.
+    """
+
+    residual: Tensor
+    jac: Tensor
+    var: Tensor
+    valid: Tensor
+
+
+def observe_facing(mean: Tensor, cov: Tensor, cfg: Config) -> FacingObservation:
+    """**[choice]** A walking person faces where they walk: ``r_y`` observed as the direction of travel.
+
+    The chest direction of ``r_y`` is ``(sin r_y, cos r_y)`` in world ``(X, Z)``; the
+    hypothesis' own horizontal velocity ``(t'_x, t'_z)`` gives the direction
+    ``psi = atan2(t'_x, t'_z)``, observed as ``r_y`` with the variance
+    ``facing_std^2 + (t'_z^2 X_xx - 2 t'_x t'_z X_xz + t'_x^2 X_zz) / |t'|^4``
+    (the direction's own uncertainty under ``X``), where the speed exceeds
+    ``ekf.facing_speed`` (m/frame). The paper's (11) has no such term: without it
+    a heading at an extremum of ``W_s(r_y)`` cannot follow a turn (no gradient),
+    and near the side view the SAD window's bias of ``W_s`` moves it by 10-15
+    degrees (docs/method.md). Someone who walks sideways breaks the assumption:
+    ``ekf.facing_std = 0`` turns it off.
+
+    Args:
+        mean: ``(B, K, n)`` free states; cov: ``(B, K, n, n)``.
+        cfg: configuration (``ekf.facing_std`` in degrees, ``ekf.facing_speed``).
+
+    Example:
+        >>> import math, torch
+        >>> from torchtrack.config import Config
+        >>> mean = torch.tensor([[[0.0, 0.0, 1.2, 3.0, 0.0, 0.03, 0.0, 0.03]]])   # walks along +X and +Z
+        >>> fo = observe_facing(mean, torch.eye(8)[None, None] * 1e-6, Config())
+        >>> round(math.degrees(float(fo.residual)), 1), fo.valid.tolist(), fo.jac[0, 0].tolist()
+        (45.0, [[True]], [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    """
+    names = free_pose_names(cfg.state.free)
+    B, K, n = mean.shape
+    zero = torch.zeros(B, K, dtype=mean.dtype, device=mean.device)
+    jac = torch.zeros(B, K, n, dtype=mean.dtype, device=mean.device)
+    if cfg.ekf.facing_std <= 0 or not {"ry", "tx", "tz"} <= set(names):
+        return FacingObservation(zero, jac, zero + 1.0, torch.zeros(B, K, dtype=torch.bool, device=mean.device))
+    m = len(names)
+    iry, ix, iz = names.index("ry"), m + names.index("tx"), m + names.index("tz")
+    vx, vz = mean[..., ix], mean[..., iz]
+    s2 = (vx * vx + vz * vz).clamp_min(1e-12)
+    psi = torch.atan2(vx, vz)
+    var_dir = (vz * vz * cov[..., ix, ix] - 2 * vx * vz * cov[..., ix, iz] + vx * vx * cov[..., iz, iz]) / (s2 * s2)
+    jac[..., iry] = 1.0
+    var = math.radians(cfg.ekf.facing_std) ** 2 + var_dir
+    valid = s2 > cfg.ekf.facing_speed ** 2
+    return FacingObservation(wrap_angle(psi - mean[..., iry]), jac, var, valid)
 
 
 def ry_width_curve(cam: Camera, mean: Tensor, cfg: Config, grid: Tensor) -> Tensor:

@@ -492,7 +492,10 @@ def _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) -> _Obser
     inconsistent = _inconsistent(r2, innov, v_all, so.reason, pix_valid.shape[-1], cfg)
     v_all = v_all & ~inconsistent.unsqueeze(-1)
     upd = ekf.update_information(pred, H_all, W_all, r_all, v_all)
-    est = upd.state
+    # The walking direction observes r_y, after (11) and outside criterion (15).
+    fo = observation.observe_facing(upd.state.mean, upd.state.cov, cfg)
+    est = ekf.update_information(upd.state, fo.jac.unsqueeze(-2), fo.var.unsqueeze(-1), fo.residual.unsqueeze(-1),
+                                 (fo.valid & (upd.n_obs > 0)).unsqueeze(-1)).state
     ry = _pose_slot(cfg, "ry")
     if ry is not None:
         wrapped = est.mean.clone()

@@ -42,10 +42,28 @@ def depth_of(disp, s_v, disp_valid, init_disp, mode):
     return sum(near) / len(near)
 
 
+def connected(mask, seed):
+    """Pixels of ``mask`` 8-connected within it to a pixel of ``seed`` (breadth-first search)."""
+    H, W = mask.shape
+    out = np.zeros_like(mask)
+    queue = [(v, u) for v in range(H) for u in range(W) if seed[v, u] and mask[v, u]]
+    for v, u in queue:
+        out[v, u] = True
+    while queue:
+        v, u = queue.pop()
+        for dv in (-1, 0, 1):
+            for du in (-1, 0, 1):
+                a, b = v + dv, u + du
+                if 0 <= a < H and 0 <= b < W and mask[a, b] and not out[a, b]:
+                    out[a, b] = True
+                    queue.append((a, b))
+    return out
+
+
 def first_frame(flow, flow_valid, disp, disp_valid, f, cx, cy, baseline, cam_height, box, m, c):
     """Returns dict: static, s_v, z_m, s_0, width, p_b, t (world translation at depth Z_s + r), ok.
 
-    ``m``: dict of the model sizes; ``c``: dict of init_flow, init_disp, min_pixels, static_ratio,
+    ``m``: dict of the model sizes; ``c``: dict of init_flow, init_disp, min_pixels,
     depth_estimate, n_top, gap, n_rows.
     """
     H, W = disp.shape
@@ -60,24 +78,24 @@ def first_frame(flow, flow_valid, disp, disp_valid, f, cx, cy, baseline, cam_hei
             mag = math.hypot(flow[v, u, 0], flow[v, u, 1])
             moving[v, u] = flow_valid[v, u] and mag > c["init_flow"] and in_box[v, u]
     n_moving = int(moving.sum())
-    if box is not None:
-        static = n_moving < c["static_ratio"] * int(in_box.sum())
-    else:
-        static = n_moving < c["min_pixels"]
-    s_v = (in_box & disp_valid) if (static and box is not None) else moving
+    static = n_moving < c["min_pixels"]
+    s_v = (in_box & disp_valid) if box is not None else moving
     source = s_v
-    if static and box is not None:  # the rectangle's central half
+    if box is not None:  # the rectangle's moving pixels and its central half
         source = np.zeros((H, W), dtype=bool)
         cu, cv = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
+        centre = np.zeros((H, W), dtype=bool)
         for v in range(H):
             for u in range(W):
-                source[v, u] = (s_v[v, u] and abs(u - cu) <= 0.25 * (box[2] - box[0])
-                                and abs(v - cv) <= 0.25 * (box[3] - box[1]))
+                centre[v, u] = abs(u - cu) <= 0.25 * (box[2] - box[0]) and abs(v - cv) <= 0.25 * (box[3] - box[1])
+                source[v, u] = s_v[v, u] and (centre[v, u] or moving[v, u])
     z_m = depth_of(disp, source, disp_valid, c["init_disp"], c["depth_estimate"])
     s_0 = np.zeros((H, W), dtype=bool)
     for v in range(H):
         for u in range(W):
             s_0[v, u] = s_v[v, u] and disp_valid[v, u] and abs(disp[v, u] - z_m) < c["init_disp"]
+    if box is not None:  # the part of the layer 8-connected to the central half (breadth-first)
+        s_0 = connected(s_0, s_0 & centre)
     out = {"static": static, "s_v": s_v, "z_m": z_m, "s_0": s_0, "ok": False}
     if z_m <= 0:
         return out
