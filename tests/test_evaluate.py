@@ -64,7 +64,8 @@ def _independent(tracks_csv: Path, gt: np.ndarray, skip: int) -> dict:
     alive = np.array([[by_frame[t][k][1] for k in range(K)] for t in frames])
     reported = np.array([next(k for k in range(K) if by_frame[t][k][2]) for t in frames])
     est = cand[np.arange(len(frames)), reported]
-    return track_metrics(est, gt[frames], candidates=cand, alive=alive, reported=reported, skip=skip)
+    return track_metrics(est, gt[frames], candidates=cand, alive=alive, reported=reported, skip=skip,
+                         frames=np.array(frames))
 
 
 class TestReport:
@@ -101,10 +102,13 @@ class TestReport:
         got = report["sequences"]["demo"]
         for key in ("frames", "rmse_m", "max_error_m", "heading_median_deg", "survival"):
             assert got[key] == pytest.approx(want[key], rel=1e-9, abs=1e-12), key
-        if math.isnan(want["reported_share"]):
-            assert got["reported_share"] is None
-        else:
-            assert got["reported_share"] == pytest.approx(want["reported_share"])
+        for key in ("correct_share", "candidate_choice", "lost_share"):
+            if math.isnan(want[key]):
+                assert got[key] is None, key
+            else:
+                assert got[key] == pytest.approx(want[key]), key
+        assert got["track_failure"] == want["track_failure"]
+        assert got["failure_frame"] == want["failure_frame"]
         assert report["overall"]["rmse_m"] == pytest.approx(want["rmse_m"], rel=1e-9)
 
     def test_sweep_is_monotone(self, evaluated):

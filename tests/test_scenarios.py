@@ -39,7 +39,8 @@ def test_targets(report, name):
         ("survival", e["survival"] == 1.0, f"survival {e['survival']:.2f}"),
         ("rmse", e["rmse_m"] <= 0.05, f"RMSE {100 * e['rmse_m']:.1f} cm"),
         ("heading", e["heading_median_deg"] <= 10.0, f"heading {e['heading_median_deg']:.1f} deg"),
-        ("reported", e["reported_share"] >= 0.95, f"reported share {e['reported_share']:.2f}"),
+        ("correct", e["correct_share"] >= 0.95, f"correct share {e['correct_share']:.2f}"),
+        ("failure", not e["track_failure"], f"track failure at frame {e['failure_frame']}"),
     ]
     # Every target is asserted, the ones not yet reached last, so that one of them does not
     # hide a regression of another.

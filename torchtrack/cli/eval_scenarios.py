@@ -5,8 +5,10 @@
     python scripts/eval_scenarios.py --scenario my_scene.yaml --no-ablations
 
 For each scenario: position RMSE of the body origin, median heading error,
-survival (share of frames within 30 cm) and the share of frames after the
-elimination window where the reported candidate is the correct one; then the
+survival (share of frames within 30 cm), the correct share (frames after the
+elimination window where the reported candidate is within 10 deg and 30 cm of
+the truth), the candidate choice (the reported candidate is the alive one
+nearest the truth) and any track failure (``torchtrack.evaluation``); then the
 paper's ablations (SPEC section 11): without ``W_s`` and ``p_B`` in (11)
 (``no_shape``), and the region from flow only (``flow_only``) or from disparity
 only (``depth_only``). Scenarios of one image size are tracked as one batch.
@@ -115,7 +117,7 @@ def track_batch(seqs: Sequence[Rendered], cfg: Config, desc: str = "track") -> l
 def score(run: dict[str, np.ndarray], cfg: Config) -> dict[str, Any]:
     """Figures of one tracked scenario (the elimination window after initialisation is skipped)."""
     return track_metrics(run["state"], run["truth"], candidates=run["cand"], alive=run["alive"],
-                         reported=run["reported"], skip=cfg.candidates.elim_frames)
+                         reported=run["reported"], skip=cfg.candidates.elim_frames, frames=run["frame"])
 
 
 def evaluate(scenarios: Sequence, cfg: Config, *, ablations: bool = True, device=None,
@@ -160,17 +162,23 @@ def evaluate(scenarios: Sequence, cfg: Config, *, ablations: bool = True, device
 
 def format_table(report: dict[str, Any]) -> str:
     """The scenario table (Markdown)."""
-    head = ("| scenario | RMSE (cm) | heading median (deg) | max error (cm) | survival | reported share "
-            "| no shape RMSE (cm) | flow-only survival | depth-only survival |")
-    rows = [head, "|" + "---|" * 9]
+    head = ("| scenario | RMSE (cm) | heading median (deg) | max error (cm) | survival | correct share "
+            "| candidate choice | track failure | no shape RMSE (cm) | flow-only survival | depth-only survival |")
+    rows = [head, "|" + "---|" * 11]
     def cell(entry: dict | None, key: str, scale: float = 1.0, digits: int = 2) -> str:
         return "-" if not entry or key not in entry else f"{scale * entry[key]:.{digits}f}"
+
+    def failure(entry: dict) -> str:
+        if "track_failure" not in entry:
+            return "-"
+        return f"at frame {entry['failure_frame']}" if entry["track_failure"] else "no"
 
     for name, e in report.items():
         ab = e.get("ablations", {})
         rows.append(
             f"| {name} | {cell(e, 'rmse_m', 100, 1)} | {cell(e, 'heading_median_deg', 1, 1)} "
-            f"| {cell(e, 'max_error_m', 100, 1)} | {cell(e, 'survival')} | {cell(e, 'reported_share')} "
+            f"| {cell(e, 'max_error_m', 100, 1)} | {cell(e, 'survival')} | {cell(e, 'correct_share')} "
+            f"| {cell(e, 'candidate_choice')} | {failure(e)} "
             f"| {cell(ab.get('no_shape'), 'rmse_m', 100, 1)} | {cell(ab.get('flow_only'), 'survival')} "
             f"| {cell(ab.get('depth_only'), 'survival')} |")
     return "\n".join(rows)

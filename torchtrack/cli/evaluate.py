@@ -5,9 +5,9 @@
 
 For every sequence of RESULTS (``OUT/<sequence>/tracks.csv`` and ``summary.json``
 of ``batch_track``) and its dataset folder of the same name (``gt/`` required):
-position RMSE of the body origin, median heading error, survival and the
-reported-candidate share (:func:`torchtrack.evaluation.track_metrics`), per
-sequence and pooled over all. ``--sweep`` tracks the sequences once more with
+position RMSE of the body origin, median heading error, survival, the correct
+share, the candidate choice, the lost share and the track failure
+(:func:`torchtrack.evaluation.track_metrics`), per sequence and pooled over all. ``--sweep`` tracks the sequences once more with
 the results' config, keeps the posterior (3) of the reported candidate and
 thresholds it at every ``t_T`` to give the paper's Fig. 4 (``E_n``, ``E_p``
 against ``t_T``, against the ``gt/`` mask of the target). ``--ablations``
@@ -37,7 +37,7 @@ from torchtrack.cli.eval_scenarios import VARIANTS
 from torchtrack.cli.outputs import TracksError, atomic_write_json, atomic_write_text, read_json, read_tracks
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
 from torchtrack.dataset import BatchReader, DatasetError, Sequence, find_datasets, group_by_size, read_dataset
-from torchtrack.evaluation import LOST_M, heading_error_deg, position_error_m, track_metrics
+from torchtrack.evaluation import LOST_M, heading_error_deg, pool_metrics, position_error_m, track_metrics
 from torchtrack.tracker import FrameOutput, Tracker
 
 __all__ = ["main", "build_parser", "evaluate", "EvaluationError", "TargetRun", "load_results",
@@ -50,7 +50,8 @@ ABLATIONS = {name: change for name, change in VARIANTS.items() if name != "full"
 LABELS = {"full": "full method", "no_shape": "no shape observation", "flow_only": "flow-only region",
           "depth_only": "disparity-only region"}
 METRIC_KEYS = ("frames", "rmse_m", "max_error_m", "heading_median_deg", "heading_mean_deg", "survival",
-               "reported_share")
+               "correct_share", "candidate_choice", "lost_share", "track_failure", "track_failures",
+               "failure_frame")
 
 
 class EvaluationError(Exception):
@@ -193,18 +194,18 @@ def results_runs(result: Result, seq: Sequence) -> list[TargetRun]:
 def pooled_metrics(runs: Seq[TargetRun], skip: int) -> dict[str, Any]:
     """:func:`track_metrics` over the frames of several targets together (one target: its own).
 
-    The reported share leaves out the first ``skip`` frames of each target (the elimination window).
+    The shares (correct share, candidate choice, lost share) leave out the first ``skip`` frames of
+    each target (the elimination window) and pool the rest; ``track_failures`` counts the targets
+    with a track failure, ``failure_frame`` is the earliest (:func:`torchtrack.evaluation.pool_metrics`).
     """
     out = track_metrics(np.concatenate([r.state for r in runs]), np.concatenate([r.truth for r in runs]))
-    late = [r for r in runs if len(r.frames) > skip]
-    out["reported_share"] = math.nan
-    if late:
-        cat = {k: np.concatenate([getattr(r, k)[skip:] for r in late])
-               for k in ("state", "truth", "candidates", "alive", "reported")}
-        if np.isfinite(cat["truth"]).all(-1).any():
-            out["reported_share"] = track_metrics(cat["state"], cat["truth"], candidates=cat["candidates"],
-                                                  alive=cat["alive"], reported=cat["reported"])["reported_share"]
-    return out
+    parts = []
+    for r in runs:
+        if not (np.isfinite(r.truth).all(-1) & np.isfinite(r.state).all(-1)).any():
+            continue
+        parts.append(track_metrics(r.state, r.truth, candidates=r.candidates, alive=r.alive,
+                                   reported=r.reported, skip=skip, frames=r.frames))
+    return pool_metrics(parts, out)
 
 
 def _metrics_of(runs: Seq[TargetRun], skip: int, names: Seq[str]) -> dict[str, Any]:
@@ -467,13 +468,28 @@ def _f(v: Any, scale: float = 1.0, digits: int = 1) -> str:
 
 def metrics_table(report: dict[str, Any]) -> str:
     """Per sequence and overall (Markdown)."""
-    rows = ["| sequence | frames | RMSE (cm) | max error (cm) | heading median (deg) | survival | reported share |",
-            "|---|---|---|---|---|---|---|"]
+    rows = ["| sequence | frames | RMSE (cm) | max error (cm) | heading median (deg) | survival "
+            "| correct share | candidate choice | lost share | track failure |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
     entries = list(report["sequences"].items()) + [("**overall**", report["overall"])]
     for name, m in entries:
         rows.append(f"| {name} | {m['frames']} | {_f(m['rmse_m'], 100)} | {_f(m['max_error_m'], 100)} | "
-                    f"{_f(m['heading_median_deg'])} | {_f(m['survival'], 1, 2)} | {_f(m['reported_share'], 1, 2)} |")
+                    f"{_f(m['heading_median_deg'])} | {_f(m['survival'], 1, 2)} | {_shares(m)} |")
     return "\n".join(rows)
+
+
+def _failure(m: dict[str, Any]) -> str:
+    """``no``, ``at frame k`` (one target) or ``n, first at frame k`` (several)."""
+    if not m.get("track_failure"):
+        return "no"
+    n = m.get("track_failures", 1)
+    return f"at frame {m['failure_frame']}" if n <= 1 else f"{n}, first at frame {m['failure_frame']}"
+
+
+def _shares(m: dict[str, Any]) -> str:
+    """The correct share, candidate choice, lost share and track failure cells."""
+    return (f"{_f(m.get('correct_share'), 1, 2)} | {_f(m.get('candidate_choice'), 1, 2)} | "
+            f"{_f(m.get('lost_share'), 1, 2)} | {_failure(m)}")
 
 
 def sweep_table(sweep: dict[str, Any]) -> str:
@@ -486,13 +502,14 @@ def sweep_table(sweep: dict[str, Any]) -> str:
 
 def ablation_table(ablations: dict[str, Any]) -> str:
     """Overall figures of each variant (Markdown)."""
-    rows = ["| variant | overrides | RMSE (cm) | max error (cm) | heading median (deg) | survival | reported share |",
-            "|---|---|---|---|---|---|---|"]
+    rows = ["| variant | overrides | RMSE (cm) | max error (cm) | heading median (deg) | survival "
+            "| correct share | candidate choice | lost share | track failure |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
     for name, a in ablations.items():
         m = a["overall"]
         ov = ", ".join(f"`{k}={json.dumps(v)}`" for k, v in a["overrides"].items()) or "-"
         rows.append(f"| {LABELS.get(name, name)} | {ov} | {_f(m['rmse_m'], 100)} | {_f(m['max_error_m'], 100)} | "
-                    f"{_f(m['heading_median_deg'])} | {_f(m['survival'], 1, 2)} | {_f(m['reported_share'], 1, 2)} |")
+                    f"{_f(m['heading_median_deg'])} | {_f(m['survival'], 1, 2)} | {_shares(m)} |")
     return "\n".join(rows)
 
 
@@ -591,9 +608,13 @@ def write_report(folder: Path, report: dict[str, Any], runs: dict[str, list[Targ
     plot_errors(folder / "errors.png", {"results": runs["results"]}, "error per frame (results)")
     lines = ["# Tracking evaluation", "", "Made with:", "", "```bash", *commands, "```", "",
              f"Position error of the body origin, heading error of `r_y`; survival: share of frames within "
-             f"{100 * report['lost_m']:.0f} cm of the truth; reported share: share of the frames after the first "
-             f"{report['skip_frames']} (the elimination window) where the reported candidate is the correct one "
-             f"(the alive candidate nearest the truth in heading, or any within 10 degrees of it). Definitions: `docs/evaluation.md`.", "",
+             f"{100 * report['lost_m']:.0f} cm of the truth; correct share: share of the frames after the first "
+             f"{report['skip_frames']} (the elimination window) where the reported candidate is alive, within "
+             f"10 degrees of the true heading and {100 * report['lost_m']:.0f} cm of the true position; candidate "
+             f"choice: share of the same frames where the reported candidate is the alive one nearest the truth "
+             f"in heading, or any within 10 degrees of it (however far the candidates are); lost share: share "
+             f"where no candidate is correct; track failure: the first lost frame after which the reported "
+             f"candidate is never again correct for 10 frames in a row. Definitions: `docs/evaluation.md`.", "",
              "## Per sequence", "", metrics_table(report), "", "![error per frame](errors.png)", ""]
     if report.get("not_evaluated"):
         lines += [f"Results without a dataset given, not evaluated: {', '.join(report['not_evaluated'])}.", ""]
@@ -641,7 +662,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="evaluate.py",
         description="Compare batch_track results with the datasets' ground truth: position RMSE, heading "
-                    "error, survival, reported-candidate share; optionally the Fig. 4 sweep and the ablations.",
+                    "error, survival, correct share, candidate choice, lost share, track failure; optionally the Fig. 4 sweep and the ablations.",
         epilog="Exit codes: 0 done, 2 bad arguments or inputs. Definitions: docs/evaluation.md.")
     ap.add_argument("results", type=Path, metavar="RESULTS_DIR", help="batch_track output folder (--out)")
     ap.add_argument("--data", type=Path, nargs="+", required=True, metavar="DATASET",
