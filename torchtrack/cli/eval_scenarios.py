@@ -42,16 +42,21 @@ VARIANTS = {
 
 
 class Rendered:
-    """All frames of one scenario, rendered once and kept in memory."""
+    """All frames of one scenario, rendered once and kept in memory.
 
-    def __init__(self, scenario, device) -> None:
+    :meth:`save` and :meth:`load` keep the frames in an ``.npz`` file (8-bit
+    images when the scenario quantizes them, so that a loaded scene is the
+    rendered one exactly), as ``scripts/eval_suite.py`` caches its scenes.
+    """
+
+    def __init__(self, scenario, device, *, progress: bool = True) -> None:
         from torchtrack.synth.sequence import init_box, iter_frames
 
         self.name = scenario.name
         self.camera = scenario.camera(device=device)
         lefts, rights, truth = [], [], []
         box = None
-        for fr in tqdm(iter_frames(scenario, device=device), total=scenario.frames,
+        for fr in tqdm(iter_frames(scenario, device=device), total=scenario.frames, disable=not progress,
                        desc=f"render {scenario.name}", unit="frame", leave=False):
             lefts.append(fr.left)
             rights.append(fr.right)
@@ -65,6 +70,37 @@ class Rendered:
         self.truth = np.stack(truth)
         self.box = torch.tensor(box, dtype=torch.float32, device=device)
 
+    def save(self, path: Path) -> Path:
+        """Write the frames, truth and box to ``path`` (``.npz``; written atomically)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        left, right = self.left.cpu().numpy(), self.right.cpu().numpy()
+        whole = bool(np.array_equal(left, np.round(left)) and np.array_equal(right, np.round(right))
+                     and left.min() >= 0 and right.min() >= 0 and left.max() <= 255 and right.max() <= 255)
+        if whole:
+            left, right = left.astype(np.uint8), right.astype(np.uint8)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez_compressed(tmp, left=left, right=right, truth=self.truth, box=self.box.cpu().numpy(),
+                            name=np.array(self.name))
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path: Path, scenario, device) -> "Rendered":
+        """The frames :meth:`save` wrote for ``scenario`` (whose camera is taken from the scenario)."""
+        with np.load(Path(path)) as z:
+            self = cls.__new__(cls)
+            self.name = scenario.name
+            self.camera = scenario.camera(device=device)
+            self.left = torch.as_tensor(z["left"].astype(np.float32), device=device)
+            self.right = torch.as_tensor(z["right"].astype(np.float32), device=device)
+            self.truth = z["truth"].astype(np.float64)
+            self.box = torch.as_tensor(z["box"], dtype=torch.float32, device=device)
+        if self.frames != scenario.frames or self.size != (scenario.height, scenario.width):
+            raise ValueError(f"{path}: holds {self.frames} frames of {self.size}, the scenario "
+                             f"{scenario.frames} of {(scenario.height, scenario.width)}")
+        return self
+
     @property
     def frames(self) -> int:
         return self.left.shape[0]
@@ -74,8 +110,10 @@ class Rendered:
         return tuple(self.left.shape[-2:])
 
 
-def track_batch(seqs: Sequence[Rendered], cfg: Config, desc: str = "track") -> list[dict[str, np.ndarray]]:
-    """Track the target of every rendered scenario (one batch); per-frame arrays per scenario."""
+def track_batch(seqs: Sequence[Rendered], cfg: Config, desc: str = "track",
+                progress: bool = True) -> list[dict[str, np.ndarray]]:
+    """Track the target of every rendered scenario (one batch, one image size); per-frame arrays per scenario
+    (``frame``, ``state``, ``cand``, ``alive``, ``reported``, ``flags``, ``truth``, and ``seconds`` of the batch)."""
     cams = Camera.cat([s.camera for s in seqs])
     boxes = torch.stack([s.box for s in seqs])
     trk = Tracker(cfg, cams, boxes=boxes)
@@ -85,7 +123,7 @@ def track_batch(seqs: Sequence[Rendered], cfg: Config, desc: str = "track") -> l
     dev = cams.f.device
     rec = [{"state": [], "cand": [], "alive": [], "reported": [], "flags": [], "frame": []} for _ in seqs]
     start = time.perf_counter()
-    for t in tqdm(range(T), desc=desc, unit="frame", leave=False):
+    for t in tqdm(range(T), desc=desc, unit="frame", leave=False, disable=not progress):
         active = torch.tensor([t < s.frames for s in seqs], device=dev)
         left = torch.stack([s.left[min(t, s.frames - 1)] for s in seqs])
         right = torch.stack([s.right[min(t, s.frames - 1)] for s in seqs])
