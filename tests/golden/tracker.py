@@ -210,6 +210,7 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
     Hm = np.array(rows).reshape(-1, n)
     x_new, X_new, C, n_obs = gekf.update_gain(mean, cov, Hm, np.array(w_diag), np.array(resid), keep)
     if n_obs:
+        x_new, X_new = facing_update(x_new, X_new, cfg)
         i_ry = _slot(cfg, "ry")
         if i_ry is not None:
             x_new = x_new.copy()
@@ -223,6 +224,28 @@ def _slot(cfg, component):
     """Index of a pose component in the free state, or None when it is not free."""
     names = gekf.free_names(cfg.state.free)
     return names.index(component) if component in names else None
+
+
+def facing_update(x, X, cfg):
+    """The walking direction ``atan2(v_x, v_z)`` observes ``r_y``: one more scalar update after (11)."""
+    names = gekf.free_names(cfg.state.free)
+    if cfg.ekf.facing_std <= 0 or not {"ry", "tx", "tz"} <= set(names):
+        return x, X
+    m = len(names)
+    iry, ix, iz = names.index("ry"), m + names.index("tx"), m + names.index("tz")
+    vx, vz = x[ix], x[iz]
+    s2 = vx * vx + vz * vz
+    if s2 <= cfg.ekf.facing_speed ** 2:
+        return x, X
+    # Variance of the direction: its gradient (v_z, -v_x) / |v|^2 through the velocity's covariance.
+    g = np.zeros(len(x))
+    g[ix], g[iz] = vz / s2, -vx / s2
+    var = math.radians(cfg.ekf.facing_std) ** 2 + float(g @ X @ g)
+    Hrow = np.zeros((1, len(x)))
+    Hrow[0, iry] = 1.0
+    resid = np.array([gekf.wrap(math.atan2(vx, vz) - x[iry])])
+    x_new, X_new, _, _ = gekf.update_gain(x, X, Hrow, np.array([var]), resid, [True])
+    return x_new, X_new
 
 
 def walking_backwards(mean, cfg):
