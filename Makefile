@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test test-all clean
+.PHONY: setup demo test test-code-paths test-all clean
 
 setup: $(VENV)/.installed
 
@@ -16,8 +16,19 @@ $(VENV)/.installed: pyproject.toml
 demo: setup
 	$(PY) scripts/batch_track.py
 
+# The suite, then the batch-invariance tests again on MKL's and ATen's AVX2 code paths (the
+# ones an AMD or an older Intel CPU takes), so that a developer's AVX-512 machine runs them too.
 test: setup
 	$(PY) -m pytest -q -m "not slow" --doctest-modules torchtrack tests $(PYTEST_ARGS)
+	@$(MAKE) --no-print-directory test-code-paths
+
+test-code-paths: setup
+	@if $(PY) -c "import sys, torch; sys.exit(torch.backends.cpu.get_cpu_capability() not in ('AVX2', 'AVX512'))"; then \
+	  echo "batch-invariance tests with MKL_CBWR=AVX2 ATEN_CPU_CAPABILITY=avx2"; \
+	  MKL_CBWR=AVX2 ATEN_CPU_CAPABILITY=avx2 $(PY) -m pytest -q -m "batch_invariance and not slow" tests $(PYTEST_ARGS); \
+	else \
+	  echo "batch-invariance rerun skipped: this CPU has no AVX2 code path"; \
+	fi
 
 test-all: setup
 	$(PY) -m pytest -q --doctest-modules torchtrack tests $(PYTEST_ARGS)

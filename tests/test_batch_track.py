@@ -144,7 +144,10 @@ class TestOutputs:
         assert new["frames"]["used"] == 2 and len(new_rows) == K
         # alone, the sequence gives the rows it gave in the batch of three (batch invariance)
         first = old_rows["frame"] == 1
-        np.testing.assert_allclose(new_rows.state, old_rows.state[first], atol=1e-5)
+        # The initial state (SPEC 9): test_initialisation.py's rounding bound, about 1e-4 m and rad
+        # (a mean over 2304 rays of up to 0.11 m and 100 roundings of the scene's 4 m); the
+        # candidates are exact away from a tie of W_s(r_y) with the measured width.
+        np.testing.assert_allclose(new_rows.state, old_rows.state[first], rtol=0, atol=2e-4)
         np.testing.assert_array_equal(new_rows["alive"], old_rows["alive"][first])
         assert not (out / "seq_a" / "overlay").exists()
         assert _partials(out) == []

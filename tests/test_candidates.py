@@ -17,8 +17,10 @@ from torchtrack.ekf import GaussianState
 
 try:
     from tests.golden import ekf as golden
+    from tests.rounding import assert_rounding_close, batch_invariance, rounding_tol
 except ImportError:  # tests/ is not a package: pytest puts it on sys.path
     from golden import ekf as golden
+    from rounding import assert_rounding_close, batch_invariance, rounding_tol
 
 F64 = torch.float64
 CFG = Config()            # free = (ry, tx, ty, tz): r_y at 0, its rate at 4
@@ -47,6 +49,15 @@ def random_state(gen, B, K):
     mean[..., I_RY] = (torch.rand(B, K, generator=gen, dtype=F64) * 2 - 1) * math.pi
     A = torch.randn(B, K, N, N, generator=gen, dtype=F64)
     return GaussianState(mean, A @ A.transpose(-1, -2) + 0.1 * torch.eye(N, dtype=F64))
+
+
+def vicinity_margin(ry, alive, ext, cfg=CFG):
+    """Smallest distance, rad, of an alive candidate's angular distance to its nearest extremum from
+    the vicinity's edge: a margin above the rounding bound keeps the vicinity test off a tie."""
+    d = wrap_angle(ry.unsqueeze(-1) - ext.ry).abs()
+    d = torch.where(ext.valid, d, torch.full_like(d, math.inf)).amin(-1)
+    gap = (d - math.radians(cfg.candidates.vicinity_deg)).abs()
+    return float(torch.where(alive & torch.isfinite(d), gap, torch.full_like(gap, math.inf)).min())
 
 
 def extrema_lists(ext, b, k):
@@ -106,6 +117,7 @@ class TestExtrema:
         assert ext.ry.shape == (3,) and ext.valid.all()
         assert (ext.ry.diff() > 0).all()
 
+    @batch_invariance
     def test_batch_equals_loop(self):
         gen = torch.Generator().manual_seed(0)
         widths = torch.randn(2, 3, 40, generator=gen, dtype=F64).cumsum(-1)
@@ -114,8 +126,10 @@ class TestExtrema:
         for b in range(2):
             for k in range(3):
                 one = extrema_of_width(widths[b, k], grid, max_extrema=40)
+                # valid compares the input samples themselves (no rounding): exact. r_y: the
+                # parabola's offset and the wrapped grid step, about 8 roundings of values up to pi.
                 assert torch.equal(ext.valid[b, k], one.valid)
-                assert torch.equal(ext.ry[b, k][one.valid], one.ry[one.valid])
+                assert_rounding_close(ext.ry[b, k][one.valid], one.ry[one.valid], 8, math.pi, msg="ry")
                 want = golden.extrema(widths[b, k].tolist(), grid.tolist())
                 assert [(round(a, 12), m) for a, m in extrema_lists(ext, b, k)] == \
                        [(round(a, 12), m) for a, m in want]
@@ -209,6 +223,7 @@ class TestMirror:
         assert out.state.mean[0, 1, I_RY].item() == pytest.approx(-0.3)
         assert out.state.mean[0, 4, I_RY].item() == pytest.approx(0.3)
 
+    @batch_invariance
     def test_random_against_golden_and_batch_invariance(self):
         gen = torch.Generator().manual_seed(2)
         B, K = 6, 6
@@ -234,8 +249,12 @@ class TestMirror:
             np.testing.assert_allclose(out.state.cov[b].numpy(), np.array(g[1]), atol=1e-12)
             one = mirror_candidates(state.select(slice(b, b + 1)), alive[b:b + 1],
                                     Extrema(*(t[b:b + 1] for t in ext)), was[b:b + 1], CFG)
-            assert torch.equal(one.state.mean[0], out.state.mean[b])
+            # The mirror 2 M - r_y, wrapped, and its rate: about 6 roundings of values up to
+            # pi (and the state's own, up to 4 here); alive is exact, the vicinity test being
+            # away from a tie (checked below).
+            assert_rounding_close(one.state.mean[0], out.state.mean[b], 6, 4.0, msg="mean")
             assert torch.equal(one.alive[0], out.alive[b])
+        assert vicinity_margin(state.mean[..., I_RY], alive, ext) > 1e3 * rounding_tol(F64, 6, 4.0)
 
     def test_exceptions(self):
         state, alive, ext = self.leaving_case()
@@ -391,6 +410,7 @@ class TestStep:
         assert died[0] == 3 + L                      # first criterion on frame 4, L frames over
         assert all(rep == 0 for _, _, rep in history)
 
+    @batch_invariance
     def test_batch_invariance(self):
         """A target in a batch of 8 gives the same numbers as alone, whatever the others do."""
         gen = torch.Generator().manual_seed(4)
@@ -402,7 +422,7 @@ class TestStep:
         observed = torch.rand(T, B, K, generator=gen) < 0.9
         ext = extrema_of_width(shoulder_width(GRID).expand(B, K, 360), GRID)
 
-        def run(sl):
+        def run(sl, margins=None):
             s = state.select(sl)
             tr = new_track(torch.rand(B, K, generator=torch.Generator().manual_seed(5))[sl] < 0.5, 5, F64)
             e = Extrema(*(x[sl] for x in ext))
@@ -411,19 +431,37 @@ class TestStep:
                 s = GaussianState(s.mean.clone(), s.cov)
                 s.mean[..., I_RY] += drift[t][sl]
                 o = step_candidates(s, tr, e, criteria[t][sl], observed[t][sl], CFG)
+                if margins is not None:
+                    margins.append(vicinity_margin(s.mean[..., I_RY], tr.alive, e))
+                    n = o.track.history_valid.sum(-1)
+                    mean = (o.track.history * o.track.history_valid).sum(-1) / n.clamp(min=1)
+                    key = torch.where(o.track.alive & (n > 0), mean, torch.full_like(mean, math.inf)).sort(-1).values
+                    gap = key[..., 1] - key[..., 0]
+                    margins.append(float(torch.where(torch.isfinite(gap), gap, math.inf).min()))
                 s, tr = o.state, o.track
                 outs.append(o)
             return outs
 
-        full = run(slice(None))
+        margins = []
+        full = run(slice(None), margins)
         assert any(o.added.any() for o in full) and any(o.removed.any() for o in full)
+        # Floats: 15 frames of drift and mirrors, about 6 roundings each, of values up to pi and
+        # the state's (up to 4); the criterion history and walk are copies of inputs or
+        # exponential averages of them (2 roundings a frame). Everything discrete (alive,
+        # counts, validity, the reported slot) is exact: the elimination compares the input
+        # criteria themselves, and the vicinity test and the ranking by mean criterion are away
+        # from a tie by far more than that bound (margins checked here).
+        depth = 6 * T
+        assert min(margins) > 1e3 * rounding_tol(F64, depth, 4.0), min(margins)
         for b in (0, 3, 7):
             alone = run(slice(b, b + 1))
             for a, f in zip(alone, full):
-                assert torch.equal(a.state.mean[0], f.state.mean[b])
-                assert torch.equal(a.state.cov[0], f.state.cov[b])
+                assert_rounding_close(a.state.mean[0], f.state.mean[b], depth, 4.0, msg="mean")
+                assert_rounding_close(a.state.cov[0], f.state.cov[b], depth, float(state.cov.abs().max()),
+                                      msg="cov")
                 for name in ("alive", "was_inside", "over_count", "history", "history_valid", "walk"):
-                    assert torch.equal(getattr(a.track, name)[0], getattr(f.track, name)[b])
+                    assert_rounding_close(getattr(a.track, name)[0], getattr(f.track, name)[b], depth, 4.0,
+                                          msg=name)
                 assert a.reported[0] == f.reported[b]
 
 

@@ -292,7 +292,9 @@ class TestBatchReader:
             assert b.left.dtype == torch.float32 and b.valid.dtype == torch.bool
             assert (b.left[~b.valid] == 0).all() and (b.right[~b.valid] == 0).all()
 
+    @pytest.mark.batch_invariance
     def test_batch_invariance(self, sequences):
+        # uint8 images converted to float32: exact, no arithmetic.
         batches = list(BatchReader(sequences))
         for i, seq in enumerate(sequences):
             alone = list(BatchReader([seq]))

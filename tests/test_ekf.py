@@ -12,10 +12,13 @@ from torchtrack.ekf import (GaussianState, free_pose_names, motion_model, observ
 
 try:
     from tests.golden import ekf as golden
+    from tests.rounding import assert_rounding_close, batch_invariance
 except ImportError:  # tests/ is not a package: pytest puts it on sys.path
     from golden import ekf as golden
+    from rounding import assert_rounding_close, batch_invariance
 
 F64 = torch.float64
+M_CRIT_DEPTH = 64   # (15) sums at most 64 terms r^2 / W (each 2 roundings) in these tests
 FREE_SETS = [("ry", "tx", "ty", "tz"), ("ry",), ("tx", "tz"), ("rx", "ry", "rz", "tx", "ty", "tz"),
              ("tz", "ry")]
 
@@ -37,6 +40,25 @@ def random_problem(gen, shape, n, M, p_valid=0.7):
     r = torch.randn(*shape, M, generator=gen, dtype=F64)
     valid = torch.rand(*shape, M, generator=gen) < p_valid
     return state, H, W, r, valid
+
+
+def update_rounding(s, H, W, r, valid):
+    """``(depth, scale)`` of an information update's outputs for :func:`assert_rounding_close`.
+
+    ``J`` and ``g`` sum ``M`` terms (M roundings); the Cholesky factor of ``X~``, the inner
+    matrix ``I + L^T J L``, its factor and inverse and the products with ``L`` are each about
+    ``n`` deep: depth ``M + 4 n``. Their relative error is amplified by the condition number
+    ``kappa`` of the information matrix ``X~^-1 + J``, so the covariance's scale is
+    ``kappa max|X~|`` and the mean's ``kappa max|X~| max|g|`` (plus ``max|x~|``).
+    """
+    M, n = H.shape[-2:]
+    Hm = torch.where(valid.unsqueeze(-1), H.expand(valid.shape + (n,)), 0.0)
+    w_inv = torch.where(valid, 1.0 / W, 0.0)
+    J = Hm.transpose(-1, -2) @ (w_inv.unsqueeze(-1) * Hm)
+    g = (Hm * (w_inv * torch.where(valid, r, 0.0)).unsqueeze(-1)).sum(-2)
+    kappa = float(torch.linalg.cond(torch.linalg.inv(s.cov) + J).max())
+    cov_scale = kappa * float(s.cov.abs().max())
+    return M + 4 * n, cov_scale, cov_scale * float(g.abs().max()) + float(s.mean.abs().max())
 
 
 def assert_spd(cov, sym_tol=1e-12):
@@ -128,6 +150,7 @@ class TestPredict:
         np.testing.assert_allclose(p.mean.numpy(), xg, rtol=1e-14)
         np.testing.assert_allclose(p.cov.numpy(), Xg, rtol=1e-13, atol=1e-15)
 
+    @batch_invariance
     def test_batch_shapes_and_loop(self):
         gen = torch.Generator().manual_seed(1)
         F, U = motion_model(Config(), dtype=F64)
@@ -137,8 +160,10 @@ class TestPredict:
         for b in range(3):
             for k in range(4):
                 one = predict(s.select((b, k)), F, U)
-                torch.testing.assert_close(p.mean[b, k], one.mean, rtol=1e-14, atol=0)
-                torch.testing.assert_close(p.cov[b, k], one.cov, rtol=1e-14, atol=0)
+                # F x: 8-term sums; F X F^T + U: two 8-term products and a sum, 17 deep, of
+                # values up to |F|^2 |X| (|F| <= 2 entries per row of size <= 1).
+                assert_rounding_close(p.mean[b, k], one.mean, 8, 2 * float(s.mean.abs().max()), msg="mean")
+                assert_rounding_close(p.cov[b, k], one.cov, 17, 4 * float(s.cov.abs().max()), msg="cov")
 
     def test_grows_covariance(self):
         gen = torch.Generator().manual_seed(2)
@@ -271,6 +296,7 @@ class TestUpdate:
         np.testing.assert_allclose(out.state.cov.numpy(), Xg, rtol=0, atol=1e-8 * np.abs(Xg).max())
         assert out.n_obs.item() == ng and out.criterion.item() == pytest.approx(Cg, rel=1e-12)
 
+    @batch_invariance
     def test_batch_equals_per_element_loop(self):
         gen = torch.Generator().manual_seed(3)
         s, H, W, r, valid = random_problem(gen, (3, 4), 8, 25)
@@ -278,21 +304,29 @@ class TestUpdate:
         out = update_information(s, H, W, r, valid)
         assert out.state.mean.shape == (3, 4, 8) and out.state.cov.shape == (3, 4, 8, 8)
         assert out.criterion.shape == out.n_obs.shape == (3, 4)
+        depth, cov_scale, mean_scale = update_rounding(s, H, W, r, valid)
         for b in range(3):
             for k in range(4):
                 one = update_information(s.select((b, k)), H[b, k], W[b, k], r[b, k], valid[b, k])
-                torch.testing.assert_close(out.state.mean[b, k], one.state.mean, rtol=1e-12, atol=1e-14)
-                torch.testing.assert_close(out.state.cov[b, k], one.state.cov, rtol=1e-12, atol=1e-14)
-                torch.testing.assert_close(out.criterion[b, k], one.criterion, rtol=1e-12, atol=0)
+                assert_rounding_close(out.state.mean[b, k], one.state.mean, depth, mean_scale, msg="mean")
+                assert_rounding_close(out.state.cov[b, k], one.state.cov, depth, cov_scale, msg="cov")
+                # (15): a mean of the 25 terms r^2 / W, two roundings each.
+                crit_scale = float((r ** 2 / W).abs().max())
+                assert_rounding_close(out.criterion[b, k], one.criterion, M_CRIT_DEPTH, crit_scale, msg="C")
                 assert out.n_obs[b, k] == one.n_obs
 
+    @batch_invariance
     def test_broadcast_shared_jacobian(self):
         gen = torch.Generator().manual_seed(4)
         s, H, W, r, valid = random_problem(gen, (2, 3), 4, 10)
         out = update_information(s, H[0, 0], W, r, valid)  # H (M, n) shared
         ref = update_information(s, H[0, 0].expand(2, 3, 10, 4), W, r, valid)
-        torch.testing.assert_close(out.state.cov, ref.state.cov, rtol=0, atol=0)
+        # One computation at two shapes: the batched products may run another BLAS kernel.
+        depth, cov_scale, mean_scale = update_rounding(s, H[0, 0], W, r, valid)
+        assert_rounding_close(out.state.cov, ref.state.cov, depth, cov_scale, msg="cov")
+        assert_rounding_close(out.state.mean, ref.state.mean, depth, mean_scale, msg="mean")
 
+    @batch_invariance
     def test_prediction_only_passes_through_exactly(self):
         gen = torch.Generator().manual_seed(5)
         s, H, W, r, valid = random_problem(gen, (2, 3), 8, 12)
@@ -303,7 +337,8 @@ class TestUpdate:
         assert (out.n_obs[0] == 0).all() and (out.criterion[0] == 0).all()
         assert torch.isfinite(out.state.cov).all() and torch.isfinite(out.state.mean).all()
         ref = update_information(s.select(1), H[1], W[1], r[1], valid[1])
-        torch.testing.assert_close(out.state.cov[1], ref.state.cov, rtol=0, atol=0)
+        depth, cov_scale, _ = update_rounding(s.select(1), H[1], W[1], r[1], valid[1])
+        assert_rounding_close(out.state.cov[1], ref.state.cov, depth, cov_scale, msg="cov")
 
     def test_zero_observations(self):
         s = GaussianState(torch.ones(2, 4), torch.eye(4).expand(2, 4, 4))

@@ -9,12 +9,14 @@ from torchtrack.camera import Camera
 from torchtrack.candidates import wrap_angle
 from torchtrack.config import Config
 from torchtrack.initialisation import first_frame, heading_solutions, initial_covariance, initialise
-from torchtrack.person import render_person
+from torchtrack.person import render_person, shoulder_width_curve
 
 try:
     from tests.golden import initialisation as golden
+    from tests.rounding import assert_rounding_close, batch_invariance, rounding_tol
 except ImportError:  # tests/ is not a package: pytest puts it on sys.path
     from golden import initialisation as golden
+    from rounding import assert_rounding_close, batch_invariance, rounding_tol
 
 F64 = torch.float64
 H, W = 120, 160
@@ -175,16 +177,40 @@ class TestInitialise:
             k = wrap_angle(cand[:, 0] - POSES[b][0]).abs().argmin()
             assert float((cand[k, 1:4] - q[b, 0, 3:]).norm()) < 0.06
 
+    @batch_invariance
     def test_batch_invariance(self):
         cfg = Config()
         cam, flow, fv, disp, dv, q = scene(POSES, holes=0.02)
         together = initialise(cam, flow, fv, disp, dv, cfg)
+        # The region and the candidates are exact when no decision sits on a tie. S_0 keeps
+        # |d - Z_m| < init_disp, Z_m a mean of up to H W disparities (H W roundings of values up
+        # to 16 px); a candidate exists where W_s(r_y) - W_s changes sign on the r_y grid, W_s(r_y)
+        # 24 roundings deep (test_person) of up to W px: both sides stay clear of these bounds.
+        ff = first_frame(cam, flow, fv, disp, dv, cfg, cfg.model, None, torch.zeros(3, dtype=torch.bool))
+        gap = ((disp - ff.z_m[:, None, None]).abs() - cfg.init.init_disp).abs()[ff.s_v & dv]
+        assert float(gap.min()) > 10 * rounding_tol(torch.float32, H * W, 16.0)
+        step = 2 * math.pi / cfg.init.ry_samples
+        grid = -math.pi + step * torch.arange(1, cfg.init.ry_samples + 1, dtype=torch.float32)
+        g = shoulder_width_curve(cam, ff.q0, cfg.model, grid) - ff.width[:, None, None]
+        width_tol = rounding_tol(torch.float32, 24, float(W))
+        assert float(g.abs().min()) > 5 * width_tol
+        # r_y comes from a bisection whose last steps decide signs of values within width_tol
+        # of 0: it may move by width_tol / |dW_s/dr_y| at the crossings; positions: the surface
+        # offset is a mean over 48 x 48 rays (2304 roundings of up to r = 0.11 m) and about 100
+        # more roundings of the scene's 4 m. With r_y, the positions move by (r + torso_w / 2) per rad.
+        cross = (g.sign() != g.roll(-1, -1).sign())
+        slope = ((g.roll(-1, -1) - g).abs() / step)[cross].min()
+        ry_tol = float(width_tol / slope)
+        pos_tol = rounding_tol(torch.float32, 2304, cfg.model.r) + rounding_tol(torch.float32, 100, 4.0) \
+            + 0.22 * ry_tol
         for b in range(3):
             alone = initialise(cam.index(slice(b, b + 1)), flow[b:b + 1], fv[b:b + 1], disp[b:b + 1],
                                dv[b:b + 1], cfg)
             assert torch.equal(alone.alive[0], together.alive[b])
             assert torch.equal(alone.region[0], together.region[b])
-            torch.testing.assert_close(alone.state.mean[0], together.state.mean[b], atol=1e-5, rtol=1e-5)
+            got, want = alone.state.mean[0], together.state.mean[b]
+            torch.testing.assert_close(got[..., 0], want[..., 0], rtol=0, atol=ry_tol + 2 * step / 2 ** 30)
+            torch.testing.assert_close(got[..., 1:], want[..., 1:], rtol=0, atol=pos_tol)
 
     def test_no_region_is_not_ok(self):
         cfg = Config()

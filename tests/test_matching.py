@@ -12,13 +12,16 @@ import torch
 
 try:
     from tests.golden import matching as golden
+    from tests.rounding import batch_invariance, rounding_tol
 except ImportError:  # tests/ is not a package: pytest puts it on sys.path
     from golden import matching as golden
+    from rounding import batch_invariance, rounding_tol
 from torchtrack.config import Config
 from torchtrack.matching import (
     DisparityResult,
     FlowResult,
     MatchingInputError,
+    corner_strength,
     disparity,
     match,
     optical_flow,
@@ -134,7 +137,12 @@ class TestDisparity:
         assert_disp_equal(DisparityResult(*(t[0] for t in res)),
                           golden.disparity(left[0].double().numpy(), right[0].double().numpy(), params(cfg)))
 
+    @batch_invariance
     def test_batch_and_chunk_invariance(self):
+        # Exact by construction (module docstring of torchtrack.matching): on integer images every
+        # SAD cost is an exact integer in float32, the contrast of (16)-(17) is made of multiples of
+        # 1/64 (the normalised Sobel is the raw one / 8) summed exactly, and everything else is one
+        # elementwise operation per value: the same bits in any batch, chunking or tiling.
         left, right = stereo_batch(3, 4, 19, 31)
         full = disparity(left, right, make_cfg(chunk=2))
         for kw in ({"chunk": 1}, {"chunk": 7}, {"chunk": 64}, {"tile_rows": 5, "tile_cols": 6, "tile_batch": 4}):
@@ -250,9 +258,17 @@ class TestFlow:
         assert_flow_equal(FlowResult(*(t[0] for t in res)),
                           golden.optical_flow(prev[0].double().numpy(), cur[0].double().numpy(), params(cfg)))
 
+    @batch_invariance
     def test_batch_and_chunk_invariance(self):
+        # As for the disparity, exact by construction but for the corner test of flow: the
+        # Shi-Tomasi response is a Gaussian-weighted sum (a 7 x 7 filter, 49 roundings of values up
+        # to its maximum), so its threshold could see a tie; these images keep it far from c_corner.
         prev, cur = flow_batch(2, 3, 19, 23)
         full = optical_flow(prev, cur, make_cfg(chunk=1))
+        for img in (prev, cur):
+            cs = corner_strength(img, make_cfg().matching.sad_window)
+            margin = float((cs - make_cfg().matching.c_corner).abs().min())
+            assert margin > 10 * rounding_tol(torch.float32, 49, float(cs.max())), margin
         for chunk in (5, 10, 25):  # one row, two rows, all rows of 5 displacements
             for a, b in zip(optical_flow(prev, cur, make_cfg(chunk=chunk)), full):
                 assert torch.equal(a, b)

@@ -17,9 +17,11 @@ from torchtrack.window import Window
 try:
     from tests.golden import observation as golden
     from tests.golden import person as golden_person
+    from tests.rounding import assert_rounding_close, batch_invariance
 except ImportError:  # tests/ is not a package: pytest puts it on sys.path
     from golden import observation as golden
     from golden import person as golden_person
+    from rounding import assert_rounding_close, batch_invariance
 
 # torch's forward-mode decompositions script themselves on first use.
 pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")
@@ -204,15 +206,33 @@ class TestPredictPixels:
             got, want = out.jac[i, 0][keep].double(), ref.jac[i, 0][keep]
             torch.testing.assert_close(got, want, rtol=1e-3, atol=1e-3 * float(want.abs().max()))
 
+    @batch_invariance
     def test_batch_invariance(self):
-        cam, mean = batch_of(CASES, torch.float32, k_offsets=(0.0, 0.05, -0.08))
+        offsets = (0.0, 0.05, -0.08)
+        cam, mean = batch_of(CASES, torch.float32, k_offsets=offsets)
         win = centred_window(cam, mean, CFG)
         out = predict_pixels(cam, mean, win, CFG)
+        # Pixels whose silhouette test could flip under float32 rounding (test_person's
+        # _near_a_tie: the float64 silhouette changes when the rays move by 1e-3 px) are left out;
+        # they are rare.
+        ref = None
+        tie = torch.zeros(out.on_model.shape, dtype=torch.bool)
+        for du, dv in ((0.0, 0.0), (1e-3, 0.0), (-1e-3, 0.0), (0.0, 1e-3), (0.0, -1e-3)):
+            c64, m64 = batch_of(CASES, F64, k_offsets=offsets, cx=CX + du, cy=CY + dv)
+            on = predict_pixels(c64, m64, make_window(win.x0, win.y0, dtype=F64), CFG).on_model
+            ref = on if ref is None else ref
+            tie |= on != ref
+        assert int(tie.sum()) <= 0.01 * tie.numel()
         for b in range(len(CASES)):
             one = predict_pixels(cam.index(slice(b, b + 1)), mean[b:b + 1],
                                  Window(*(t[b:b + 1] for t in win)), CFG)
-            for got, want in zip(one, out):
-                torch.testing.assert_close(got, want[b:b + 1])
+            # h: the ray casting of test_person (24 roundings) and the projection of the point
+            # moved back by the rates (about 16 more) of pixel values up to the 40 px image;
+            # the Jacobian: the chain rule through the same, about 60 roundings of its largest entry.
+            away = ~tie[b:b + 1]
+            for name, got, want, depth in zip(one._fields, one, out, (40, 60, 1, 24)):
+                scale = 4.0 if name == "depth" else None
+                assert_rounding_close(got, want[b:b + 1], depth, scale, where=away, msg=name)
         # A hypothesis alone in its slot: the same as among others.
         k = 2
         one = predict_pixels(cam, mean[:, k:k + 1], Window(*(t[:, k:k + 1] for t in win)), CFG)
@@ -335,6 +355,7 @@ class TestPredictShape:
             np.testing.assert_allclose(out.head_band[i, 0].numpy(), band, rtol=0, atol=1e-9)
             assert np.abs(J[:, n // 2:]).max() < 1e-6             # rates do not move the shape
 
+    @batch_invariance
     def test_float32_and_batch_invariance(self):
         cam, mean = batch_of(CASES, torch.float32, k_offsets=(0.0, 0.1))
         out = predict_shape(cam, mean, CFG)
@@ -343,8 +364,11 @@ class TestPredictShape:
         torch.testing.assert_close(out.jac.double(), ref.jac, rtol=1e-3, atol=1e-2)
         for b in range(len(CASES)):
             one = predict_shape(cam.index(slice(b, b + 1)), mean[b:b + 1], CFG)
-            for got, want in zip(one, out):
-                torch.testing.assert_close(got, want[b:b + 1])
+            # Pixels: the shoulder tangents and p_B (test_person's 24 roundings of up to the 40 px
+            # image); the Jacobians by jacfwd through them, about 60 roundings of their largest entry.
+            for name, got, want in zip(one._fields, one, out):
+                assert_rounding_close(got, want[b:b + 1], 60 if name == "jac" else 24,
+                                      None if name == "jac" else 40.0, msg=name)
 
     def test_head_band_holds_the_head(self):
         # The rendered head pixels' columns lie inside the band.

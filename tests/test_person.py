@@ -16,8 +16,10 @@ from torchtrack.person import (PART_HEAD, PART_LEFT, PART_NONE, PART_RIGHT, PART
 
 try:
     from tests.golden import person as golden
+    from tests.rounding import assert_rounding_close, batch_invariance
 except ImportError:  # tests/ is not a package: pytest puts it on sys.path
     from golden import person as golden
+    from rounding import assert_rounding_close, batch_invariance
 
 # torch's forward-mode decompositions script themselves on first use.
 pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")
@@ -57,6 +59,27 @@ def golden_render(case):
 @pytest.fixture(scope="module")
 def golden_images():
     return [golden_render(c) for c in CASES]
+
+
+def _near_a_tie(heights, tilts, q, eps_px=1e-3):
+    """``(B, K, H, W)`` pixels where :func:`render_person`'s hit or part could flip under float32 rounding.
+
+    float32 rounding moves a ray, relative to the model's edges and the torso/side seam,
+    by about 1e-6 m at 3 m, 2e-5 px at f = 50: a pixel whose float64 hit or part changes when
+    the rays move by ``eps_px`` (50 times that) in u or v is near a tie; elsewhere both are
+    exact whatever the batch.
+    """
+    q64 = q.double()
+    ref = None
+    tie = torch.zeros(q.shape[:2] + (H, W), dtype=torch.bool)
+    for du, dv in ((0.0, 0.0), (eps_px, 0.0), (-eps_px, 0.0), (0.0, eps_px), (0.0, -eps_px)):
+        cam = make_camera(heights, tilts, F64, cx=CX + du, cy=CY + dv)
+        out = render_person(cam, q64, MODEL, H, W)
+        if ref is None:
+            ref = out
+        else:
+            tie |= (out.hit != ref.hit) | (out.part != ref.part)
+    return tie
 
 
 class TestCastPerson:
@@ -125,8 +148,10 @@ class TestCastPerson:
         resid = ((p_w - o_w) * n).sum(-1)
         assert resid[~out.hit].abs().max() < 1e-9
 
+    @batch_invariance
     def test_batch_invariance(self):
-        cam = make_camera([1.2, 1.5, 1.3], [0.0, 0.2, 0.05])
+        heights, tilts = [1.2, 1.5, 1.3], [0.0, 0.2, 0.05]
+        cam = make_camera(heights, tilts)
         gen = torch.Generator().manual_seed(0)
         q = torch.zeros(3, 4, 6)
         q[..., 1] = torch.rand(3, 4, generator=gen) * 6.0 - 3.0
@@ -134,11 +159,23 @@ class TestCastPerson:
         q[..., 4] = 1.0 + 0.2 * torch.rand(3, 4, generator=gen)
         q[..., 5] = 2.5 + torch.rand(3, 4, generator=gen)
         out = render_person(cam, q, MODEL, H, W)
+        tie = _near_a_tie(heights, tilts, q)
+        # The ties are rare (a ray within 1e-3 px of an edge or of the torso/side seam): the
+        # comparison below covers nearly every pixel.
+        assert int(tie.sum()) <= 0.002 * tie.numel(), int(tie.sum())
         for b in range(3):
             for k in range(4):
                 one = render_person(cam.index(slice(b, b + 1)), q[b:b + 1, k:k + 1], MODEL, H, W)
-                for got, ref in zip(out, one):
-                    assert torch.equal(got[b, k], ref[0, 0])
+                away = ~tie[b, k]
+                # hit and part are exact away from a tie. Depths and points: the pose matrix
+                # (sin/cos, 3-term products), Q_wc Q_bw (4-term sums), its inverse, the ray in
+                # the body frame (the batched einsum, 3 terms), the slabs / cylinder (about 6
+                # operations), the nearest hit and s * ray: about 24 dependent roundings of
+                # values up to the 4 m of the scene (the einsum gave 1 ulp, 4.8e-7, on an
+                # AVX2-only CPU).
+                for name, got, ref in zip(out._fields, out, one):
+                    assert_rounding_close(got[b, k], ref[0, 0], depth=24, scale=4.0, where=away,
+                                          msg=f"{name} of ({b}, {k})")
 
     def test_jacobian_of_depth_matches_finite_differences(self):
         # A pixel well inside a face, in float64: jacfwd through the ray casting vs the golden's
@@ -317,6 +354,7 @@ class TestShoulder:
                           for e in torch.eye(6, dtype=F64)], -1)
         torch.testing.assert_close(J, fd, rtol=1e-6, atol=1e-6)
 
+    @batch_invariance
     def test_batch_invariance(self):
         cam, q = batch_of_cases(CASES, torch.float32)
         q = q.expand(len(CASES), 3, 6).clone()
@@ -326,8 +364,12 @@ class TestShoulder:
         for b in range(len(CASES)):
             for k in range(3):
                 one = shoulder(cam.index(slice(b, b + 1)), q[b:b + 1, k:k + 1], MODEL)
-                for got, ref in zip(s, one):
-                    assert torch.equal(got[b, k], ref[0, 0])
+                # Pixels: the axis points in the camera frame (pose matrix and Eq. (1), about 12
+                # roundings), the tangents f tan(atan2(X, Z) +- asin(r / sqrt(X^2 + Z^2))) (about 8
+                # more, each function within an ulp) and + c: 24 roundings of values up to the
+                # image's 40 px.
+                for name, got, ref in zip(s._fields, s, one):
+                    assert_rounding_close(got[b, k], ref[0, 0], depth=24, scale=float(W), msg=name)
 
 
 def test_body_to_camera_is_eq_1():

@@ -12,8 +12,10 @@ from torchtrack.window import Window
 
 try:
     from tests.golden import shape as golden
+    from tests.rounding import assert_rounding_close, batch_invariance
 except ImportError:  # tests/ is not a package: pytest puts it on sys.path
     from golden import shape as golden
+    from rounding import assert_rounding_close, batch_invariance
 
 F64 = torch.float64
 
@@ -239,6 +241,7 @@ class TestObserveShape:
         assert obs.reason.tolist() == [[REASON_MERGED]]
         assert obs.y[0, 0, 0] == 22.0              # 5..26 > 1.3 x 14
 
+    @batch_invariance
     def test_batch_invariance(self):
         cfg = Config()
         gen = np.random.default_rng(7)
@@ -251,8 +254,11 @@ class TestObserveShape:
         for i, it in enumerate(items):
             alone = run_torch([it], cfg)
             b, k = divmod(i, 2)
-            for a, c in zip(alone, batched):
-                assert torch.equal(a[0, 0], c[b, k])
+            # The decisions (reason, used, runs) compare pixel counts, exact integers in float64,
+            # and ratios of them (one division): the same bits in any batch. y and var: a few
+            # roundings (16 at most) of pixel coordinates up to 100 px.
+            for name, a, c in zip(alone._fields, alone, batched):
+                assert_rounding_close(a[0, 0], c[b, k], 16, 100.0, msg=name)
 
     def test_window_inside_masks_pixels(self):
         cfg = Config()

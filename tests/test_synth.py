@@ -16,6 +16,11 @@ from torchtrack.synth.bodies import BodyShape, Trajectory
 from torchtrack.synth.render import render
 from torchtrack.synth.scene import pack_parts
 
+try:
+    from tests.rounding import batch_invariance
+except ImportError:  # tests/ is not a package: pytest puts it on sys.path
+    from rounding import batch_invariance
+
 PAPER = ("rotate", "cross", "overlap", "approach", "occlude")
 CLEAN = ["render.noise=0", "render.quantize=false", "render.shading=false"]
 
@@ -231,11 +236,16 @@ class TestRendering:
         o3, _ = render_frames([load_scenario("demo", size=(64, 48), seed=99)], 3)
         assert not torch.equal(o1.left, o3.left)
 
-    def test_batch_invariance(self):
-        a = load_scenario("cross", size=(80, 60))
-        b = load_scenario("demo", size=(80, 60), overrides=["render.noise=3", "camera.tilt_deg=0"])
-        both, states = render_frames([a, b], 5)
-        for i, sc in enumerate((a, b)):
+    @batch_invariance
+    @pytest.mark.parametrize("size", [(80, 60), (81, 61)])
+    def test_batch_invariance(self, size):
+        """Bit for bit, by construction (torchtrack.synth.render): also at a size whose pixel count
+        leaves a scalar tail in ATen's vector loops, with the textures that use sin and tanh."""
+        a = load_scenario("cross", size=size)
+        b = load_scenario("demo", size=size, overrides=["render.noise=3", "camera.tilt_deg=0"])
+        c = load_scenario("demo", size=size, overrides=["room.wall.kind=stripes", "room.floor.kind=checks"])
+        both, states = render_frames([a, b, c], 5)
+        for i, sc in enumerate((a, b, c)):
             alone, st = render_frames([sc], 5)
             for name, x, y in zip(both._fields, both, alone):
                 assert torch.equal(x[i], y[0]), name

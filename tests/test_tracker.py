@@ -17,8 +17,18 @@ from torchtrack.synth.sequence import init_box, iter_frames
 from torchtrack.tracker import (FLAG_INCONSISTENT, FLAG_NO_OBSERVATION, FLAG_OUT_OF_IMAGE, FrameOutput, Tracker,
                                 describe_flags)
 
+try:
+    from tests.rounding import batch_invariance, rounding_tol
+except ImportError:  # tests/ is not a package: pytest puts it on sys.path
+    from rounding import batch_invariance, rounding_tol
+
 CFG = Config()
 FRAMES = 8
+# The defaults' cubature weights, 0.2 and 16 x 0.05, add up to exactly t_T = 0.5 over the centre
+# and six sigma points (0.2 + 6 x 0.05): such a pixel's prior sits on the region's threshold, and
+# which side of it float32 puts the sum depends on the summation order. The batch comparisons
+# run with w0 = 0.21 (the others 0.049375), whose sums all stay 0.006 or more from 0.5.
+TIE_FREE = CFG.replace(**{"region.cubature_w0": 0.21})
 
 
 def _render(size, name="demo"):
@@ -47,13 +57,53 @@ def demo_full():
     return _render((320, 240))
 
 
-def _run(tracker: Tracker, left: torch.Tensor, right: torch.Tensor) -> list[FrameOutput]:
+def _run(tracker: Tracker, left: torch.Tensor, right: torch.Tensor, keys: list | None = None) -> list[FrameOutput]:
+    """Feed the clips; ``keys`` (a list) receives each frame's mean criterion per slot, the ranking
+    of :func:`torchtrack.candidates.reported_candidate` (inf where not ranked)."""
     outs = []
     for t in range(left.shape[1]):
         out = tracker.update(left[:, t], right[:, t])
         if out is not None:
             outs.append(out)
+            if keys is not None:
+                tr = tracker.state.track
+                n = tr.history_valid.sum(-1)
+                mean = (tr.history * tr.history_valid).sum(-1) / n.clamp(min=1)
+                keys.append(torch.where(tr.alive & (n > 0), mean, torch.full_like(mean, math.inf)))
     return outs
+
+
+def _tracker_tolerances(outs: list[FrameOutput]) -> tuple[float, float, float]:
+    """float32 bounds (:mod:`tests.rounding`) on the state, covariance and criterion of a tracked clip.
+
+    A frame's update sums up to ``M = max n_obs`` scalar observations into ``J`` and ``g``, each
+    predicted through about 100 roundings (window, ray casting, Jacobian); the filter carries
+    a frame's error into the next, so over ``T`` frames the depth is ``T (M + 100)``, of values
+    up to the scene's 4 m (state), the largest covariance entry and the largest criterion.
+    """
+    depth = len(outs) * (max(int(o.n_obs.max()) for o in outs) + 100)
+    cov = max(float(o.cov.abs().max()) for o in outs)
+    crit = max(float(o.criterion.abs().max()) for o in outs)
+    f32 = torch.float32
+    return rounding_tol(f32, depth, 4.0), rounding_tol(f32, depth, cov), rounding_tol(f32, depth, crit)
+
+
+def _assert_same_decisions(a: FrameOutput, b: FrameOutput, key: torch.Tensor, crit_tol: float) -> None:
+    """alive equal, the elimination ratio away from a tie, and the reported slot equal unless the
+    ranking ties the two slots within ``crit_tol`` (mirror candidates of one person have nearly the
+    same criterion; near a side view they differ by less than float32 rounding of (15))."""
+    obs = a.alive & (a.n_obs > 0)
+    for i in range(a.alive.shape[0]):
+        c = a.criterion[i][obs[i]]
+        if c.numel() > 1:
+            ratio = c / c.min()
+            margin = float((ratio - CFG.candidates.elim_ratio).abs().min())
+            assert margin > 2 * crit_tol / float(c.min()), margin   # the ratio's own rounding, twice
+    assert torch.equal(b.alive, a.alive)
+    for i in range(a.alive.shape[0]):
+        ra, rb = int(a.reported[i]), int(b.reported[i])
+        if ra != rb:
+            assert bool(a.alive[i, rb]) and abs(float(key[i, ra] - key[i, rb])) <= crit_tol, (i, ra, rb)
 
 
 @pytest.fixture(scope="module")
@@ -99,8 +149,12 @@ def test_outputs_have_their_shapes(alone):
     assert seen and seen[-1].region_mask((120, 160)).any()
 
 
-def test_batch_invariance(demo, alone):
+@batch_invariance
+def test_batch_invariance(demo):
     """The target tracked among 7 others gives the same numbers as alone."""
+    keys = []
+    alone = _run(Tracker(TIE_FREE, demo["camera"], boxes=demo["box"][None]), demo["left"][None],
+                 demo["right"][None], keys)
     g = torch.Generator().manual_seed(0)
     left, right = demo["left"], demo["right"]
     others_l, others_r, boxes = [left], [right], [demo["box"]]
@@ -113,15 +167,22 @@ def test_batch_invariance(demo, alone):
             others_r.append((right * 0.9 + noise + 10).clamp(0, 255))
         boxes.append(demo["box"] + torch.tensor([i - 3.0, 1.0, i - 3.0, 1.0]))
     cams = Camera.cat([demo["camera"]] * 8)
-    trk = Tracker(CFG, cams, boxes=torch.stack(boxes))
+    trk = Tracker(TIE_FREE, cams, boxes=torch.stack(boxes))
     batch = _run(trk, torch.stack(others_l), torch.stack(others_r))
-    for a, b in zip(alone, batch):
-        torch.testing.assert_close(b.state[:1], a.state, rtol=1e-4, atol=1e-4)
-        torch.testing.assert_close(b.cov[:1], a.cov, rtol=1e-3, atol=1e-7)
-        torch.testing.assert_close(b.criterion[:1], a.criterion, rtol=1e-3, atol=1e-4)
-        assert torch.equal(b.alive[:1], a.alive) and torch.equal(b.reported[:1], a.reported)
+    state_tol, cov_tol, crit_tol = _tracker_tolerances(alone)
+    for a, b, key in zip(alone, batch, keys):
+        # No pixel of S_t on the threshold: the regions cannot differ by a flipped pixel.
+        post = a.posterior[a.alive.unsqueeze(-1).unsqueeze(-1).expand_as(a.posterior)]
+        post = post[torch.isfinite(post)]
+        assert post.numel() == 0 or float((post - CFG.region.t_T).abs().min()) > 1e-4
+        torch.testing.assert_close(b.state[:1], a.state, rtol=0, atol=state_tol)
+        torch.testing.assert_close(b.cov[:1], a.cov, rtol=0, atol=cov_tol)
+        torch.testing.assert_close(b.criterion[:1], a.criterion, rtol=0, atol=crit_tol)
+        sub = FrameOutput(*(None if x is None else x[:1] for x in b))
+        _assert_same_decisions(a, sub, key, crit_tol)
 
 
+@batch_invariance
 def test_window_groups_change_nothing_but_work(demo, monkeypatch):
     """Hypotheses of different window sizes run in groups of their own size: the same numbers."""
     import torchtrack.tracker as tracker_module
@@ -140,23 +201,28 @@ def test_window_groups_change_nothing_but_work(demo, monkeypatch):
     counted.__wrapped__ = tracker_module.size_groups
     monkeypatch.setattr(tracker_module, "size_groups", counted)
     runs = {}
+    keys = []
     for fill in (0.0, 1.0):
-        cfg = CFG.replace(**{"region.window_fill": fill})
+        cfg = TIE_FREE.replace(**{"region.window_fill": fill})
         counts.clear()
-        runs[fill] = _run(Tracker(cfg, cams, boxes=boxes), left, right)
+        runs[fill] = _run(Tracker(cfg, cams, boxes=boxes), left, right, keys if fill == 0.0 else None)
         if fill == 0.0:
             assert set(counts) == {1}
         else:
             assert max(counts) > 1, counts  # the groups were really formed
-    for a, b in zip(runs[0.0], runs[1.0]):
-        torch.testing.assert_close(b.state, a.state, rtol=1e-4, atol=1e-4)
-        torch.testing.assert_close(b.cov, a.cov, rtol=1e-3, atol=1e-7)
-        assert torch.equal(b.alive, a.alive) and torch.equal(b.reported, a.reported)
+    state_tol, cov_tol, crit_tol = _tracker_tolerances(runs[0.0])
+    for a, b, key in zip(runs[0.0], runs[1.0], keys):
+        post = a.posterior[a.alive.unsqueeze(-1).unsqueeze(-1).expand_as(a.posterior)]
+        post = post[torch.isfinite(post)]
+        assert post.numel() == 0 or float((post - CFG.region.t_T).abs().min()) > 1e-4
+        torch.testing.assert_close(b.state, a.state, rtol=0, atol=state_tol)
+        torch.testing.assert_close(b.cov, a.cov, rtol=0, atol=cov_tol)
+        _assert_same_decisions(a, b, key, crit_tol)
         assert b.region.shape == a.region.shape  # padded to the frame's largest window
         for k in range(a.alive.shape[1]):
             slot = torch.full((2,), k)
-            diff = (a.region_mask((120, 160), slot) != b.region_mask((120, 160), slot)).sum()
-            assert diff <= 2, diff  # float32 rounding may flip a pixel at t_T
+            # With the tie-free weights no pixel sits on t_T: the regions are the same.
+            assert torch.equal(a.region_mask((120, 160), slot), b.region_mask((120, 160), slot))
 
 
 def test_region_mask_ignores_padding_beyond_the_image():

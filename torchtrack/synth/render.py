@@ -18,8 +18,16 @@ part at once (a loop over parts, never over pixels):
   is hidden at ``t-1`` (a ray cast through ``p'`` in the ``t-1`` scene hits
   something else first) or ``p'`` is outside the image.
 
-Everything is float32 and elementwise per scene, so a scene rendered in a batch
-gives the same numbers as rendered alone.
+Everything is float32, and a scene rendered in a batch gives the same bits as
+rendered alone, on any CPU, by construction: the renderer uses no batched BLAS
+(matrix products and dot products are written out as elementwise products and
+sums in a fixed order, :func:`_mat_vec`, :func:`_dot`), the sums over a scene's
+parts run in part order with the padding parts adding exact zeros, and the
+textures, whose transcendental functions (``sin``, ``tanh``, ``erfinv``,
+``exp``) ATen computes with another implementation in the last elements of a
+vectorised loop, are shaded one scene at a time, on tensors of the size the
+scene has alone. What remains is correctly rounded elementwise arithmetic
+(``+ - * /``, ``sqrt``, comparisons), exact whatever the tensor's shape.
 """
 from __future__ import annotations
 
@@ -106,6 +114,16 @@ def _mat_vec(rot: Tensor, v: Tensor) -> Tensor:
     return rot[..., 0] * v[..., 0:1] + rot[..., 1] * v[..., 1:2] + rot[..., 2] * v[..., 2:3]
 
 
+def _dot(a: Tensor, b: Tensor) -> Tensor:
+    """``(a * b).sum(-1)`` of 3-vectors, written out (no reduction kernel: bitwise batch-invariant)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def _norm(a: Tensor) -> Tensor:
+    """Length of 3-vectors, ``sqrt(_dot(a, a))``."""
+    return torch.sqrt(_dot(a, a))
+
+
 def _mat_t_vec(rot: Tensor, v: Tensor) -> Tensor:
     """``rot^T @ v`` (broadcast over leading dims)."""
     return rot[..., 0, :] * v[..., 0:1] + rot[..., 1, :] * v[..., 1:2] + rot[..., 2, :] * v[..., 2:3]
@@ -114,17 +132,17 @@ def _mat_t_vec(rot: Tensor, v: Tensor) -> Tensor:
 def _bounding_radius(table: PartTable) -> Tensor:
     """``(B, P)`` radius of a sphere about each part's origin that holds the part."""
     size = table.size
-    box = size.norm(dim=-1)
-    cyl = torch.sqrt(size[..., 0] ** 2 + size[..., 1] ** 2)
+    box = _norm(size)
+    cyl = torch.sqrt(size[..., 0] * size[..., 0] + size[..., 1] * size[..., 1])
     is_box = torch.arange(size.shape[1], device=size.device) < table.n_box
     return torch.where(is_box, box, cyl) * 1.001 + 1e-4
 
 
 def _near_sphere(rel: Tensor, direction: Tensor, radius: Tensor) -> Tensor:
     """Rays ``direction (M, 3)`` from the origin that pass within ``radius (M,)`` of ``rel (M, 3)``, ahead."""
-    along = (direction * rel).sum(-1)
-    len2 = (direction * direction).sum(-1)
-    dist2 = (rel * rel).sum(-1) - along * along / len2
+    along = _dot(direction, rel)
+    len2 = _dot(direction, direction)
+    dist2 = _dot(rel, rel) - along * along / len2
     return (dist2 <= radius * radius) & (along > -radius * torch.sqrt(len2))
 
 
@@ -186,8 +204,13 @@ def cast_rays(table: PartTable, origin: Tensor, direction: Tensor) -> Hit:
             # One sphere around all of a person's parts (per scene; radius -1 where absent).
             mine = (table.owner == owner) & table.active
             w = mine.to(dt)
-            centre = (rel * w[..., None]).sum(1) / w.sum(1).clamp_min(1)[:, None]
-            reach = torch.where(mine, (rel - centre[:, None]).norm(dim=-1) + radius,
+            # The sum over the parts in part order: the slots a scene lacks in a batch (padding,
+            # or other persons' parts) add exact zeros, so the centre is the one of the scene alone.
+            total = torch.zeros_like(rel[:, 0])
+            for j in range(rel.shape[1]):
+                total = total + rel[:, j] * w[:, j, None]
+            centre = total / w.sum(1).clamp_min(1)[:, None]
+            reach = torch.where(mine, _norm(rel - centre[:, None]) + radius,
                                 torch.full_like(radius, -1.0)).amax(1)
             near = _near_sphere(centre[:, None, :], direction, reach[:, None]).reshape(-1)
         else:
@@ -224,16 +247,19 @@ def _shade(table: PartTable, hit: Hit, rays_w: Tensor, settings: Sequence[Render
     # Size of a pixel on the surface. On moving parts it ignores the slant on purpose: a
     # point's texture must not change when its part turns, or the images would break the flow.
     depth = torch.where(torch.isfinite(hit.t), hit.t, torch.full_like(hit.t, 1e3))
-    cos = ((normal_w * rays_w).sum(-1).abs() / rays_w.norm(dim=-1)).clamp_min(0.25)
+    cos = (_dot(normal_w, rays_w).abs() / _norm(rays_w)).clamp_min(0.25)
     static = _gather_parts(table.owner, hit.part) == 0
     footprint = depth / (focal[:, None].to(dt) * torch.where(static, cos, torch.ones_like(cos)))
-    albedo = shade_albedo(tex_p, hit.part, table.textures, hit.normal, footprint)
+    # One scene at a time: the textures' sin, tanh, erfinv and exp must see the tensors the
+    # scene has alone (module docstring).
+    albedo = torch.cat([shade_albedo(tex_p[b:b + 1], hit.part[b:b + 1], table.textures.scene(b),
+                                     hit.normal[b:b + 1], footprint[b:b + 1]) for b in range(B)])
     light = torch.tensor([s.light for s in settings], dtype=dt, device=dev)
-    light = light / light.norm(dim=-1, keepdim=True)
+    light = light / _norm(light)[:, None]
     ambient = torch.tensor([s.ambient for s in settings], dtype=dt, device=dev)[:, None]
     exposure = torch.tensor([s.exposure for s in settings], dtype=dt, device=dev)[:, None]
     shading = torch.tensor([s.shading for s in settings], device=dev)[:, None]
-    lambert = (normal_w * light[:, None, :]).sum(-1).clamp_min(0.0)
+    lambert = _dot(normal_w, light[:, None, :]).clamp_min(0.0)
     light_in = torch.where(shading, ambient + (1 - ambient) * lambert, torch.ones_like(lambert))
     img = 255.0 * exposure * albedo * light_in
     bg = torch.tensor([s.background for s in settings], dtype=dt, device=dev)[:, None]

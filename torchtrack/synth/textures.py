@@ -105,6 +105,10 @@ class TextureTable:
         return TextureTable(self.params.to(device), self.seed.to(device),
                             [im.to(device) for im in self.images], self.image_sizes)
 
+    def scene(self, b: int) -> "TextureTable":
+        """The table of scene ``b`` alone (a batch of one; the images are shared)."""
+        return TextureTable(self.params[b:b + 1], self.seed[b:b + 1], self.images, self.image_sizes)
+
 
 _IMAGE_CACHE: dict[str, Tensor] = {}
 
