@@ -1,5 +1,6 @@
 # torchtrack defaults: every constant of the method, with its SPEC.md section.
 # Override with `--config FILE.yaml` (same layout, any subset) or `--set key=value`.
+# Numbers may be written in e-notation (1e-3); integer keys have upper bounds (see torchtrack/config.py).
 
 device: cpu            # cpu | cuda | auto
 
@@ -93,6 +94,7 @@ candidates:            # SPEC 8, (14)-(15)
   walk_smoothing: 0.2  # weight of this frame's velocity in the smoothed walking direction (0: report by criterion only)
   facing_position: 0.1 # m; near-tied candidates this close to the best: report the one facing the walking direction
   keep_reported: true  # no candidate observed this frame (or none over elim_frames): keep the reported one
+  lost_after: 50       # frames in a row without an observation of the reported candidate: the target is lost (batch_track)
 
 init:                  # SPEC 9
   init_flow: 1.0

@@ -1,4 +1,4 @@
-"""batch_track end to end on tiny synthetic datasets (the demo scene, 3 frames at 96x72).
+"""batch_track end to end on small synthetic datasets (the demo scene, 3 frames at 160x120).
 
 The tracker is run as few times as possible: one rendered dataset per session,
 copied into the layouts each test needs, and one tracked output folder shared by
@@ -20,7 +20,7 @@ from torchtrack.config import load_config
 from torchtrack.rigid import STATE_NAMES
 from torchtrack.tracker import Tracker
 
-SIZE = (96, 72)
+SIZE = (160, 120)  # the smallest size at which the demo's person starts (96x72 fails to start)
 FRAMES = 3
 FAST = ["--quiet", "--set", "candidates.max_candidates=4"]
 K = 4
@@ -107,7 +107,11 @@ class TestOutputs:
         assert sum(s["flags"]["1"].values()) >= FRAMES - 1
         assert {"torchtrack", "torch", "numpy", "opencv"} <= set(s["versions"])
         b = json.loads((out / "seq_b" / "summary.json").read_text())
-        assert b["targets"] == [{"id": bt.MOTION_TARGET, "init": "motion", "box": None}]
+        assert b["targets"] == [{"id": bt.MOTION_TARGET, "init": "motion", "box": None, "status": "tracked",
+                                 "frame": None, "since": None, "reason": ""}]
+        assert s["outcome"] == b["outcome"] == "tracked"
+        assert set(s["source"]) == {"path", "calib", "init", "frames", "all"}
+        assert s["source"]["path"] == str((data / "seq_a").resolve())
 
     def test_pictures(self, tracked):
         out = tracked[2]

@@ -26,6 +26,8 @@ from typing import Any, Iterable, Mapping
 
 import yaml
 
+from torchtrack.yamlio import as_number, load_yaml
+
 __all__ = [
     "ConfigError",
     "Config",
@@ -102,11 +104,11 @@ class EKFConfig:
                                          doc="a hypothesis with no observation on the last "
                                              "height_return_after frames keeps this share of its predicted "
                                              "t_y's offset from its mean height (1: off, SPEC (9))")
-    height_return_after: int = _f(2, lo=1, doc="frames in a row without observation before the height returns")
+    height_return_after: int = _f(2, lo=1, hi=10_000, doc="frames in a row without observation before the height returns")
     height_mean_weight: float = _f(0.1, lo=0, hi=1, lo_open=True,
                                    doc="weight of the filtered t_y of an observed frame in the mean height "
                                        "(exponential average)")
-    obs_stride: int = _f(2, lo=1, doc="use every n-th pixel in x and y")
+    obs_stride: int = _f(2, lo=1, hi=64, doc="use every n-th pixel in x and y")
     use_shape: bool = _f(True, doc="use W_s and p_B in (11) (False: the paper's Fig. 10 ablation)")
     gate_sigma: float = _f(3.0, lo=0, doc="validation gate in innovation stds (0: off)")
     consistency_max: float = _f(0.8, lo=0, doc="an occluded hypothesis whose pixel observations have a mean "
@@ -117,10 +119,10 @@ class EKFConfig:
 class MatchingConfig:
     """SAD flow and disparity of SPEC section 3, (16)-(18)."""
 
-    sad_window: int = _f(7, lo=1, doc="SAD window W (odd)")
-    d_max: int = _f(128, lo=0, doc="largest disparity at reference_width")
-    flow_radius: int = _f(10, lo=0, doc="flow search radius R at reference_width")
-    reference_width: int = _f(320, lo=1, doc="image width that d_max and flow_radius refer to")
+    sad_window: int = _f(7, lo=1, hi=45, doc="SAD window W (odd; at most 45, where a window's SAD stays below the padding's)")
+    d_max: int = _f(128, lo=0, hi=2048, doc="largest disparity at reference_width")
+    flow_radius: int = _f(10, lo=0, hi=64, doc="flow search radius R at reference_width")
+    reference_width: int = _f(320, lo=1, hi=16_384, doc="image width that d_max and flow_radius refer to")
     scale_with_width: bool = _f(True, doc="scale d_max and flow_radius with the image width")
     subpixel: bool = _f(True, doc="sub-pixel refinement (flow: parabola; disparity: disparity_subpixel)")
     disparity_subpixel: str = _f("equiangular", choices=("parabola", "equiangular"),
@@ -135,12 +137,12 @@ class MatchingConfig:
     c_sad: float = _f(20.0, lo=0, lo_open=True, doc="largest best SAD per window pixel")
     c_corner: float = _f(5.0, lo=0, doc="Shi-Tomasi response threshold for flow")
     uniqueness: float = _f(0.3, doc="ambiguity ratio (negative: off)")
-    chunk: int = _f(16, lo=1, doc="displacements per chunk of the cost volume")
-    tile_rows: int = _f(39, lo=1, doc="rows of pixel centres per search tile")
-    tile_cols: int = _f(64, lo=1, doc="columns of pixel centres per search tile")
-    flow_tile_rows: int = _f(24, lo=1, doc="rows of pixel centres per flow search tile")
-    flow_tile_cols: int = _f(36, lo=1, doc="columns of pixel centres per flow search tile")
-    tile_batch: int = _f(32, lo=1, doc="tiles searched together (bounds memory, keeps the planes in cache)")
+    chunk: int = _f(16, lo=1, hi=1024, doc="displacements per chunk of the cost volume")
+    tile_rows: int = _f(39, lo=1, hi=4096, doc="rows of pixel centres per search tile")
+    tile_cols: int = _f(64, lo=1, hi=4096, doc="columns of pixel centres per search tile")
+    flow_tile_rows: int = _f(24, lo=1, hi=4096, doc="rows of pixel centres per flow search tile")
+    flow_tile_cols: int = _f(36, lo=1, hi=4096, doc="columns of pixel centres per flow search tile")
+    tile_batch: int = _f(32, lo=1, hi=4096, doc="tiles searched together (bounds memory, keeps the planes in cache)")
     prefilter_cap: float = _f(31.0, lo=0, doc="disparity SAD on the x-derivative clipped to this (0: raw images)")
     compile: bool = _f(False, doc="run the per-chunk search through torch.compile (slow first call)")
 
@@ -151,7 +153,7 @@ class RegionConfig:
 
     prior: str = _f("cubature", choices=("cubature", "mc"), doc="prior (6) evaluation")
     cubature_w0: float = _f(0.2, lo=0, hi=1, doc="weight of the mean point")
-    mc_samples: int = _f(64, lo=1, doc="samples for prior='mc'")
+    mc_samples: int = _f(64, lo=1, hi=4096, doc="samples for prior='mc'")
     uniform_flow: float = _f(10.0, lo=0, lo_open=True, doc="U over flow [-a, a]^2 at reference_width")
     uniform_disp: float = _f(130.0, lo=0, lo_open=True, doc="U over disparity [0, a] at reference_width")
     t_T: float = _f(0.5, lo=0, hi=1, doc="posterior threshold for S_t")
@@ -171,10 +173,10 @@ class RegionConfig:
 class ShapeConfig:
     """Shape observations of SPEC section 6."""
 
-    n_shoulder_rows: int = _f(5, lo=2, doc="N_S rows around the shoulder line")
-    gap: int = _f(2, lo=0, doc="largest gap bridged in a run, px")
+    n_shoulder_rows: int = _f(5, lo=2, hi=64, doc="N_S rows around the shoulder line")
+    gap: int = _f(2, lo=0, hi=64, doc="largest gap bridged in a run, px")
     var_floor: float = _f(4.0, lo=0, lo_open=True, doc="variance floor, px^2 (about the SAD outline fattening)")
-    n_top: int = _f(3, lo=1, doc="N_t: pixels needed on the vertex row")
+    n_top: int = _f(3, lo=1, hi=64, doc="N_t: pixels needed on the vertex row")
     occl_ratio: float = _f(0.8, lo=0, hi=1, doc="occluded if fewer of the silhouette are in S_t (SPEC 0.5)")
     occl_front_ratio: float = _f(0.3, lo=0, hi=1, doc="occluded if more see a nearer disparity (SPEC 0.3); "
                                                          "behind an occluder (shape.update_region)")
@@ -202,9 +204,9 @@ class CandidateConfig:
     """Candidates of SPEC section 8, (14)-(15)."""
 
     vicinity_deg: float = _f(10.0, lo=0, hi=90, doc="vicinity of an extremum of W_s(r_y)")
-    elim_frames: int = _f(5, lo=1, doc="frames over the ratio before elimination")
+    elim_frames: int = _f(5, lo=1, hi=1000, doc="frames over the ratio before elimination")
     elim_ratio: float = _f(1.5, lo=1, doc="criterion ratio to the best")
-    max_candidates: int = _f(8, lo=1, doc="K slots per target")
+    max_candidates: int = _f(8, lo=4, hi=64, doc="K slots per target (at least the 4 r_y solutions of the initialisation; each slot costs a full set of per-pixel maps)")
     facing_speed: float = _f(0.01, lo=0, doc="walking faster (m/frame), a candidate facing backwards is dropped")
     walk_smoothing: float = _f(0.2, lo=0, hi=1,
                                doc="weight of this frame's velocity in the smoothed walking direction; "
@@ -215,6 +217,10 @@ class CandidateConfig:
                                     "walking direction is reported")
     keep_reported: bool = _f(True, doc="no candidate observed this frame (or none with a criterion over "
                                        "elim_frames): keep the reported one")
+    lost_after: int = _f(50, lo=1, hi=100_000,
+                         doc="a target whose reported candidate goes more than this many frames in a row "
+                             "without an observation (no_observation, out_of_image or inconsistent) is "
+                             "declared lost (batch_track)")
 
 
 @dataclass(frozen=True)
@@ -227,12 +233,12 @@ class InitConfig:
     std_trans: float = _f(0.1, lo=0, lo_open=True, doc="initial std of the translation, m")
     std_rate_rot: float = _f(0.05, lo=0, lo_open=True, doc="initial std of the rotation rate")
     std_rate_trans: float = _f(0.05, lo=0, lo_open=True, doc="initial std of the velocity")
-    min_pixels: int = _f(20, lo=1, doc="fewer moving pixels than this: no motion (a static target)")
+    min_pixels: int = _f(20, lo=1, hi=10_000_000, doc="fewer moving pixels than this: no motion (a static target)")
     static_ratio: float = _f(0.05, lo=0, hi=1,
                              doc="a rectangle with fewer moving pixels than this share is a static target")
     depth_estimate: str = _f("mode", choices=("mode", "mean"),
                              doc="Z_m: the disparity gathering most of S_v within init_disp, or the plain mean")
-    ry_samples: int = _f(360, lo=8, doc="grid of r_y over one turn for solving W_s(r_y) = W_s")
+    ry_samples: int = _f(360, lo=8, hi=36_000, doc="grid of r_y over one turn for solving W_s(r_y) = W_s")
 
 
 @dataclass(frozen=True)
@@ -310,18 +316,19 @@ def _coerce(key: str, tp: Any, value: Any, meta: Mapping[str, Any]) -> Any:
             return value
         raise ConfigError(f"config key '{key}' must be true or false, got {value!r}")
     if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():
-                return int(value)
-            raise ConfigError(f"config key '{key}' must be an integer, got {value!r}")
-        return value
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        number = as_number(value)  # 1e3, "64", 8.0: what YAML 1.2 or float() reads
+        if number is not None and math.isfinite(number) and number.is_integer():
+            return int(number)
+        raise ConfigError(f"config key '{key}' must be an integer, got {value!r}")
     if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        number = as_number(value)
+        if number is None:
             raise ConfigError(f"config key '{key}' must be a number, got {value!r}")
-        value = float(value)
-        if not math.isfinite(value):
+        if not math.isfinite(number):
             raise ConfigError(f"config key '{key}' must be finite, got {value!r}")
-        return value
+        return number
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"config key '{key}' must be a string, got {value!r}")
@@ -419,7 +426,7 @@ def parse_override(text: str) -> tuple[str, Any]:
     key, raw = text.split("=", 1)
     key = key.strip()
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
+        value = load_yaml(raw) if raw.strip() else ""
     except yaml.YAMLError as e:
         raise ConfigError(f"override '{text}': value is not valid YAML ({e})") from None
     return key, value
@@ -443,11 +450,9 @@ def load_config(paths: Iterable[str | Path] = (), overrides: Iterable[str] = (),
     for path in paths:
         path = Path(path)
         try:
-            loaded = yaml.safe_load(path.read_text()) or {}
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: config file not found") from None
+            loaded = load_yaml(_read_config_text(path)) or {}
         except yaml.YAMLError as e:
-            raise ConfigError(f"{path}: not valid YAML ({e})") from None
+            raise ConfigError(f"{path}: not valid YAML ({e})".replace("\n", " ")) from None
         if not isinstance(loaded, Mapping):
             raise ConfigError(f"{path}: a config file must hold a mapping of sections")
         try:
@@ -459,6 +464,25 @@ def load_config(paths: Iterable[str | Path] = (), overrides: Iterable[str] = (),
         key, value = parse_override(text)
         _set_dotted(data, key, value, source="--set")
     return _build(Config, data, "")
+
+
+def _read_config_text(path: Path) -> str:
+    """The UTF-8 text of a config file, or :class:`ConfigError` naming it."""
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a folder, not a config file")
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read the config file ({e.strerror or e})") from None
+    if data.startswith(b"\x89PNG"):
+        raise ConfigError(f"{path}: a PNG image, not a YAML config file")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not a YAML config file: not UTF-8 text "
+                          f"(byte 0x{data[e.start]:02x} at offset {e.start})") from None
 
 
 def _merged_copy(data: dict[str, Any], new: Mapping[str, Any]) -> dict[str, Any]:

@@ -11,7 +11,7 @@ The layout (documented in ``docs/dataset.md``)::
       meta.yaml                  optional: free mapping (scenario, seed, target, renderer)
       gt/                        optional ground truth
         states.csv               frame, person, the 12-D state of SPEC section 2
-        mask/000000.png          16-bit person id, 0 = background
+        mask/000000.png          16-bit (or 8-bit) person id, 0 = background
         depth/000000.npy         float32 metres, inf where no surface
         disparity/000000.npy     float32 px, 0 = unknown (or KITTI 16-bit .png)
         flow/000001.flo          Middlebury .flo, from t-1 to t on frame t's grid
@@ -40,7 +40,9 @@ Example:
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
+import json
 import math
 import os
 import re
@@ -58,6 +60,7 @@ import torch
 import yaml
 
 from torchtrack.camera import Camera
+from torchtrack.yamlio import as_number, load_yaml
 
 __all__ = [
     "DatasetError",
@@ -75,6 +78,9 @@ __all__ = [
     "is_dataset_folder",
     "read_flo",
     "write_flo",
+    "read_text",
+    "TILT_RANGE_DEG",
+    "PRINCIPAL_POINT_MARGIN",
 ]
 
 STATE_COLUMNS = ("rx", "ry", "rz", "tx", "ty", "tz",
@@ -87,6 +93,11 @@ KITTI_DISPARITY_SCALE = 256.0
 _FRAME_NAME = re.compile(r"^(\d+)\.(png|npy|flo)$")
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _CALIB_KEYS = {"f", "cx", "cy", "baseline", "camera_height", "camera_tilt_deg", "Q_cw"}
+#: The camera's downward tilt a calibration may have, degrees: a camera that looks at people
+#: on a floor (steeper ones see the floor only, or the ceiling).
+TILT_RANGE_DEG = (-60.0, 60.0)
+#: How far beyond the image's edges the principal point may lie, as a share of the image's size.
+PRINCIPAL_POINT_MARGIN = 0.5
 
 
 class DatasetError(ValueError):
@@ -103,6 +114,22 @@ def _q_from_height_tilt(height: float, tilt_rad: float) -> np.ndarray:
                      [0.0, -c, -s, height],
                      [0.0, -s, c, 0.0],
                      [0.0, 0.0, 0.0, 1.0]], dtype=np.float64)
+
+
+def _check_height_tilt(height: float, tilt_deg: float, height_key: str, tilt_key: str) -> str | None:
+    if not height > 0:
+        return f"{height_key} {height} must be > 0 (the camera's height above the floor, metres)"
+    lo, hi = TILT_RANGE_DEG
+    if not lo <= tilt_deg <= hi:
+        return f"{tilt_key} {tilt_deg:g} is outside {lo:g}..{hi:g} degrees (positive looking down)"
+    return None
+
+
+def _implausible_pose(q: np.ndarray) -> str | None:
+    """Why a rigid ``Q_cw`` is no camera looking at people on the floor, or ``None``."""
+    tilt = math.degrees(math.asin(max(-1.0, min(1.0, -float(q[1, 2])))))
+    return _check_height_tilt(float(q[1, 3]), tilt, "Q_cw[1][3] (camera height)",
+                              "the tilt of Q_cw's optical axis, asin(-Q_cw[1][2]),")
 
 
 def _check_q_cw(q: np.ndarray) -> str | None:
@@ -156,11 +183,30 @@ class Calibration:
             q = np.array(self.Q_cw, dtype=np.float64)
         except (TypeError, ValueError):
             raise DatasetError(f"Q_cw must be a 4x4 list of numbers, got {self.Q_cw!r}") from None
-        problem = _check_q_cw(q)
+        problem = _check_q_cw(q) or _implausible_pose(q)
         if problem:
             raise DatasetError(problem)
         q.setflags(write=False)
         object.__setattr__(self, "Q_cw", q)
+
+    @property
+    def height(self) -> float:
+        """Height of the camera centre above the floor, m (``Q_cw[1][3]``)."""
+        return float(self.Q_cw[1, 3])
+
+    @property
+    def tilt_deg(self) -> float:
+        """Downward tilt of the optical axis, degrees (``asin(-Q_cw[1][2])``)."""
+        return math.degrees(math.asin(max(-1.0, min(1.0, -float(self.Q_cw[1, 2])))))
+
+    def check_image(self, size: tuple[int, int]) -> None:
+        """Raise :class:`DatasetError` when the principal point is neither inside a ``size = (W, H)``
+        image nor near it (within :data:`PRINCIPAL_POINT_MARGIN` of its size beyond an edge)."""
+        for name, value, extent in (("cx", self.cx, size[0]), ("cy", self.cy, size[1])):
+            lo, hi = -PRINCIPAL_POINT_MARGIN * extent, (1 + PRINCIPAL_POINT_MARGIN) * extent
+            if not lo <= value <= hi:
+                raise DatasetError(f"{name} {value} is not inside or near the {size[0]}x{size[1]} image "
+                                   f"(a principal point lies within {lo:g}..{hi:g})")
 
     def __eq__(self, other) -> bool:
         if not isinstance(other, Calibration):
@@ -178,6 +224,10 @@ class Calibration:
         for name, value in (("height", height), ("tilt", tilt_rad)):
             if not math.isfinite(float(value)):
                 raise DatasetError(f"camera {name} must be finite, got {value}")
+        problem = _check_height_tilt(float(height), math.degrees(float(tilt_rad)), "camera_height",
+                                     "camera_tilt_deg")
+        if problem:
+            raise DatasetError(problem)
         return cls(f, cx, cy, baseline, _q_from_height_tilt(float(height), float(tilt_rad)))
 
     def to_camera(self, device=None, dtype=torch.float32) -> Camera:
@@ -209,10 +259,10 @@ class Calibration:
         values = {}
         for key in ("f", "cx", "cy", "baseline", "camera_height", "camera_tilt_deg"):
             if key in data:
-                v = data[key]
-                if isinstance(v, bool) or not isinstance(v, (int, float)):
-                    raise DatasetError(f"{where}: '{key}' must be a number, got {v!r}")
-                values[key] = float(v)
+                v = as_number(data[key])
+                if v is None:
+                    raise DatasetError(f"{where}: '{key}' must be a number, got {data[key]!r}")
+                values[key] = v
         try:
             if has_q:
                 return cls(values["f"], values["cx"], values["cy"], values["baseline"], data["Q_cw"])
@@ -341,10 +391,14 @@ def _read_grey(path: Path) -> np.ndarray:
     return np.ascontiguousarray(image)
 
 
-def _read_uint16(path: Path) -> np.ndarray:
+def _read_uint16(path: Path, allow_8bit: bool = False) -> np.ndarray:
+    """A single-channel 16-bit PNG (or, with ``allow_8bit``, 8-bit, widened) as ``(H, W)`` uint16."""
     image = _decode_png(path, cv2.IMREAD_UNCHANGED)
+    if allow_8bit and image.dtype == np.uint8 and image.ndim == 2:
+        return image.astype(np.uint16)
     if image.dtype != np.uint16 or image.ndim != 2:
-        raise DatasetError(f"{path}: must be a single-channel 16-bit PNG, got {image.dtype} "
+        bits = "8- or 16-bit" if allow_8bit else "16-bit"
+        raise DatasetError(f"{path}: must be a single-channel {bits} PNG, got {image.dtype} "
                            f"with shape {image.shape}")
     return image
 
@@ -373,11 +427,25 @@ def _write_npy(path: Path, array: np.ndarray) -> None:
         np.save(fh, np.ascontiguousarray(array, dtype=np.float32), allow_pickle=False)
 
 
-def _load_yaml(path: Path) -> Any:
+def read_text(path: Path) -> str:
+    """The UTF-8 text of ``path``; :class:`DatasetError` naming the file for an unreadable
+    file, a folder, or bytes that are not UTF-8 (with the first bad byte and its offset)."""
     try:
-        return yaml.safe_load(path.read_text())
+        data = Path(path).read_bytes()
+    except IsADirectoryError:
+        raise DatasetError(f"{path}: is a folder, expected a file") from None
     except OSError as err:
-        raise DatasetError(f"{path}: cannot read ({err.strerror})") from None
+        raise DatasetError(f"{path}: cannot read ({err.strerror or err})") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise DatasetError(f"{path}: not UTF-8 text (byte 0x{data[err.start]:02x} at offset {err.start})") from None
+
+
+def _load_yaml(path: Path) -> Any:
+    text = read_text(path)
+    try:
+        return load_yaml(text)
     except yaml.YAMLError as err:
         raise DatasetError(f"{path}: not valid YAML ({err})".replace("\n", " ")) from None
 
@@ -389,9 +457,15 @@ def _numbered_files(folder: Path, exts: tuple[str, ...], root: Path) -> dict[int
     """
     found: dict[int, Path] = {}
     expected = " or ".join(f".{e}" for e in exts)
-    for entry in sorted(folder.iterdir()):
+    try:
+        entries = sorted(folder.iterdir())
+    except OSError as err:
+        raise DatasetError(f"{folder}: cannot list the folder ({err.strerror or err})") from None
+    for entry in entries:
         if entry.name.startswith("."):
             continue
+        if entry.is_symlink() and not entry.exists():
+            raise DatasetError(f"{entry}: broken symbolic link (to {os.readlink(entry)}, which does not exist)")
         m = _FRAME_NAME.match(entry.name)
         if not m or m.group(2) not in exts or not entry.is_file():
             raise DatasetError(f"{entry}: unexpected entry in {entry.parent.relative_to(root)}/ "
@@ -514,7 +588,7 @@ class Sequence:
             raise DatasetError(f"{self.path}: no gt/ folder")
         files = self._truth_files
         w, h = self.size
-        mask = self._check_shape(files["mask"][t], _read_uint16(files["mask"][t]))
+        mask = self._check_shape(files["mask"][t], _read_uint16(files["mask"][t], allow_8bit=True))
         depth = disparity = flow = flow_valid = None
         if "depth" in files:
             depth = _read_npy(files["depth"][t], (h, w))
@@ -541,6 +615,29 @@ class Sequence:
             for pid, s in per.items():
                 out[pid][t] = s
         return out
+
+    def fingerprint(self) -> dict[str, str]:
+        """What identifies the sequence's source, as SHA-256 digests (16 hex digits).
+
+        ``calib``: the calibration's values (``Calibration.to_dict``, exact floats), so a
+        reformatted ``calib.yaml`` keeps it; ``init``: the targets' boxes; ``frames``: the image
+        size and the names and byte sizes of every ``left/`` and ``right/`` frame (a frame
+        rewritten with other content but the same size is not noticed); ``all``: the three.
+        """
+        def digest(value: Any) -> str:
+            text = json.dumps(value, sort_keys=True, separators=(",", ":"))
+            return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+        try:
+            frames = [[p.parent.name + "/" + p.name, p.stat().st_size]
+                      for p in (*self.left_paths, *self.right_paths)]
+        except OSError as err:
+            raise DatasetError(f"{self.path}: cannot read a frame's size ({err})") from None
+        parts = {"calib": digest(self.calib.to_dict()),
+                 "init": digest({str(k): list(v) for k, v in sorted(self.init.items())}),
+                 "frames": digest({"size": list(self.size), "files": frames})}
+        parts["all"] = digest(parts)
+        return parts
 
     def _index(self, t: int) -> int:
         t = int(t)
@@ -575,9 +672,9 @@ def _target_id(path: Path, i: int, target: Any) -> int:
 def _target_box(path: Path, i: int, target: dict) -> tuple:
     box = target["box"]
     if (not isinstance(box, (list, tuple)) or len(box) != 4
-            or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in box)):
+            or any(as_number(v) is None for v in box)):
         raise DatasetError(f"{path}: targets[{i}].box must be [x0, y0, x1, y1] numbers, got {box!r}")
-    return tuple(float(v) for v in box)
+    return tuple(as_number(v) for v in box)
 
 
 def _check_init(init: dict[int, tuple], size: tuple[int, int], where: Path | str,
@@ -599,11 +696,11 @@ def _check_init(init: dict[int, tuple], size: tuple[int, int], where: Path | str
 
 
 def _read_states(path: Path, num_frames: int) -> dict[int, dict[int, np.ndarray]]:
+    text = read_text(path)
     try:
-        text = path.read_text()
-    except OSError as err:
-        raise DatasetError(f"{path}: cannot read ({err.strerror})") from None
-    rows = list(csv.reader(io.StringIO(text)))
+        rows = list(csv.reader(io.StringIO(text)))
+    except csv.Error as err:
+        raise DatasetError(f"{path}: not a readable CSV file ({err})") from None
     expected = ["frame", "person", *STATE_COLUMNS]
     if not rows or [c.strip() for c in rows[0]] != expected:
         raise DatasetError(f"{path}: header must be {','.join(expected)}")
@@ -695,6 +792,10 @@ def read_dataset(path: str | os.PathLike) -> Sequence:
     if not calib_path.is_file():
         raise DatasetError(f"{calib_path}: missing calibration file")
     calib = Calibration.from_dict(_load_yaml(calib_path), where=str(calib_path))
+    try:
+        calib.check_image(size)
+    except DatasetError as err:
+        raise DatasetError(f"{calib_path}: {err}") from None
 
     init_path = root / "init.yaml"
     init = _read_init(init_path, size) if init_path.is_file() else {}
@@ -721,7 +822,8 @@ def find_datasets(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> lis
     A folder counts as a dataset when it has ``left/`` or ``right/``; the search
     does not descend into datasets and skips hidden folders (names starting with
     ``.``, such as an unfinished write). Results keep the order of ``paths`` and
-    are sorted within each tree.
+    are sorted within each tree; a folder reached twice (the same path spelled
+    differently, or through a symbolic link) is listed once.
 
     Raises:
         DatasetError: naming a path that does not exist or holds no dataset.
@@ -729,6 +831,7 @@ def find_datasets(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> lis
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
     out: list[Path] = []
+    seen: set[Path] = set()
     for p in map(Path, paths):
         if not p.exists():
             raise DatasetError(f"{p}: does not exist")
@@ -744,7 +847,11 @@ def find_datasets(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> lis
                     dirnames[:] = []
         if not found:
             raise DatasetError(f"{p}: no dataset folder found (a dataset has left/ and right/)")
-        out.extend(d for d in found if d not in out)
+        for d in found:
+            key = d.resolve()
+            if key not in seen:  # the same folder given twice (base, ./base/, /abs/base, a link)
+                seen.add(key)
+                out.append(d)
     return out
 
 

@@ -12,13 +12,17 @@ initialised from motion without it). Each sequence gets ``OUT/<name>/`` with
 hidden temporary folder and renamed when complete, so a folder there is always
 a finished result. A rerun skips finished sequences (``--force`` redoes them);
 a bad sequence is reported on the console and in ``OUT/failures.json`` while the
-others go on. Exit code 0: all succeeded, 1: some failed, 2: bad arguments,
-130: interrupted. Formats and flags: ``docs/batch_track.md``.
+others go on. Each target is tracked, lost at a frame, or failed to start
+(:mod:`torchtrack.cli.status`). One run at a time writes into an output folder
+(a lock). Exit code 0: every target tracked, 1: some sequence failed, 2: bad
+arguments, 3: some target lost, 4: some target failed to start, 130: interrupted.
+Formats and flags: ``docs/batch_track.md``.
 """
 from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import errno
 import math
 import os
 import platform
@@ -37,14 +41,17 @@ from tqdm import tqdm
 
 import torchtrack
 from torchtrack.cli.outputs import (TracksWriter, atomic_write_json, flag_counts, free_names, read_json)
+from torchtrack.cli.status import FAILED_TO_START, LOST, TRACKED, LossMonitor, TargetStatus, worst
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
 from torchtrack.dataset import (BatchReader, DatasetError, Sequence, find_datasets, group_by_size,
                                 read_dataset)
 from torchtrack.tracker import Tracker, describe_flags
 
-__all__ = ["main", "build_parser", "demo_dataset", "default_cache", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE"]
+__all__ = ["main", "build_parser", "demo_dataset", "default_cache", "lock_output", "EXIT_OK", "EXIT_FAILED",
+           "EXIT_USAGE", "EXIT_LOST", "EXIT_NOT_STARTED", "EXIT_INTERRUPTED"]
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_LOST, EXIT_NOT_STARTED, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
+LOCK = ".torchtrack.lock"
 MOTION_TARGET = 0  # target id of a sequence without init.yaml (initialised from motion)
 DEMO_SCENARIO = "demo"
 SUMMARY = "summary.json"
@@ -84,8 +91,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="torchtrack",
         description="Track people in 3-D through stereo dataset folders (Okada et al. 2001), batched. "
                     "With no INPUT, renders the demo scene into a cache folder and tracks it.",
-        epilog="Exit codes: 0 all sequences succeeded, 1 some failed (see OUT/failures.json), "
-               "2 bad arguments, 130 interrupted. Formats: docs/batch_track.md.")
+        epilog="Exit codes: 0 every target tracked, 1 some sequence failed (see OUT/failures.json), "
+               "2 bad arguments or an output folder in use, 3 some target lost, 4 some target failed to "
+               "start, 130 interrupted. Formats: docs/batch_track.md.")
     ap.add_argument("inputs", nargs="*", type=Path, metavar="INPUT",
                     help="dataset folders, or folders holding dataset folders (searched recursively)")
     ap.add_argument("--out", type=Path, default=Path("out/tracks"),
@@ -188,6 +196,118 @@ def _check_writable(out: Path) -> None:
         raise UsageError(f"output folder {out}: not writable ({e.strerror or e})") from None
 
 
+class OutputLock:
+    """An exclusive lock on an output folder: the file ``OUT/.torchtrack.lock`` held with
+    ``flock`` and holding the owner's pid. :meth:`release` (also at exit: the kernel drops the
+    lock of a killed process) removes the file."""
+
+    def __init__(self, out: Path, fd: int, path: Path) -> None:
+        self.out, self.fd, self.path = out, fd, path
+
+    def release(self) -> None:
+        if self.fd < 0:
+            return
+        try:
+            self.path.unlink(missing_ok=True)  # while holding it: no other run has it open and locked
+        except OSError:
+            pass
+        os.close(self.fd)
+        self.fd = -1
+
+    def __enter__(self) -> "OutputLock":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def lock_output(out: Path) -> OutputLock:
+    """Take the output folder ``out`` for this run, or :class:`UsageError` naming the run that has it.
+
+    Two runs into one folder would delete each other's unfinished (``.partial``) folders and
+    race on ``failures.json``.
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX: no lock
+        return OutputLock(out, -1, out / LOCK)
+    path = out / LOCK
+    while True:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
+        except OSError as e:
+            raise UsageError(f"output folder {out}: cannot create the lock file ({e.strerror or e})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            try:
+                pid = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
+            finally:
+                os.close(fd)
+            if e.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                raise UsageError(f"{out} is in use by another run (pid {pid}); wait for it to finish, "
+                                 f"or give another --out") from None
+            raise UsageError(f"output folder {out}: cannot lock it ({e.strerror or e})") from None
+        try:
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if not same:  # the previous owner removed the file as we opened it: take a fresh one
+            os.close(fd)
+            continue
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        return OutputLock(out, fd, path)
+
+
+def _available_memory(device: torch.device) -> int | None:
+    """Bytes the run may still allocate on ``device`` (``None``: unknown)."""
+    if device.type == "cuda":
+        try:
+            return int(torch.cuda.mem_get_info(device)[0])
+        except Exception:  # pragma: no cover - no CUDA runtime
+            return None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def memory_needed(sequences: int, targets: int, slots: int, size: tuple[int, int]) -> int:
+    """Bytes a batch surely allocates: the initial frame's ``(targets, slots, H, W)`` region (bool)
+    and posterior (float32), and per sequence a frame's images and matching maps (12 float32
+    maps, twice: this frame and the last). A lower bound: the rest depends on the windows."""
+    w, h = size
+    return targets * slots * h * w * 5 + sequences * h * w * 4 * 24
+
+
+def _check_memory(jobs: list["Job"], cfg: Config, device: torch.device, batch_size: int) -> None:
+    """:class:`UsageError` when a batch of ``jobs`` would need more memory than there is."""
+    available = _available_memory(device)
+    if available is None:
+        return
+    K = cfg.candidates.max_candidates
+    for group in group_by_size([j.seq for j in jobs]):
+        group_jobs = [j for j in jobs if j.seq in group]
+        for i in range(0, len(group_jobs), batch_size):
+            batch = group_jobs[i:i + batch_size]
+            need = memory_needed(len(batch), sum(len(j.targets) for j in batch), K, batch[0].seq.size)
+            if need > available:
+                w, h = batch[0].seq.size
+                raise UsageError(
+                    f"tracking {sum(len(j.targets) for j in batch)} target(s) of {len(batch)} sequence(s) of "
+                    f"{w}x{h} with candidates.max_candidates={K} needs at least {need / 2**30:.1f} GiB, and "
+                    f"{available / 2**30:.1f} GiB are available on {device}; use a smaller --batch-size "
+                    f"or fewer candidate slots")
+
+
 def _output_names(sequences: Seq[Path]) -> list[str]:
     """One output folder name per sequence: its folder name, with parents prepended where two clash."""
     names = [p.name for p in sequences]
@@ -213,6 +333,31 @@ def _remove_stale(out: Path, name: str) -> None:
 def _finished(out_dir: Path) -> dict | None:
     s = read_json(out_dir / SUMMARY)
     return s if isinstance(s, dict) and s.get("status") == "complete" else None
+
+
+def _source(seq: Sequence) -> dict[str, str]:
+    """What ``summary.json`` records of a result's source: its folder and fingerprint."""
+    return {"path": str(seq.path.resolve()), **seq.fingerprint()}
+
+
+def source_differs(recorded: dict | None, seq: Sequence, summary: dict | None = None) -> list[str]:
+    """How the source ``recorded`` in a summary differs from ``seq`` (empty: the same data).
+
+    The fingerprint decides (a moved folder is the same data); a summary without one (an
+    older version) is compared by its folder path.
+    """
+    if not isinstance(recorded, dict) or "all" not in recorded:
+        old_path = (summary or {}).get("path")
+        now = str(seq.path.resolve())
+        return [] if old_path == now else [f"another dataset folder ({old_path}, now {now}; no fingerprint recorded)"]
+    now = seq.fingerprint()
+    if recorded.get("all") == now["all"]:
+        return []
+    what = {"calib": "its calibration", "init": "its targets (init.yaml)", "frames": "its frames"}
+    why = [f"{label} differ{'s' if k == 'calib' else ''}" for k, label in what.items() if recorded.get(k) != now[k]]
+    if recorded.get("path") != str(seq.path.resolve()):
+        why.insert(0, f"another dataset folder ({recorded.get('path')})")
+    return why or ["its fingerprint differs"]
 
 
 def _settings_differ(summary: dict, cfg_dict: dict, frames: int, pictures: frozenset) -> list[str]:
@@ -265,8 +410,15 @@ class Job:
     flags: list[list[str]] = field(default_factory=list)
     overlays: list[Path] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    monitors: list[LossMonitor] = field(default_factory=list)  # one per target
+    shown: list[int] | None = None   # targets (indices) that started: those written, from frame 1
+    statuses: list[TargetStatus] = field(default_factory=list)
     done: bool = False
     failed: bool = False
+
+    @property
+    def shown_targets(self) -> list[int]:
+        return [self.targets[i] for i in (self.shown or [])]
 
 
 def _make_job(seq: Sequence, name: str, opts: Options) -> Job:
@@ -295,14 +447,35 @@ def _open(job: Job, opts: Options, cfg: Config) -> None:
     job.writer = TracksWriter(job.tmp / "tracks.csv", cfg.state.free)
     if "overlay" in opts.pictures:
         (job.tmp / "overlay").mkdir()
+    job.monitors = [LossMonitor(cfg.candidates.lost_after) for _ in job.targets]
 
 
 def _discard(job: Job) -> None:
+    """Close and delete the job's unfinished folder (also on a full disk: deleting frees space)."""
     if job.writer is not None:
-        job.writer.close()
+        try:
+            job.writer.close()
+        except OSError:
+            pass
     if job.tmp is not None:
         shutil.rmtree(job.tmp, ignore_errors=True)
         job.tmp = None
+
+
+def _os_error_text(e: BaseException) -> str:
+    """``No space left on device (ENOSPC)``, or the error's own text."""
+    if isinstance(e, OSError) and e.errno is not None:
+        name = errno.errorcode.get(e.errno, str(e.errno))
+        text = f"{e.strerror or os.strerror(e.errno)} ({name})"
+        return f"{text}: {e.filename}" if e.filename else text
+    return f"{type(e).__name__}: {e}"
+
+
+def _write_failure(job: Job, error: BaseException, frame: int | None) -> dict[str, Any]:
+    """A job whose results could not be written: its failure entry (its folder is discarded)."""
+    return {"sequence": job.name, "path": str(job.seq.path), "type": type(error).__name__, "frame": frame,
+            "status": "failed",
+            "error": f"{job.seq.path}: the results could not be written to {job.out_dir}: {_os_error_text(error)}"}
 
 
 def _move_into_place(tmp: Path, out_dir: Path) -> None:
@@ -333,17 +506,20 @@ def _pictures(job: Job, cfg: Config, cam_xz: tuple[float, float], opts: Options)
             job.warnings.extend(str(w.message) for w in caught)
             if video is not None:
                 written["video"] = video.name
-    if not job.out_frames:
+    if not job.out_frames or not job.shown:
+        if job.out_frames and opts.pictures - {"overlay"}:
+            job.warnings.append("no target started: no top view or criterion plot")
         return written
-    states = np.stack(job.states)  # (T, N, K, 12)
+    states = np.stack(job.states)  # (T, N, K, 12), the targets that started
     reported = np.stack(job.reported)  # (T, N)
     t_idx = np.arange(len(frames))
+    shown = job.shown_targets
     if "topview" in opts.pictures:
-        tracks = {tid: states[t_idx, i, reported[:, i]].astype(np.float64) for i, tid in enumerate(job.targets)}
+        tracks = {tid: states[t_idx, i, reported[:, i]].astype(np.float64) for i, tid in enumerate(shown)}
         truth = None
         if job.seq.has_truth:
             gt = job.seq.truth_states()
-            truth = {tid: gt[tid][: job.frames] for tid in job.targets if tid in gt}
+            truth = {tid: gt[tid][: job.frames] for tid in shown if tid in gt}
         plots.top_view(job.tmp / "topview.png", tracks, cfg.model, truth=truth, camera_xz=cam_xz,
                        title=f"{job.name}: top view (dashed: ground truth)" if truth else f"{job.name}: top view")
         written["topview"] = "topview.png"
@@ -351,9 +527,9 @@ def _pictures(job: Job, cfg: Config, cam_xz: tuple[float, float], opts: Options)
         crit, alive = np.stack(job.criterion), np.stack(job.alive)
         s = slice(1, None) if len(frames) > 1 else slice(None)  # the initial state has no criterion
         plots.criterion_plot(job.tmp / "criterion.png", frames[s],
-                             {tid: crit[s, i] for i, tid in enumerate(job.targets)},
-                             {tid: alive[s, i] for i, tid in enumerate(job.targets)},
-                             {tid: reported[s, i] for i, tid in enumerate(job.targets)},
+                             {tid: crit[s, i] for i, tid in enumerate(shown)},
+                             {tid: alive[s, i] for i, tid in enumerate(shown)},
+                             {tid: reported[s, i] for i, tid in enumerate(shown)},
                              title=f"{job.name}: criterion (15) of the candidates")
         written["criterion"] = "criterion.png"
     return written
@@ -368,18 +544,24 @@ def _finish(job: Job, cfg: Config, device: torch.device, opts: Options, timing: 
     plots_s = time.perf_counter() - t0
     track_s = timing["track_s"]
     per_target = {}
-    for i, tid in enumerate(job.targets):
+    for i, tid in enumerate(job.shown_targets):
         per_target[str(tid)] = flag_counts(f[i] for f in job.flags)
+    last = job.out_frames[-1] if job.out_frames else None
+    job.statuses = [m.result(last) for m in job.monitors]
     w, h = job.seq.size
+    rows = len(job.out_frames) if job.shown else 0
     summary = {
         "status": "complete",
+        "outcome": worst(st.status for st in job.statuses),
         "sequence": job.name,
         "path": str(job.seq.path.resolve()),
+        "source": _source(job.seq),
         "size": [w, h],
-        "frames": {"total": job.seq.num_frames, "used": job.frames, "rows": len(job.out_frames),
-                   "first_row": job.out_frames[0] if job.out_frames else None},
+        "frames": {"total": job.seq.num_frames, "used": job.frames, "rows": rows,
+                   "first_row": job.out_frames[0] if rows else None},
         "targets": [{"id": tid, "init": "motion" if box is None else "box",
-                     "box": None if box is None else list(box)} for tid, box in zip(job.targets, job.boxes)],
+                     "box": None if box is None else list(box), **st.to_dict()}
+                    for tid, box, st in zip(job.targets, job.boxes, job.statuses)],
         "candidate_slots": cfg.candidates.max_candidates,
         "covariance_columns": ["var_" + n for n in free_names(cfg.state.free)],
         "config": config_to_dict(cfg),
@@ -420,15 +602,54 @@ def _failure(job: Job, error: BaseException, frame: int | None = None) -> dict[s
         where = f" at frame {frame}" if frame is not None else ""
         message = f"{job.seq.path}: tracker error{where}: {type(error).__name__}: {error}"
     return {"sequence": job.name, "path": str(job.seq.path), "error": message,
-            "type": type(error).__name__, "frame": frame}
+            "type": type(error).__name__, "frame": frame, "status": "failed"}
+
+
+def _first_frame(job: Job, out_alive: np.ndarray) -> None:
+    """On the initial frame: the targets with an alive candidate are those that started."""
+    job.shown = [i for i in range(len(job.targets)) if bool(out_alive[i].any())]
+
+
+def _write_frame(job: Job, t: int, sl: slice, arrays: dict[str, Any], overlay_args) -> None:
+    """Rows (and the overlay frame) of frame ``t`` for the job's targets that started."""
+    keep = job.shown
+    if not keep:
+        return
+    pick = [sl.start + i for i in keep]
+    a = {k: (v[pick] if isinstance(v, np.ndarray) else [v[i] for i in pick]) for k, v in arrays.items()}
+    job.writer.write(t, job.shown_targets, a["state"], a["cov"], a["crit"], a["alive"], a["rep"], a["n_obs"],
+                     a["names"], a["reason"])
+    job.states.append(a["state"])
+    job.criterion.append(a["crit"])
+    job.alive.append(a["alive"])
+    job.reported.append(a["rep"])
+    job.flags.append(a["names"])
+    if overlay_args is not None:
+        import cv2
+
+        from torchtrack import plots
+        out, batch, b, cams, regions, cfg, scale = overlay_args
+        idx = torch.tensor(pick)
+        poses = out.state[idx][torch.arange(len(pick)), out.reported[idx]].detach().cpu()
+        image = batch.left[b].round().clamp(0, 255).to(torch.uint8).cpu().numpy()
+        pic = plots.overlay_frame(image, cams.index(slice(b, b + 1)).to("cpu"), poses, regions[pick],
+                                  cfg.model, labels=[f"#{tid}" for tid in job.shown_targets], scale=scale,
+                                  title=f"{job.name}  frame {t}")
+        path = job.tmp / "overlay" / f"{t:06d}.png"
+        if not cv2.imwrite(str(path), pic[..., ::-1]):
+            full = shutil.disk_usage(path.parent).free < pic.nbytes
+            raise OSError(errno.ENOSPC if full else errno.EIO,
+                          os.strerror(errno.ENOSPC) if full else "could not write the overlay frame", str(path))
+        job.overlays.append(path)
 
 
 def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Options,
                 report) -> list[dict[str, Any]]:
     """Track one batch of same-size sequences; finished ones are renamed into place as they end.
 
-    Returns the failures of sequences whose data is bad (corrupt frames); raises
-    :class:`BatchFailed` when the tracker itself raises.
+    Returns the failures of sequences whose data is bad (corrupt frames) or whose results
+    cannot be written (a full disk, ...); raises :class:`BatchFailed` when the tracker itself
+    raises.
     """
     failures: list[dict[str, Any]] = []
     reader = BatchReader([j.seq for j in jobs], device=device, on_error="stop")
@@ -441,30 +662,39 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
     H = jobs[0].seq.size[1]
     W = jobs[0].seq.size[0]
     overlay = "overlay" in opts.pictures
+    scale = None
     if overlay:
-        import cv2
-
         from torchtrack import plots
         scale = plots.overlay_scale((W, H))
+
+    def fail(j: Job, entry: dict[str, Any]) -> None:
+        j.failed = True
+        _discard(j)
+        failures.append(entry)
+        report(entry)
+
     for j in jobs:
-        _open(j, opts, cfg)
+        try:
+            _open(j, opts, cfg)
+        except OSError as e:
+            fail(j, _write_failure(j, e, None))
     bar = tqdm(total=sum(j.frames for j in jobs), unit="frame", desc="frames", leave=False,
                disable=not opts.progress, dynamic_ncols=True)
     bar.set_postfix_str(f"{len(jobs)} sequences, {len(seq_index)} targets", refresh=False)
+    q_cw = cams.Q_cw.detach().cpu().numpy()
     t = -1
     try:
         trk = Tracker(cfg, cams, seq=torch.tensor(seq_index, device=device),
                       boxes=None if boxes is None else boxes.to(device), compiled=opts.compiled)
         for t in range(max(j.frames for j in jobs)):
+            if all(j.failed or j.done for j in jobs):
+                break
             t0 = time.perf_counter()
             batch = reader.frame(t)
             timing["read_s"] += time.perf_counter() - t0
             for b, err in reader.failures.items():
                 if not jobs[b].failed:
-                    jobs[b].failed = True
-                    _discard(jobs[b])
-                    failures.append(_failure(jobs[b], err, t))
-                    report(failures[-1])
+                    fail(jobs[b], _failure(jobs[b], err, t))
             valid = batch.valid & (t < lengths)
             t0 = time.perf_counter()
             try:
@@ -476,50 +706,42 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
             if out is None:
                 continue
             t0 = time.perf_counter()
-            state = out.state.detach().cpu().numpy()
-            cov_diag = torch.diagonal(out.cov, dim1=-2, dim2=-1).detach().cpu().numpy()
-            crit = out.criterion.detach().cpu().numpy()
-            alive = out.alive.cpu().numpy()
-            rep = out.reported.cpu().numpy()
-            n_obs = out.n_obs.cpu().numpy()
-            reason = out.shape_reason.cpu().numpy()
-            names = describe_flags(out.flags.cpu())
+            arrays = {"state": out.state.detach().cpu().numpy(),
+                      "cov": torch.diagonal(out.cov, dim1=-2, dim2=-1).detach().cpu().numpy(),
+                      "crit": out.criterion.detach().cpu().numpy(), "alive": out.alive.cpu().numpy(),
+                      "rep": out.reported.cpu().numpy(), "n_obs": out.n_obs.cpu().numpy(),
+                      "reason": out.shape_reason.cpu().numpy(), "names": describe_flags(out.flags.cpu())}
+            bits = out.flags.cpu().numpy()
             regions = out.region_mask((H, W)).cpu().numpy() if overlay else None
             for b, j in enumerate(jobs):
                 if j.failed or j.done or not bool(valid[b]):
                     continue
                 sl = slice(first[b], first[b] + len(j.targets))
-                j.writer.write(t, j.targets, state[sl], cov_diag[sl], crit[sl], alive[sl], rep[sl],
-                               n_obs[sl], names[sl], reason[sl])
-                j.out_frames.append(t)
-                j.states.append(state[sl])
-                j.criterion.append(crit[sl])
-                j.alive.append(alive[sl])
-                j.reported.append(rep[sl])
-                j.flags.append(names[sl])
-                if overlay:
-                    poses = out.state[sl][torch.arange(len(j.targets)), out.reported[sl]].detach().cpu()
-                    image = batch.left[b].round().clamp(0, 255).to(torch.uint8).cpu().numpy()
-                    pic = plots.overlay_frame(image, cams.index(slice(b, b + 1)).to("cpu"), poses, regions[sl],
-                                              cfg.model, labels=[f"#{tid}" for tid in j.targets], scale=scale,
-                                              title=f"{j.name}  frame {t}")
-                    path = j.tmp / "overlay" / f"{t:06d}.png"
-                    if not cv2.imwrite(str(path), pic[..., ::-1]):
-                        raise OSError(f"{path}: could not write the overlay frame")
-                    j.overlays.append(path)
+                if j.shown is None:
+                    _first_frame(j, arrays["alive"][sl])
+                for i, m in enumerate(j.monitors):
+                    g = first[b] + i
+                    rep = int(arrays["rep"][g])
+                    m.update(t, int(bits[g]), bool(arrays["alive"][g].any()), arrays["state"][g, rep, 3:6], q_cw[b])
+                try:
+                    _write_frame(j, t, sl, arrays,
+                                 (out, batch, b, cams, regions, cfg, scale) if overlay else None)
+                    j.out_frames.append(t)
+                except OSError as e:  # e.g. a full disk: this sequence's results are lost, the others go on
+                    fail(j, _write_failure(j, e, t))
             timing["write_s"] += time.perf_counter() - t0
             for b, j in enumerate(jobs):
                 if not j.failed and not j.done and t == j.frames - 1:
                     q = cams.Q_cw[b].cpu()
                     try:
                         _finish(j, cfg, device, opts, dict(timing), jobs, (float(q[0, 3]), float(q[2, 3])))
-                    except Exception as e:  # e.g. a picture that cannot be written
-                        j.failed = True
-                        _discard(j)
-                        failures.append({"sequence": j.name, "path": str(j.seq.path), "type": type(e).__name__,
-                                         "error": f"{j.seq.path}: writing the results failed: "
-                                                  f"{type(e).__name__}: {e}", "frame": t})
-                        report(failures[-1])
+                    except OSError as e:
+                        fail(j, _write_failure(j, e, t))
+                        continue
+                    except Exception as e:  # e.g. a picture that cannot be drawn
+                        fail(j, {"sequence": j.name, "path": str(j.seq.path), "type": type(e).__name__,
+                                 "error": f"{j.seq.path}: writing the results failed: {type(e).__name__}: {e}",
+                                 "frame": t, "status": "failed"})
                         continue
                     report(done=j)
     finally:
@@ -565,13 +787,32 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
         except DatasetError as e:
             raise UsageError(str(e)) from None
     _check_writable(opts.out)
-    if demo:
-        try:
-            paths = [demo_dataset(size=args.size, frames=args.frames, progress=opts.progress)]
-        except (OSError, DatasetError) as e:
-            raise UsageError(f"cannot render the demo into the cache folder {default_cache()}: {e} "
-                             f"(set TORCHTRACK_CACHE to a writable folder)") from None
+    with lock_output(opts.out):
+        if demo:
+            try:
+                paths = [demo_dataset(size=args.size, frames=args.frames, progress=opts.progress)]
+            except (OSError, DatasetError) as e:
+                raise UsageError(f"cannot render the demo into the cache folder {default_cache()}: {e} "
+                                 f"(set TORCHTRACK_CACHE to a writable folder)") from None
+        return _track_all(paths, cfg, device, opts)
 
+
+def _target_entries(job: Job, statuses: list[dict], previous: bool) -> list[dict[str, Any]]:
+    """``failures.json`` entries of a sequence's targets that were not tracked."""
+    out = []
+    for st in statuses:
+        if st.get("status") in (LOST, FAILED_TO_START):
+            entry = {"sequence": job.name, "path": str(job.seq.path), "target": st.get("id"),
+                     "status": st["status"], "frame": st.get("frame"), "since": st.get("since"),
+                     "reason": st.get("reason", "")}
+            if previous:
+                entry["already_finished"] = True
+            out.append(entry)
+    return out
+
+
+def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Options) -> int:
+    """Read, track and write every sequence of ``paths`` into the (locked) output folder."""
     failures: list[dict[str, Any]] = []
     finished: list[Job] = []
     skipped: list[Job] = []
@@ -582,7 +823,15 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
             seq_bar.update(1)
         if done is not None:
             finished.append(done)
+            for tid, st in zip(done.targets, done.statuses):
+                if st.status != TRACKED:
+                    tqdm.write(f"{'LOST' if st.status == LOST else 'FAILED TO START'} {done.name} target {tid}: "
+                               f"{st.describe()}", file=sys.stderr)
             seq_bar.update(1)
+
+    def failed(entry: dict[str, Any]) -> None:
+        failures.append(entry)
+        tqdm.write(f"FAILED {entry['sequence']}: {entry['error']}", file=sys.stderr)
 
     cfg_dict = config_to_dict(cfg)
     jobs: list[Job] = []
@@ -591,18 +840,30 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
         try:
             sequences.append(read_dataset(path))
         except DatasetError as e:
-            failures.append({"sequence": path.name, "path": str(path), "error": str(e),
-                             "type": "DatasetError", "frame": None})
-            tqdm.write(f"FAILED {path.name}: {e}", file=sys.stderr)
+            failed({"sequence": path.name, "path": str(path), "error": str(e), "type": "DatasetError",
+                    "frame": None, "status": "failed"})
+        except Exception as e:  # whatever else a broken folder raises: that sequence fails, not the run
+            failed({"sequence": path.name, "path": str(path), "type": type(e).__name__, "frame": None,
+                    "status": "failed", "error": f"{path}: cannot be read: {_os_error_text(e)}"})
     for seq, name in zip(sequences, _output_names([s.path for s in sequences])):
         job = _make_job(seq, name, opts)
         if job.frames < 2:
-            failures.append({"sequence": name, "path": str(seq.path), "type": "DatasetError", "frame": None,
-                             "error": f"{seq.path}: needs at least 2 frames to track, has {job.frames}"})
-            tqdm.write(f"FAILED {name}: {failures[-1]['error']}", file=sys.stderr)
+            failed({"sequence": name, "path": str(seq.path), "type": "DatasetError", "frame": None,
+                    "status": "failed", "error": f"{seq.path}: needs at least 2 frames to track, has {job.frames}"})
             continue
         previous = None if opts.force else _finished(job.out_dir)
         if previous is not None:
+            try:
+                other = source_differs(previous.get("source"), seq, previous)
+            except DatasetError as e:
+                other = [str(e)]
+            if other:
+                failed({"sequence": name, "path": str(seq.path), "type": "ResultConflict", "frame": None,
+                        "status": "failed",
+                        "error": f"{job.out_dir} holds the results of another source than {seq.path} "
+                                 f"({'; '.join(other)}); they are neither skipped nor replaced: use --force "
+                                 f"to replace them, or another --out"})
+                continue
             skipped.append(job)
             why = _settings_differ(previous, cfg_dict, job.frames, opts.pictures)
             if why:
@@ -612,8 +873,11 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
         jobs.append(job)
     if skipped and opts.progress:
         tqdm.write(f"skipped {len(skipped)} sequence(s) already finished in {opts.out} (--force redoes them)")
+    _check_memory(jobs, cfg, device, opts.batch_size)
 
     seq_bar = tqdm(total=len(jobs), unit="seq", desc="sequences", disable=not opts.progress, dynamic_ncols=True)
+    targets: list[dict[str, Any]] = []
+    written = True
     try:
         for group in group_by_size([j.seq for j in jobs]):
             group_jobs = [next(j for j in jobs if j.seq is s) for s in group]
@@ -635,12 +899,27 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
                             report(failures[-1])
     finally:
         seq_bar.close()
-        atomic_write_json(opts.out / FAILURES, {
-            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "command": opts.command, "failures": failures})
+        for j in finished:
+            targets += _target_entries(j, [{"id": tid, **st.to_dict()} for tid, st in zip(j.targets, j.statuses)],
+                                       previous=False)
+        for j in skipped:
+            targets += _target_entries(j, (read_json(j.out_dir / SUMMARY) or {}).get("targets", []), previous=True)
+        counts = {"sequences_failed": len(failures),
+                  "targets_lost": sum(t["status"] == LOST for t in targets),
+                  "targets_failed_to_start": sum(t["status"] == FAILED_TO_START for t in targets)}
+        try:
+            atomic_write_json(opts.out / FAILURES, {
+                "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                "command": opts.command, "counts": counts, "failures": failures, "targets": targets})
+        except OSError as e:
+            written = False
+            print(f"torchtrack: error: {opts.out / FAILURES} could not be written: {_os_error_text(e)}",
+                  file=sys.stderr)
 
+    lost = [t for t in targets if t["status"] == LOST]
+    not_started = [t for t in targets if t["status"] == FAILED_TO_START]
     print(f"{len(finished)} sequence(s) tracked, {len(skipped)} skipped, {len(failures)} failed; "
-          f"results in {opts.out}")
+          f"{len(lost)} target(s) lost, {len(not_started)} failed to start; results in {opts.out}")
     for j in finished + skipped:
         s = read_json(j.out_dir / SUMMARY) or {}
         outs = s.get("outputs", {})
@@ -653,9 +932,17 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
                 print(f"  {j.out_dir / outs[key]}")
         for w in s.get("failures", []):
             print(f"  warning: {w}")
-    if failures:
-        print(f"failures are listed in {opts.out / FAILURES}", file=sys.stderr)
+        for st in s.get("targets", []):
+            if st.get("status") in (LOST, FAILED_TO_START):
+                verdict = TargetStatus(st["status"], st.get("frame"), st.get("since"), st.get("reason", ""))
+                print(f"  target {st.get('id')}: {verdict.describe()}")
+    if failures or not written:
+        if written:
+            print(f"failures are listed in {opts.out / FAILURES}", file=sys.stderr)
         return EXIT_FAILED
+    if not_started or lost:
+        print(f"targets not tracked are listed in {opts.out / FAILURES}", file=sys.stderr)
+        return EXIT_NOT_STARTED if not_started else EXIT_LOST
     return EXIT_OK
 
 

@@ -33,6 +33,7 @@ from torchtrack.synth.bodies import BodyShape, Trajectory
 from torchtrack.synth.render import RenderSettings
 from torchtrack.synth.scene import Person, Prop, Scene
 from torchtrack.synth.textures import Texture
+from torchtrack.yamlio import load_yaml
 
 __all__ = ["ScenarioError", "Scenario", "load_scenario", "scenario_names", "scenario_dir", "SCHEMA"]
 
@@ -233,14 +234,14 @@ def _set_dotted(data: dict, key: str, raw: str) -> None:
             raise _unknown(prefix, p, schema)
         if i == len(parts) - 1:
             if isinstance(schema[p], _ListOf):
-                value = yaml.safe_load(raw) if raw.strip() else []
+                value = load_yaml(raw) if raw.strip() else []
                 if not isinstance(value, list):
                     raise ScenarioError(f"scenario key '{key}' must be a list, got {value!r}")
                 node[p] = value
                 return
             if isinstance(schema[p], dict):
                 raise ScenarioError(f"scenario key '{key}' is a section; set one of its keys")
-            node[p] = yaml.safe_load(raw) if raw.strip() else ""
+            node[p] = load_yaml(raw) if raw.strip() else ""
             if isinstance(schema[p], str) and not isinstance(node[p], str):
                 node[p] = raw
             return
@@ -358,7 +359,7 @@ def load_scenario(name_or_path: str | Path | Mapping, *, frames: int | None = No
         path = _find(name_or_path)
         base = path.parent
         try:
-            raw = yaml.safe_load(path.read_text()) or {}
+            raw = load_yaml(path.read_text()) or {}
         except yaml.YAMLError as e:
             raise ScenarioError(f"scenario file {str(path)!r} is not valid YAML: {e}") from None
         if not isinstance(raw, dict):

@@ -1,0 +1,158 @@
+"""Verdicts of ``batch_track`` per target: tracked, lost at frame k, or failed to start.
+
+The tracker always returns a state, also for a target it never saw: this module
+decides, from the per-frame outputs of the reported candidate, whether that
+state is a result.
+
+- **Failed to start**: on the initial frame (frame 1) the target has no alive
+  candidate. The tracker flags the initial frame ``no_observation`` where the
+  initialisation found no valid observation of the target (its shoulder width,
+  vertex or depth could not be measured: ``Initialisation.ok`` is False); without
+  that flag no heading hypothesis fitted the measured shoulder width.
+- **Lost at frame k**: the reported candidate went more than
+  ``candidates.lost_after`` frames in a row without an observation (flags
+  ``no_observation``, ``out_of_image`` or ``inconsistent``: prediction only); ``k``
+  is the first frame over the limit. Or its state left the image (``out_of_image``)
+  or the floor area (the torso centre :data:`FLOOR_HEIGHT_M` above the floor, in
+  front of the camera) and did not come back before the sequence ended; ``k`` is
+  the first frame outside. The earlier of the two counts.
+- **Tracked**: neither.
+
+Example:
+    >>> import numpy as np
+    >>> m = LossMonitor(lost_after=2)
+    >>> q_cw = np.array([[1, 0, 0, 0], [0, -1, 0, 1.2], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+    >>> m.update(1, 0, alive=True, position=(0.0, 1.0, 3.0), q_cw=q_cw)
+    >>> for t in (2, 3, 4):
+    ...     m.update(t, FLAG_NO_OBSERVATION, alive=True, position=(0.0, 1.0, 3.0), q_cw=q_cw)
+    >>> r = m.result()
+    >>> r.status, r.frame, r.since
+    ('lost', 4, 2)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from torchtrack.tracker import FLAG_ENDED, FLAG_INCONSISTENT, FLAG_NO_OBSERVATION, FLAG_OUT_OF_IMAGE
+
+__all__ = ["TRACKED", "LOST", "FAILED_TO_START", "UNOBSERVED", "FLOOR_HEIGHT_M", "TargetStatus", "LossMonitor",
+           "worst"]
+
+TRACKED, LOST, FAILED_TO_START = "tracked", "lost", "failed_to_start"
+#: Flags of a frame on which the reported candidate had no observation (prediction only).
+UNOBSERVED = FLAG_NO_OBSERVATION | FLAG_OUT_OF_IMAGE | FLAG_INCONSISTENT
+#: Heights of the body origin (torso centre) above the floor, m, that a person standing, walking
+#: or sitting on it can have; outside them the state has left the floor area.
+FLOOR_HEIGHT_M = (0.0, 3.0)
+_ORDER = {TRACKED: 0, LOST: 1, FAILED_TO_START: 2}
+
+
+@dataclass(frozen=True)
+class TargetStatus:
+    """One target's verdict: ``status``, the ``frame`` it applies from (``None`` when tracked),
+    the first frame of the run that led to it (``since``) and a readable ``reason``."""
+
+    status: str
+    frame: int | None = None
+    since: int | None = None
+    reason: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"status": self.status, "frame": self.frame, "since": self.since, "reason": self.reason}
+
+    def describe(self) -> str:
+        if self.status == LOST:
+            return f"lost at frame {self.frame}: {self.reason}"
+        if self.status == FAILED_TO_START:
+            return f"failed to start: {self.reason}"
+        return "tracked"
+
+
+def worst(statuses) -> str:
+    """The most serious of some statuses (failed to start > lost > tracked; none: tracked)."""
+    return max(statuses, key=_ORDER.__getitem__, default=TRACKED)
+
+
+class LossMonitor:
+    """Follows one target frame by frame (:meth:`update`) and gives its :class:`TargetStatus`.
+
+    Args:
+        lost_after: ``candidates.lost_after``.
+    """
+
+    def __init__(self, lost_after: int) -> None:
+        self.lost_after = int(lost_after)
+        self.first_frame: int | None = None
+        self.not_started: TargetStatus | None = None
+        self.unobserved_since: int | None = None
+        self.lost: TargetStatus | None = None
+        self.outside_since: int | None = None
+        self.outside_reason = ""
+
+    def update(self, t: int, flags: int, alive: bool, position, q_cw: np.ndarray) -> None:
+        """Frame ``t``: the reported candidate's ``flags`` (``FLAG_*`` bits), whether the target has
+        an alive candidate, the reported body origin ``position`` (world ``tx, ty, tz``, m) and the
+        camera's ``q_cw`` (4x4 camera to world)."""
+        flags = int(flags)
+        if self.first_frame is None:
+            self.first_frame = t
+            if not alive:
+                why = ("no valid observation of the target at initialisation (its depth, vertex or shoulder "
+                       "width could not be measured in the first frame pair)" if flags & FLAG_NO_OBSERVATION
+                       else "no heading hypothesis fits the shoulder width measured at initialisation")
+                self.not_started = TargetStatus(FAILED_TO_START, t, t, why)
+            return
+        if self.not_started is not None or flags & FLAG_ENDED:
+            return
+        # No observation of the reported candidate, frames in a row.
+        if flags & UNOBSERVED:
+            if self.unobserved_since is None:
+                self.unobserved_since = t
+            run = t - self.unobserved_since + 1
+            if self.lost is None and run > self.lost_after:
+                self.lost = TargetStatus(
+                    LOST, t, self.unobserved_since,
+                    f"no observation of its reported candidate for more than {self.lost_after} frames in a row "
+                    f"(from frame {self.unobserved_since}; candidates.lost_after = {self.lost_after})")
+        else:
+            self.unobserved_since = None
+        # Out of the image or off the floor area (decided at the end: for good).
+        outside = self._outside(flags, position, q_cw)
+        if outside:
+            if self.outside_since is None:
+                self.outside_since, self.outside_reason = t, outside
+        else:
+            self.outside_since = None
+
+    @staticmethod
+    def _outside(flags: int, position, q_cw: np.ndarray) -> str:
+        p = np.asarray(position, dtype=np.float64)
+        if not np.isfinite(p).all():
+            return "its state is not finite"
+        if flags & FLAG_OUT_OF_IMAGE:
+            return "its state left the image"
+        lo, hi = FLOOR_HEIGHT_M
+        if not lo <= p[1] <= hi:
+            return (f"its state left the floor area (torso centre {p[1]:.2f} m above the floor, "
+                    f"outside {lo:g}..{hi:g} m)")
+        q = np.asarray(q_cw, dtype=np.float64)
+        if float(q[:3, 2] @ (p - q[:3, 3])) <= 0:
+            return "its state left the floor area (behind the camera)"
+        return ""
+
+    def result(self, last_frame: int | None = None) -> TargetStatus:
+        """The verdict after the last frame (``last_frame`` only names it in the reason)."""
+        if self.not_started is not None:
+            return self.not_started
+        left = None
+        if self.outside_since is not None:
+            end = f" and did not come back by frame {last_frame}" if last_frame is not None else " for good"
+            left = TargetStatus(LOST, self.outside_since, self.outside_since,
+                                f"{self.outside_reason} at frame {self.outside_since}{end}")
+        found = [s for s in (self.lost, left) if s is not None]
+        if not found:
+            return TargetStatus(TRACKED)
+        return min(found, key=lambda s: s.frame)
