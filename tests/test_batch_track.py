@@ -6,10 +6,13 @@ the read-only checks.
 """
 from __future__ import annotations
 
+import errno
 import json
+import os
 import shutil
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -312,3 +315,297 @@ def test_compile_gives_the_eager_tracks(tmp_path, demo):
     for col in ("alive", "reported", "candidate", "frame"):
         assert a[col].tolist() == b[col].tolist()
     np.testing.assert_allclose(b.reported(1)[1], a.reported(1)[1], rtol=1e-4, atol=1e-4)
+
+
+# ---------------------------------------------------------------- one bad input must not stop a batch
+
+
+def _failures(out: Path) -> dict:
+    return json.loads((out / "failures.json").read_text())
+
+
+@pytest.mark.parametrize("name, content, message", [
+    ("calib.yaml", "# café\n".encode("latin-1"), r"calib\.yaml: not UTF-8 text \(byte 0xe9 at offset 5\)"),
+    ("init.yaml", b"\xff\xfe binary", r"init\.yaml: not UTF-8 text \(byte 0xff at offset 0\)"),
+    ("meta.yaml", b"scenario: caf\xe9\n", r"meta\.yaml: not UTF-8 text \(byte 0xe9 at offset 13\)"),
+    ("gt/states.csv", b"frame,person\xe9\n", r"states\.csv: not UTF-8 text \(byte 0xe9 at offset 12\)"),
+])
+def test_non_utf8_file_fails_that_sequence_only(tmp_path, demo, capsys, name, content, message):
+    data = _layout(tmp_path / "data", demo, names=("bad", "seq_a"), no_init=())
+    (data / "bad" / name).write_bytes(content)
+    out = tmp_path / "out"
+    assert bt.main([str(data), "--out", str(out), *FAST]) == bt.EXIT_FAILED
+    import re
+    assert re.search(r"FAILED bad: .*" + message, capsys.readouterr().err)
+    (failure,) = _failures(out)["failures"]
+    assert failure["sequence"] == "bad" and re.search(message, failure["error"])
+    assert (out / "seq_a" / "summary.json").exists() and _partials(out) == []
+
+
+def test_unreadable_left_folder_fails_that_sequence_only(tmp_path, demo, capsys, monkeypatch):
+    data = _layout(tmp_path / "data", demo, names=("bad", "seq_a"), no_init=())
+    # As root the permission bits do not stop a read: the folder's listing is made to fail.
+    real = Path.iterdir
+
+    def iterdir(self):
+        if self == data / "bad" / "left":
+            raise PermissionError(13, "Permission denied", str(self))
+        return real(self)
+
+    monkeypatch.setattr(Path, "iterdir", iterdir)
+    out = tmp_path / "out"
+    assert bt.main([str(data), "--out", str(out), *FAST]) == bt.EXIT_FAILED
+    assert f"{data / 'bad' / 'left'}: cannot list the folder (Permission denied)" in capsys.readouterr().err
+    assert [f["sequence"] for f in _failures(out)["failures"]] == ["bad"]
+    assert (out / "seq_a" / "summary.json").exists()
+
+
+@pytest.mark.parametrize("kind, message", [
+    ("folder", "is a folder, not a config file"),
+    ("png", "a PNG image, not a YAML config file"),
+    ("latin-1", "not UTF-8 text (byte 0xe9 at offset 23)"),
+    ("binary", "not UTF-8 text (byte 0x80 at offset 128)"),
+])
+def test_config_that_is_not_a_config_file_is_a_clear_error(tmp_path, demo, capsys, kind, message):
+    path = tmp_path / "cfg.yaml"
+    if kind == "folder":
+        path.mkdir()
+    elif kind == "png":
+        path.write_bytes((demo / "left" / "000000.png").read_bytes())
+    elif kind == "latin-1":
+        path.write_bytes("ekf:\n  acc_rot: 0.02 # é\n".encode("latin-1"))
+    else:
+        path.write_bytes(bytes(range(256)))
+    out = tmp_path / "out"
+    assert bt.main([str(demo), "--out", str(out), "--config", str(path), *FAST]) == bt.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert f"error: {path}: " in err and message in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def _enospc(*_a, **_k):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+@pytest.mark.parametrize("where", ["rows", "summary"])
+def test_disk_full_fails_that_sequence_only_and_leaves_no_debris(tmp_path, demo, capsys, monkeypatch, where):
+    data = _layout(tmp_path / "data", demo, names=("seq_a", "seq_b"), no_init=())
+    out = tmp_path / "out"
+    if where == "rows":
+        real = bt.TracksWriter.write
+        monkeypatch.setattr(bt.TracksWriter, "write", lambda self, *a, **k: _enospc() if ".seq_b." in str(self.path)
+                            else real(self, *a, **k))
+    else:
+        real = bt.atomic_write_json
+        monkeypatch.setattr(bt, "atomic_write_json", lambda path, data: _enospc() if ".seq_b." in str(path)
+                            else real(path, data))
+    assert bt.main([str(data), "--out", str(out), *FAST]) == bt.EXIT_FAILED
+    err = capsys.readouterr().err
+    assert f"FAILED seq_b: {data / 'seq_b'}: the results could not be written to {out / 'seq_b'}: " \
+           f"No space left on device (ENOSPC)" in err
+    assert "Traceback" not in err
+    (failure,) = _failures(out)["failures"]
+    assert failure["sequence"] == "seq_b" and "ENOSPC" in failure["error"]
+    assert sorted(p.name for p in out.iterdir()) == ["failures.json", "seq_a"]   # seq_a kept, nothing else
+    monkeypatch.undo()
+    assert bt.main([str(data), "--out", str(out), *FAST]) == bt.EXIT_OK   # the next run is not tripped
+    assert "1 sequence(s) tracked, 1 skipped, 0 failed" in capsys.readouterr().out
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 1 MiB tmpfs (mounting needs the right to: skipped elsewhere)."""
+    import subprocess
+
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    if not hasattr(os, "geteuid") or os.geteuid() != 0 or subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)], capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a small tmpfs here (needs root and the right to mount)")
+    yield mnt
+    subprocess.run(["umount", str(mnt)], capture_output=True)
+
+
+def test_full_tmpfs_keeps_what_is_finished_and_the_rerun_completes(tmp_path, demo, small_disk, capsys):
+    data = _layout(tmp_path / "data", demo, names=("seq_a", "seq_b", "seq_c"), no_init=())
+    out = small_disk / "out"
+    out.mkdir()
+    filler = small_disk / "filler"
+    with open(filler, "wb") as f:  # leave about 16 KiB: less than three sequences' results
+        f.write(b"\0" * (shutil.disk_usage(small_disk).free - 16 * 1024))
+    rc = bt.main([str(data), "--out", str(out), *FAST])
+    captured = capsys.readouterr()
+    assert rc == bt.EXIT_FAILED and "Traceback" not in captured.err
+    assert "No space left on device (ENOSPC)" in captured.err
+    assert _partials(out) == [] and not list(out.glob(".*.tmp"))
+    for d in (p for p in out.iterdir() if p.is_dir()):   # what is there is complete
+        assert json.loads((d / "summary.json").read_text())["status"] == "complete"
+        read_tracks(d / "tracks.csv")
+    filler.unlink()
+    assert bt.main([str(data), "--out", str(out), *FAST]) == bt.EXIT_OK
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["seq_a", "seq_b", "seq_c"]
+
+
+_HOLDER = r"""
+import pathlib, sys, time
+from torchtrack.cli import batch_track as bt
+from torchtrack.tracker import Tracker
+ready, go = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2])
+original, calls = Tracker.update, [0]
+def update(self, *a, **k):
+    calls[0] += 1
+    if calls[0] == 2:          # frame 1: rows are about to be written into the .partial folder
+        ready.touch()
+        t0 = time.time()
+        while not go.exists() and time.time() - t0 < 120:
+            time.sleep(0.05)
+    return original(self, *a, **k)
+Tracker.update = update
+sys.exit(bt.main(sys.argv[3:]))
+"""
+
+
+def test_two_runs_into_one_output_folder(tmp_path, demo):
+    """Two real processes: the second is refused while the first runs, and the first finishes."""
+    import subprocess
+    import sys
+    import time
+
+    out, ready, go = tmp_path / "out", tmp_path / "ready", tmp_path / "go"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    first = subprocess.Popen([sys.executable, "-c", _HOLDER, str(ready), str(go), str(demo), "--out", str(out),
+                              *FAST], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.time()
+        while not ready.exists():
+            assert first.poll() is None, first.communicate()
+            assert time.time() - t0 < 120, "the first run did not start"
+            time.sleep(0.05)
+        partials = _partials(out)
+        assert len(partials) == 1   # the first run's unfinished folder
+        second = subprocess.run([sys.executable, str(Path(bt.__file__).resolve().parents[2] / "scripts" /
+                                                     "batch_track.py"), str(demo), "--out", str(out), *FAST],
+                                env=env, capture_output=True, text=True, timeout=120)
+        assert second.returncode == bt.EXIT_USAGE
+        assert f"{out} is in use by another run (pid {first.pid})" in second.stderr
+        assert _partials(out) == partials   # untouched
+    finally:
+        go.touch()
+        stdout, stderr = first.communicate(timeout=120)
+    assert first.returncode == bt.EXIT_OK, stderr
+    assert json.loads((out / demo.name / "summary.json").read_text())["status"] == "complete"
+    assert not (out / bt.LOCK).exists() and _partials(out) == []
+    # Free again: a third run gets the folder.
+    assert bt.main([str(demo), "--out", str(out), *FAST]) == bt.EXIT_OK
+
+
+# ---------------------------------------------------------------- nothing passes for a result that is not one
+
+
+def test_result_of_another_source_with_the_same_name_is_not_taken_as_finished(tmp_path, demo, capsys):
+    one = _layout(tmp_path / "one", demo, names=("walk",), no_init=())
+    two = _layout(tmp_path / "two", demo, names=("walk",), no_init=())
+    calib = (two / "walk" / "calib.yaml")
+    calib.write_text(calib.read_text().replace("baseline: 0.12", "baseline: 0.15"))
+    out = tmp_path / "out"
+    assert bt.main([str(one / "walk"), "--out", str(out), *FAST]) == bt.EXIT_OK
+    before = (out / "walk" / "summary.json").read_text()
+    assert bt.main([str(two / "walk"), "--out", str(out), *FAST]) == bt.EXIT_FAILED
+    err = capsys.readouterr().err
+    assert f"{out / 'walk'} holds the results of another source than {two / 'walk'}" in err
+    assert "another dataset folder" in err and "its calibration differs" in err and "--force" in err
+    assert (out / "walk" / "summary.json").read_text() == before   # neither skipped nor replaced
+    # The same data moved elsewhere is the same source: skipped as finished.
+    shutil.move(str(one), str(tmp_path / "moved"))
+    assert bt.main([str(tmp_path / "moved" / "walk"), "--out", str(out), *FAST]) == bt.EXIT_OK
+    assert "0 sequence(s) tracked, 1 skipped" in capsys.readouterr().out
+
+
+def test_same_dataset_given_twice_is_tracked_once(tmp_path, demo, capsys):
+    data = _layout(tmp_path / "data", demo, names=("seq_a",), no_init=())
+    os.symlink(data, tmp_path / "link")
+    out = tmp_path / "out"
+    again = [str(data), str(data) + "/", str(data / ".." / "data"), str(tmp_path / "link"),
+             str(data / "seq_a")]
+    assert bt.main([*again, "--out", str(out), *FAST, "--set", "ekf.acc_rot=1e-3"]) == bt.EXIT_OK
+    assert "1 sequence(s) tracked, 0 skipped, 0 failed" in capsys.readouterr().out
+    assert sorted(p.name for p in out.iterdir()) == ["failures.json", "seq_a"]
+    assert json.loads((out / "seq_a" / "summary.json").read_text())["config"]["ekf"]["acc_rot"] == 0.001
+
+
+def test_implausible_calibration_fails_that_sequence_naming_the_value(tmp_path, demo, capsys):
+    data = _layout(tmp_path / "data", demo, names=("tilted",), no_init=())
+    (data / "tilted" / "calib.yaml").write_text(
+        "f: 150.0\ncx: 79.5\ncy: 59.5\nbaseline: 0.12\ncamera_height: 1.2\ncamera_tilt_deg: 90\n")
+    out = tmp_path / "out"
+    assert bt.main([str(data), "--out", str(out), *FAST]) == bt.EXIT_FAILED
+    assert "calib.yaml: camera_tilt_deg 90 is outside -60..60 degrees" in capsys.readouterr().err
+
+
+def test_memory_needs_are_checked_before_tracking(tmp_path, demo, capsys, monkeypatch):
+    monkeypatch.setattr(bt, "_available_memory", lambda device: 1 << 20)  # 1 MiB
+    out = tmp_path / "out"
+    assert bt.main([str(demo), "--out", str(out), *FAST]) == bt.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "needs at least" in err and "GiB are available" in err and "--batch-size" in err
+    assert not (out / demo.name).exists() and _partials(out) == []
+    w, h = SIZE
+    assert bt.memory_needed(1, 1, K, SIZE) >= K * w * h * 5
+
+
+# ---------------------------------------------------------------- failed to start, lost
+
+
+def test_target_with_no_valid_observation_fails_to_start(tmp_path, capsys):
+    """Flat black frames: the initialisation measures nothing; no track starts and no state is invented."""
+    from torchtrack.dataset import Calibration, Frame, write_dataset
+
+    w, h = SIZE
+    black = np.zeros((h, w), np.uint8)
+    calib = Calibration.from_height_tilt(150.0, 79.5, 59.5, 0.12, height=1.2, tilt_rad=0.07)
+    data = tmp_path / "data"
+    write_dataset(data / "black", [Frame(black, black) for _ in range(FRAMES)], calib, init={1: (60, 20, 90, 110)})
+    out = tmp_path / "out"
+    assert bt.main([str(data), "--out", str(out), *FAST]) == bt.EXIT_NOT_STARTED
+    captured = capsys.readouterr()
+    assert "FAILED TO START black target 1: failed to start: no valid observation of the target at " \
+           "initialisation" in captured.err
+    assert "1 failed to start" in captured.out
+    s = json.loads((out / "black" / "summary.json").read_text())
+    assert s["outcome"] == "failed_to_start"
+    assert s["targets"][0]["status"] == "failed_to_start" and s["targets"][0]["frame"] == 1
+    assert len(read_tracks(out / "black" / "tracks.csv")) == 0   # no invented state
+    f = _failures(out)
+    assert f["failures"] == [] and f["counts"]["targets_failed_to_start"] == 1
+    (entry,) = f["targets"]
+    assert (entry["sequence"], entry["target"], entry["status"]) == ("black", 1, "failed_to_start")
+    # A rerun skips it and still says so.
+    assert bt.main([str(data), "--out", str(out), *FAST]) == bt.EXIT_NOT_STARTED
+    assert _failures(out)["targets"][0]["already_finished"] is True
+
+
+def test_target_unobserved_for_longer_than_lost_after_is_lost(tmp_path, cache, capsys):
+    src = bt.demo_dataset(cache, size=SIZE, frames=6, progress=False)
+    data = tmp_path / "data"
+    shutil.copytree(src, data / "dark")
+    w, h = SIZE
+    for t in (3, 4, 5):  # the lights go out after frame 2
+        for side in ("left", "right"):
+            cv2.imwrite(str(data / "dark" / side / f"{t:06d}.png"), np.zeros((h, w), np.uint8))
+    out = tmp_path / "out"
+    assert bt.main([str(data), "--out", str(out), *FAST, "--set", "candidates.lost_after=2"]) == bt.EXIT_LOST
+    captured = capsys.readouterr()
+    assert "LOST dark target 1: lost at frame 5: no observation of its reported candidate for more than 2 " \
+           "frames in a row (from frame 3" in captured.err
+    s = json.loads((out / "dark" / "summary.json").read_text())
+    assert s["outcome"] == "lost"
+    assert {k: s["targets"][0][k] for k in ("status", "frame", "since")} == {"status": "lost", "frame": 5,
+                                                                             "since": 3}
+    assert _failures(out)["targets"][0]["status"] == "lost"
+    # With the default (50 frames) the same sequence is tracked.
+    assert bt.main([str(data), "--out", str(tmp_path / "out2"), *FAST]) == bt.EXIT_OK
+
+
+def test_exit_codes_are_distinct():
+    codes = [bt.EXIT_OK, bt.EXIT_FAILED, bt.EXIT_USAGE, bt.EXIT_LOST, bt.EXIT_NOT_STARTED, bt.EXIT_INTERRUPTED]
+    assert len(set(codes)) == len(codes)

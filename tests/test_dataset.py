@@ -461,7 +461,49 @@ BAD = {
     "gt mixed disparity": (lambda d: cv2.imwrite(str(d / "gt/disparity/000009.png"),
                                                  np.zeros((H, W), np.uint16)),
                            r"gt/disparity/000009\.png: mixed file formats"),
+    # Files that are not UTF-8 text: the file, the byte and its offset.
+    "calib latin-1": (lambda d: (d / "calib.yaml").write_bytes("# café\n".encode("latin-1") + _calib().encode()),
+                      r"calib\.yaml: not UTF-8 text \(byte 0xe9 at offset 5\)"),
+    "calib binary": (lambda d: (d / "calib.yaml").write_bytes(bytes(range(256))),
+                     r"calib\.yaml: not UTF-8 text \(byte 0x80 at offset 128\)"),
+    "init latin-1": (lambda d: (d / "init.yaml").write_bytes(b"targets: [] # \xe9\n"),
+                     r"init\.yaml: not UTF-8 text \(byte 0xe9 at offset 14\)"),
+    "meta latin-1": (lambda d: (d / "meta.yaml").write_bytes(b"scenario: caf\xe9\n"),
+                     r"meta\.yaml: not UTF-8 text \(byte 0xe9 at offset 13\)"),
+    "gt states latin-1": (lambda d: (d / "gt/states.csv").write_bytes(b"frame,person\xe9\n"),
+                          r"gt/states\.csv: not UTF-8 text \(byte 0xe9 at offset 12\)"),
+    "gt states binary": (lambda d: (d / "gt/states.csv").write_bytes(b"\x00\x01\x02\xff"),
+                         r"gt/states\.csv: not UTF-8 text \(byte 0xff at offset 3\)"),
+    "calib is a folder": (lambda d: (_rm(d / "calib.yaml"), (d / "calib.yaml").mkdir()),
+                          r"calib\.yaml: is a folder, expected a file"),
+    "meta is a folder": (lambda d: (_rm(d / "meta.yaml"), (d / "meta.yaml").mkdir()), r"meta\.yaml: is a folder"),
+    # Implausible calibration: the value named.
+    "calib cx far off": (lambda d: (d / "calib.yaml").write_text(_calib(cx=1e6)),
+                         r"calib\.yaml: cx 1000000\.0 is not inside or near the 32x24 image \(.*-16\.\.48\)"),
+    "calib cy far off": (lambda d: (d / "calib.yaml").write_text(_calib(cy=-13.0)),
+                         r"calib\.yaml: cy -13\.0 is not inside or near the 32x24 image \(.*-12\.\.36\)"),
+    "calib height negative": (lambda d: (d / "calib.yaml").write_text(_calib(camera_height=-1.2)),
+                              r"calib\.yaml: camera_height -1\.2 must be > 0"),
+    "calib height zero": (lambda d: (d / "calib.yaml").write_text(_calib(camera_height=0)),
+                          r"calib\.yaml: camera_height 0\.0 must be > 0"),
+    "calib tilt 90": (lambda d: (d / "calib.yaml").write_text(_calib(camera_tilt_deg=90)),
+                      r"calib\.yaml: camera_tilt_deg 90 is outside -60\.\.60 degrees"),
+    "calib tilt -75": (lambda d: (d / "calib.yaml").write_text(_calib(camera_tilt_deg=-75.5)),
+                       r"calib\.yaml: camera_tilt_deg -75\.5 is outside -60\.\.60 degrees"),
+    "calib Q below the floor": (lambda d: (d / "calib.yaml").write_text(
+        _calib(camera_height=None, camera_tilt_deg=None, Q_cw=_q(-1.0, 0.0))),
+        r"calib\.yaml: Q_cw\[1\]\[3\] \(camera height\) -1\.0 must be > 0"),
+    "calib Q looking down steeply": (lambda d: (d / "calib.yaml").write_text(
+        _calib(camera_height=None, camera_tilt_deg=None, Q_cw=_q(1.2, 80.0))),
+        r"calib\.yaml: the tilt of Q_cw's optical axis.* 80 is outside -60\.\.60"),
+    # A link in left/ that points nowhere.
+    "broken link": (lambda d: os.symlink(d / "nowhere.png", d / "left/000004.png"),
+                    r"left/000004\.png: broken symbolic link \(to .*nowhere\.png, which does not exist\)"),
 }
+
+
+def _q(height: float, tilt_deg: float) -> list:
+    return camera_to_world_from_height_tilt(height, math.radians(tilt_deg), dtype=torch.float64).tolist()
 
 
 @pytest.mark.parametrize("case", list(BAD))
@@ -470,6 +512,59 @@ def test_bad_folder(good, case):
     breaker(good)
     with pytest.raises(DatasetError, match=message):
         read_dataset(good)
+
+
+def test_unlistable_left_folder_names_it(good, monkeypatch):
+    # As root the permission bits do not stop a read: the listing itself is made to fail.
+    real = Path.iterdir
+
+    def iterdir(self):
+        if self == good / "left":
+            raise PermissionError(13, "Permission denied", str(self))
+        return real(self)
+
+    monkeypatch.setattr(Path, "iterdir", iterdir)
+    with pytest.raises(DatasetError, match=re.escape(str(good / "left")) + r": cannot list the folder "
+                                           r"\(Permission denied\)"):
+        read_dataset(good)
+
+
+def test_e_notation_numbers_in_calib_and_init(good):
+    (good / "calib.yaml").write_text("f: 4.0e1\ncx: 1.55E+1\ncy: 115e-1\nbaseline: 12e-2\n"
+                                     "camera_height: 1.3\ncamera_tilt_deg: 5e0\n")
+    (good / "init.yaml").write_text("targets:\n- id: 1\n  box: [2e0, 3, 2.0e1, 22]\n")
+    seq = read_dataset(good)
+    assert seq.calib == Calibration.from_height_tilt(40.0, 15.5, 11.5, 0.12, 1.3, math.radians(5.0))
+    assert seq.init == {1: (2.0, 3.0, 20.0, 22.0)}
+
+
+def test_8bit_mask_is_read_as_person_ids(good):
+    ids = (np.arange(H * W).reshape(H, W) % 3).astype(np.uint8)
+    cv2.imwrite(str(good / "gt/mask/000002.png"), ids)
+    mask = read_dataset(good).frame_truth(2).mask
+    assert mask.dtype == np.uint16 and np.array_equal(mask, ids)
+
+
+def test_same_folder_given_twice_is_found_once(tmp_path, good):
+    root = good.parent
+    os.symlink(good, root / "link")
+    again = [good, Path(str(good) + "/"), root / ".." / root.name / good.name, root / "link", root]
+    assert find_datasets(again) == [good]
+
+
+def test_fingerprint_follows_calibration_targets_and_frames(good, tmp_path):
+    base = read_dataset(good).fingerprint()
+    moved = tmp_path / "moved"
+    shutil.copytree(good, moved)
+    assert read_dataset(moved).fingerprint() == base
+    (moved / "calib.yaml").write_text(_calib(baseline=0.2))
+    changed = read_dataset(moved).fingerprint()
+    assert changed["calib"] != base["calib"] and changed["all"] != base["all"]
+    assert (changed["init"], changed["frames"]) == (base["init"], base["frames"])
+    (moved / "init.yaml").write_text(_init((1, [2, 3, 20, 21])))
+    assert read_dataset(moved).fingerprint()["init"] != base["init"]
+    _write_png(moved / "left/000003.png", (H, W))  # another image (flat: another file size)
+    assert read_dataset(moved).fingerprint()["frames"] != base["frames"]
 
 
 class TestCorruptWhenRead:

@@ -188,6 +188,20 @@ def test_sequence_names_do_not_match(tmp_path, tracked, capsys):
     _fails([str(out), "--data", str(tmp_path / "other")], capsys, tmp_path / "other", "'other'", out)
 
 
+def test_results_of_another_dataset_of_the_same_name_are_refused(tmp_path, tracked, capsys):
+    _, data, out = tracked
+    other = tmp_path / "data2"
+    shutil.copytree(data / "demo", other / "demo")
+    init = other / "demo" / "init.yaml"
+    init.write_text(init.read_text().replace("- id: 1", "- id: 1", 1) + "- id: 7\n  box: [0, 0, 10, 10]\n")
+    err = _fails([str(out), "--data", str(other)], capsys, out / "demo", f"not of {other / 'demo'}")
+    assert "its targets (init.yaml) differ" in err
+    # The dataset they were made from, moved: still theirs.
+    moved = tmp_path / "moved"
+    shutil.copytree(data / "demo", moved / "demo")
+    assert ev.main([str(out), "--data", str(moved), "--quiet"]) == 0
+
+
 def test_not_a_dataset(tmp_path, tracked, capsys):
     (tmp_path / "empty").mkdir()
     _fails([str(tracked[2]), "--data", str(tmp_path / "empty")], capsys, tmp_path / "empty")

@@ -789,7 +789,7 @@ def read_dataset(path: str | os.PathLike) -> Sequence:
                                    f"{left[0]} ({size[0]}x{size[1]})")
 
     calib_path = root / "calib.yaml"
-    if not calib_path.is_file():
+    if not calib_path.exists():
         raise DatasetError(f"{calib_path}: missing calibration file")
     calib = Calibration.from_dict(_load_yaml(calib_path), where=str(calib_path))
     try:
@@ -798,11 +798,11 @@ def read_dataset(path: str | os.PathLike) -> Sequence:
         raise DatasetError(f"{calib_path}: {err}") from None
 
     init_path = root / "init.yaml"
-    init = _read_init(init_path, size) if init_path.is_file() else {}
+    init = _read_init(init_path, size) if init_path.exists() else {}
 
     meta_path = root / "meta.yaml"
     meta = {}
-    if meta_path.is_file():
+    if meta_path.exists():
         meta = _load_yaml(meta_path)
         if meta is None:
             meta = {}

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from torchtrack.cli.batch_track import MOTION_TARGET, SUMMARY, _output_names, _tracker_boxes
+from torchtrack.cli.batch_track import MOTION_TARGET, SUMMARY, _output_names, _tracker_boxes, source_differs
 from torchtrack.cli.eval_scenarios import VARIANTS
 from torchtrack.cli.outputs import TracksError, atomic_write_json, atomic_write_text, read_json, read_tracks
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
@@ -134,12 +134,26 @@ def load_datasets(paths: Seq[Path]) -> dict[str, Sequence]:
 
 def match_sequences(results: dict[str, Result], datasets: dict[str, Sequence],
                     results_dir: Path) -> list[str]:
-    """Names present in both; every dataset needs its result."""
+    """Names present in both; every dataset needs its result, made from that dataset.
+
+    A result belongs to a dataset when the source its ``summary.json`` records (the
+    fingerprint of the calibration, targets and frame list; for older results the folder)
+    is the dataset's: a result of another dataset of the same name is an error.
+    """
     missing = [n for n in datasets if n not in results]
     if missing:
         raise EvaluationError(
             f"{datasets[missing[0]].path}: no result named {missing[0]!r} in {results_dir} "
             f"(it holds {', '.join(sorted(results))}); sequence names must match the dataset folder names")
+    for n, seq in datasets.items():
+        summary = results[n].summary
+        try:
+            why = source_differs(summary.get("source"), seq, summary)
+        except DatasetError as e:
+            raise EvaluationError(str(e)) from None
+        if why:
+            raise EvaluationError(f"{results[n].folder}: the results are not of {seq.path} ({'; '.join(why)}); "
+                                  f"compare them with the dataset they were made from, or track this one")
     return list(datasets)
 
 

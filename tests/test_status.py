@@ -1,0 +1,97 @@
+"""batch_track's verdict per target (torchtrack.cli.status) on hand-made flag sequences."""
+import doctest
+
+import numpy as np
+import pytest
+
+import torchtrack.cli.status as status
+from torchtrack.cli.status import FAILED_TO_START, LOST, TRACKED, LossMonitor, worst
+from torchtrack.dataset import Calibration
+from torchtrack.tracker import (FLAG_ENDED, FLAG_INCONSISTENT, FLAG_NO_OBSERVATION, FLAG_NO_SHAPE,
+                                FLAG_OUT_OF_IMAGE)
+
+Q = Calibration.from_height_tilt(300.0, 160.0, 120.0, 0.12, 1.2, 0.07).Q_cw
+AHEAD = (0.0, 1.0, 4.0)  # torso centre 1 m above the floor, 4 m in front of the camera
+
+
+def run(flags, lost_after=3, positions=None, alive_first=True):
+    m = LossMonitor(lost_after)
+    m.update(1, 0 if alive_first else FLAG_NO_OBSERVATION | FLAG_NO_SHAPE, alive_first, AHEAD, Q)
+    for i, f in enumerate(flags):
+        m.update(2 + i, f, True, AHEAD if positions is None else positions[i], Q)
+    return m.result(1 + len(flags))
+
+
+def test_observed_throughout_is_tracked():
+    assert run([0, FLAG_NO_SHAPE, 0, 0]).status == TRACKED
+
+
+def test_no_valid_observation_at_initialisation_fails_to_start():
+    r = run([0, 0], alive_first=False)
+    assert (r.status, r.frame) == (FAILED_TO_START, 1)
+    assert "no valid observation of the target at initialisation" in r.reason
+
+
+def test_no_alive_candidate_without_the_flag_fails_to_start_for_the_heading():
+    m = LossMonitor(3)
+    m.update(1, FLAG_NO_SHAPE, False, AHEAD, Q)
+    assert m.result().status == FAILED_TO_START and "heading" in m.result().reason
+
+
+@pytest.mark.parametrize("flag", [FLAG_NO_OBSERVATION, FLAG_INCONSISTENT, FLAG_NO_OBSERVATION | FLAG_NO_SHAPE])
+def test_unobserved_longer_than_lost_after_is_lost(flag):
+    r = run([0, flag, flag, flag, flag, 0, 0], lost_after=3)
+    assert (r.status, r.frame, r.since) == (LOST, 6, 3)   # frames 3..6 unobserved: the 4th is over 3
+    assert "more than 3 frames in a row" in r.reason and "candidates.lost_after = 3" in r.reason
+
+
+def test_unobserved_exactly_lost_after_is_not_lost():
+    n = FLAG_NO_OBSERVATION
+    assert run([0, n, n, n, 0], lost_after=3).status == TRACKED
+
+
+def test_an_observation_resets_the_count():
+    n = FLAG_NO_OBSERVATION
+    assert run([n, n, n, 0, n, n, n, 0], lost_after=3).status == TRACKED
+
+
+def test_out_of_the_image_for_good_is_lost_where_it_left():
+    o = FLAG_OUT_OF_IMAGE
+    r = run([0, 0, o, o], lost_after=50)
+    assert (r.status, r.frame) == (LOST, 4) and "left the image" in r.reason
+
+
+def test_out_of_the_image_for_a_while_is_not_lost():
+    o = FLAG_OUT_OF_IMAGE
+    assert run([0, o, o, 0], lost_after=50).status == TRACKED
+
+
+def test_off_the_floor_area_for_good_is_lost():
+    up = (0.0, 6.6, 18.6)  # the invented state of a track that never saw its target
+    r = run([0, 0, 0], lost_after=50, positions=[AHEAD, up, up])
+    assert (r.status, r.frame) == (LOST, 3) and "floor area" in r.reason and "6.60 m" in r.reason
+    behind = (0.0, 1.0, -2.0)
+    r = run([0, 0], lost_after=50, positions=[AHEAD, behind])
+    assert r.status == LOST and "behind the camera" in r.reason
+
+
+def test_ended_frames_do_not_count():
+    n, e = FLAG_NO_OBSERVATION, FLAG_ENDED | FLAG_NO_OBSERVATION
+    assert run([n, n, e, e, e, e], lost_after=2).status == TRACKED
+
+
+def test_the_earlier_of_two_reasons_counts():
+    n, o = FLAG_NO_OBSERVATION, FLAG_OUT_OF_IMAGE
+    r = run([n, n, n, o, o], lost_after=2)   # unobserved from frame 2, over 2 at frame 4; outside from 5
+    assert (r.status, r.frame, r.since) == (LOST, 4, 2)
+
+
+def test_worst():
+    assert worst([]) == TRACKED
+    assert worst([TRACKED, LOST]) == LOST
+    assert worst([LOST, FAILED_TO_START, TRACKED]) == FAILED_TO_START
+
+
+def test_doctests():
+    assert doctest.testmod(status).failed == 0
+    np.testing.assert_allclose(Q[1, 3], 1.2)
