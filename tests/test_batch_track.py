@@ -220,6 +220,15 @@ def test_interrupt_leaves_no_half_written_folder(tmp_path, demo, monkeypatch):
     assert [p.name for p in out.iterdir()] == ["failures.json"]
 
 
+def test_debris_of_a_killed_run_is_removed_by_the_next(tmp_path, demo):
+    out = tmp_path / "out"
+    (out / ".gone.4242.partial" / "overlay").mkdir(parents=True)   # a killed run's, of another sequence
+    (out / ".failures.json.abc.tmp").write_text("{")
+    (out / bt.LOCK).write_text("4242\n")                           # its lock file (the kernel freed the lock)
+    assert bt.main([str(demo), "--out", str(out), *FAST]) == bt.EXIT_OK
+    assert sorted(p.name for p in out.iterdir()) == sorted(["failures.json", demo.name])
+
+
 def test_tracker_error_is_reported(tmp_path, demo, monkeypatch):
     out = tmp_path / "out"
     _failing_update(monkeypatch, RuntimeError("boom"), at_call=2)

@@ -104,7 +104,9 @@ class FrameOutput(NamedTuple):
         criterion: ``(B, K)`` Eq. (15) (0 where nothing was observed).
         alive: ``(B, K)`` bool.
         reported: ``(B,)`` slot of the reported candidate.
-        flags: ``(B,)`` int bit set (``FLAG_*``) of the reported candidate.
+        flags: ``(B,)`` int bit set (``FLAG_*``) of the reported candidate. On the initial frame
+            (frame 1), ``FLAG_NO_OBSERVATION`` marks a target whose initialisation failed
+            (``Initialisation.ok`` False; its ``alive`` is all False): it has no track.
         shape_reason: ``(B, K)`` int8 (0 used; see :mod:`torchtrack.shape`).
         n_obs: ``(B, K)`` number of scalar observations used.
         region: ``(B, K, Hc, Wc)`` bool ``S_t`` in window coordinates (the largest window of

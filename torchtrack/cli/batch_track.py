@@ -324,6 +324,18 @@ def _output_names(sequences: Seq[Path]) -> list[str]:
     return out
 
 
+def _remove_debris(out: Path) -> None:
+    """What killed runs left in ``out``: unfinished ``.partial`` folders and ``.tmp`` files. Only
+    called with the folder's lock held, so no live run is writing them."""
+    for p in out.glob(".*.partial"):
+        shutil.rmtree(p, ignore_errors=True)
+    for p in out.glob(".*.tmp"):
+        try:
+            p.unlink()
+        except OSError:
+            pass
+
+
 def _remove_stale(out: Path, name: str) -> None:
     """Temporary folders of ``name`` left by a killed run."""
     for p in out.glob(f".{name}.*.partial"):
@@ -788,6 +800,7 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
             raise UsageError(str(e)) from None
     _check_writable(opts.out)
     with lock_output(opts.out):
+        _remove_debris(opts.out)
         if demo:
             try:
                 paths = [demo_dataset(size=args.size, frames=args.frames, progress=opts.progress)]
