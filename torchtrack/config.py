@@ -119,7 +119,7 @@ class EKFConfig:
 class MatchingConfig:
     """SAD flow and disparity of SPEC section 3, (16)-(18)."""
 
-    sad_window: int = _f(7, lo=1, hi=45, doc="SAD window W (odd; at most 45, where a window's SAD stays below the padding's)")
+    sad_window: int = _f(7, lo=1, hi=127, doc="SAD window W (odd; matching.compile takes at most 45)")
     d_max: int = _f(128, lo=0, hi=2048, doc="largest disparity at reference_width")
     flow_radius: int = _f(10, lo=0, hi=64, doc="flow search radius R at reference_width")
     reference_width: int = _f(320, lo=1, hi=16_384, doc="image width that d_max and flow_radius refer to")
