@@ -32,6 +32,17 @@ BASE = {"matching.scale_with_width": False, "matching.d_max": 6, "matching.flow_
         "matching.chunk": 3}
 
 
+def _assert_corner_test_away_from_a_tie(*images, cfg=None) -> None:
+    """The flow's corner test (SPEC 3) compares a Gaussian-weighted sum (7 x 7: 49 roundings of values
+    up to its maximum) with c_corner; on these images no pixel is within 10 times that bound of it,
+    so the validity of flow is exact whatever the shape of the computation."""
+    m = (cfg or make_cfg()).matching
+    for img in images:
+        cs = corner_strength(img, m.sad_window)
+        margin = float((cs - m.c_corner).abs().min())
+        assert margin > 10 * rounding_tol(torch.float32, 49, float(cs.max())), margin
+
+
 def make_cfg(**kw) -> Config:
     return Config().replace(**{**BASE, **{f"matching.{k}": v for k, v in kw.items()}})
 
@@ -265,10 +276,7 @@ class TestFlow:
         # to its maximum), so its threshold could see a tie; these images keep it far from c_corner.
         prev, cur = flow_batch(2, 3, 19, 23)
         full = optical_flow(prev, cur, make_cfg(chunk=1))
-        for img in (prev, cur):
-            cs = corner_strength(img, make_cfg().matching.sad_window)
-            margin = float((cs - make_cfg().matching.c_corner).abs().min())
-            assert margin > 10 * rounding_tol(torch.float32, 49, float(cs.max())), margin
+        _assert_corner_test_away_from_a_tie(prev, cur)
         for chunk in (5, 10, 25):  # one row, two rows, all rows of 5 displacements
             for a, b in zip(optical_flow(prev, cur, make_cfg(chunk=chunk)), full):
                 assert torch.equal(a, b)
@@ -276,9 +284,11 @@ class TestFlow:
             for a, b in zip(optical_flow(prev[i:i + 1], cur[i:i + 1], make_cfg(chunk=1)), full):
                 assert torch.equal(a[0], b[i])
 
+    @batch_invariance
     def test_roi_equals_full_frame_inside(self):
         prev, cur = flow_batch(3, 3, 21, 27)
         cfg = make_cfg()
+        _assert_corner_test_away_from_a_tie(prev, cur)
         full = optical_flow(prev, cur, cfg)
         roi = torch.tensor([[4.2, 3.0, 19.0, 16.5], [0, 0, 27, 21], [20, 1, 30, 9]])
         res = optical_flow(prev, cur, cfg, roi=roi)
@@ -308,12 +318,14 @@ class TestFlow:
             optical_flow(prev, cur, make_cfg(flow_radius=9))
 
 
+@batch_invariance
 def test_small_rois_on_a_larger_image_equal_the_full_frame():
     """Boxes much smaller than the image: the per-pixel maps run on crops, with the same numbers."""
     from torchtrack.matching import _crops
 
     h, w = 70, 96
     prev, cur = flow_batch(11, 4, h, w)
+    _assert_corner_test_away_from_a_tie(prev, cur)
     left, right = stereo_batch(12, 4, h, w)
     roi = torch.tensor([[10, 8, 30, 30], [60, 40, 96, 70], [0, 0, 14, 20], [40, 20, 41, 21]])
     r = Config().matching.sad_window // 2
