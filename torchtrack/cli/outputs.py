@@ -105,10 +105,13 @@ class TracksWriter:
         self.rows += N * K
 
     def close(self) -> None:
+        """Flush, sync and close; the file is closed also when flushing fails (a full disk)."""
         if not self._file.closed:
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
+            try:
+                self._file.flush()
+                os.fsync(self._file.fileno())
+            finally:
+                self._file.close()
 
     def __enter__(self) -> "TracksWriter":
         return self
