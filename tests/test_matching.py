@@ -12,13 +12,16 @@ import torch
 
 try:
     from tests.golden import matching as golden
+    from tests.rounding import batch_invariance, rounding_tol
 except ImportError:  # tests/ is not a package: pytest puts it on sys.path
     from golden import matching as golden
+    from rounding import batch_invariance, rounding_tol
 from torchtrack.config import Config
 from torchtrack.matching import (
     DisparityResult,
     FlowResult,
     MatchingInputError,
+    corner_strength,
     disparity,
     match,
     optical_flow,
@@ -27,6 +30,17 @@ from torchtrack.matching import (
 
 BASE = {"matching.scale_with_width": False, "matching.d_max": 6, "matching.flow_radius": 2,
         "matching.chunk": 3}
+
+
+def _assert_corner_test_away_from_a_tie(*images, cfg=None) -> None:
+    """The flow's corner test (SPEC 3) compares a Gaussian-weighted sum (7 x 7: 49 roundings of values
+    up to its maximum) with c_corner; on these images no pixel is within 10 times that bound of it,
+    so the validity of flow is exact whatever the shape of the computation."""
+    m = (cfg or make_cfg()).matching
+    for img in images:
+        cs = corner_strength(img, m.sad_window)
+        margin = float((cs - m.c_corner).abs().min())
+        assert margin > 10 * rounding_tol(torch.float32, 49, float(cs.max())), margin
 
 
 def make_cfg(**kw) -> Config:
@@ -134,7 +148,12 @@ class TestDisparity:
         assert_disp_equal(DisparityResult(*(t[0] for t in res)),
                           golden.disparity(left[0].double().numpy(), right[0].double().numpy(), params(cfg)))
 
+    @batch_invariance
     def test_batch_and_chunk_invariance(self):
+        # Exact by construction (module docstring of torchtrack.matching): on integer images every
+        # SAD cost is an exact integer in float32, the contrast of (16)-(17) is made of multiples of
+        # 1/64 (the normalised Sobel is the raw one / 8) summed exactly, and everything else is one
+        # elementwise operation per value: the same bits in any batch, chunking or tiling.
         left, right = stereo_batch(3, 4, 19, 31)
         full = disparity(left, right, make_cfg(chunk=2))
         for kw in ({"chunk": 1}, {"chunk": 7}, {"chunk": 64}, {"tile_rows": 5, "tile_cols": 6, "tile_batch": 4}):
@@ -250,9 +269,14 @@ class TestFlow:
         assert_flow_equal(FlowResult(*(t[0] for t in res)),
                           golden.optical_flow(prev[0].double().numpy(), cur[0].double().numpy(), params(cfg)))
 
+    @batch_invariance
     def test_batch_and_chunk_invariance(self):
+        # As for the disparity, exact by construction but for the corner test of flow: the
+        # Shi-Tomasi response is a Gaussian-weighted sum (a 7 x 7 filter, 49 roundings of values up
+        # to its maximum), so its threshold could see a tie; these images keep it far from c_corner.
         prev, cur = flow_batch(2, 3, 19, 23)
         full = optical_flow(prev, cur, make_cfg(chunk=1))
+        _assert_corner_test_away_from_a_tie(prev, cur)
         for chunk in (5, 10, 25):  # one row, two rows, all rows of 5 displacements
             for a, b in zip(optical_flow(prev, cur, make_cfg(chunk=chunk)), full):
                 assert torch.equal(a, b)
@@ -260,9 +284,11 @@ class TestFlow:
             for a, b in zip(optical_flow(prev[i:i + 1], cur[i:i + 1], make_cfg(chunk=1)), full):
                 assert torch.equal(a[0], b[i])
 
+    @batch_invariance
     def test_roi_equals_full_frame_inside(self):
         prev, cur = flow_batch(3, 3, 21, 27)
         cfg = make_cfg()
+        _assert_corner_test_away_from_a_tie(prev, cur)
         full = optical_flow(prev, cur, cfg)
         roi = torch.tensor([[4.2, 3.0, 19.0, 16.5], [0, 0, 27, 21], [20, 1, 30, 9]])
         res = optical_flow(prev, cur, cfg, roi=roi)
@@ -292,12 +318,14 @@ class TestFlow:
             optical_flow(prev, cur, make_cfg(flow_radius=9))
 
 
+@batch_invariance
 def test_small_rois_on_a_larger_image_equal_the_full_frame():
     """Boxes much smaller than the image: the per-pixel maps run on crops, with the same numbers."""
     from torchtrack.matching import _crops
 
     h, w = 70, 96
     prev, cur = flow_batch(11, 4, h, w)
+    _assert_corner_test_away_from_a_tie(prev, cur)
     left, right = stereo_batch(12, 4, h, w)
     roi = torch.tensor([[10, 8, 30, 30], [60, 40, 96, 70], [0, 0, 14, 20], [40, 20, 41, 21]])
     r = Config().matching.sad_window // 2
