@@ -27,8 +27,13 @@ FRAMES = 8
 # The defaults' cubature weights, 0.2 and 16 x 0.05, add up to exactly t_T = 0.5 over the centre
 # and six sigma points (0.2 + 6 x 0.05): such a pixel's prior sits on the region's threshold, and
 # which side of it float32 puts the sum depends on the summation order. The batch comparisons
-# run with w0 = 0.21 (the others 0.049375), whose sums all stay 0.006 or more from 0.5.
-TIE_FREE = CFG.replace(**{"region.cubature_w0": 0.21})
+# run with w0 = 0.21 (the others 0.049375), whose sums all stay 0.006 or more from 0.5. Likewise
+# the elimination's ratio test (15): with the extrema of W_s(r_y) as further initial candidates
+# (init.extrema) the demo's first frames hold 6-8 candidates, and some pair's criterion ratio
+# falls within float32 rounding of any elimination ratio tried (1.5, 1.6, 1.7); with the up to 4
+# solutions alone every ratio stays clear of 1.5. Batching does not depend on how many slots are
+# alive, so the batch comparisons run without the extra candidates.
+TIE_FREE = CFG.replace(**{"region.cubature_w0": 0.21, "init.extrema": False})
 
 
 def _render(size, name="demo"):
@@ -97,7 +102,7 @@ def _assert_same_decisions(a: FrameOutput, b: FrameOutput, key: torch.Tensor, cr
         c = a.criterion[i][obs[i]]
         if c.numel() > 1:
             ratio = c / c.min()
-            margin = float((ratio - CFG.candidates.elim_ratio).abs().min())
+            margin = float((ratio - TIE_FREE.candidates.elim_ratio).abs().min())
             assert margin > 2 * crit_tol / float(c.min()), margin   # the ratio's own rounding, twice
     assert torch.equal(b.alive, a.alive)
     for i in range(a.alive.shape[0]):
@@ -119,7 +124,10 @@ def test_follows_the_target(demo_full):
     truth = demo_full["truth"][1:]
     est = np.stack([o.state[0, int(o.reported[0])].numpy() for o in alone])
     err = position_error_m(est, truth)
-    assert err.max() < 0.15, err
+    # The first frame's depth rests on one disparity map (at the demo's 4-5 m, 0.3 px of
+    # disparity is 15 cm): 12 cm from the moving pixels alone, 15 cm from the rectangle's
+    # depth layer (initialisation), 5 cm once the velocity is learnt.
+    assert err.max() < 0.2, err
     # After a few frames the velocity is learnt: the error stays small.
     assert err[3:].mean() < 0.08, err
     # A reported candidate's heading is within reach of the truth (the model is front/back

@@ -28,6 +28,7 @@ import torch
 from tqdm import tqdm
 
 from torchtrack.camera import Camera
+from torchtrack.cli.status import LossMonitor
 from torchtrack.config import Config, ConfigError, load_config, resolve_device
 from torchtrack.evaluation import track_metrics
 from torchtrack.tracker import Tracker
@@ -122,6 +123,8 @@ def track_batch(seqs: Sequence[Rendered], cfg: Config, desc: str = "track",
     H, W = seqs[0].size
     dev = cams.f.device
     rec = [{"state": [], "cand": [], "alive": [], "reported": [], "flags": [], "frame": []} for _ in seqs]
+    monitors = [LossMonitor(cfg.candidates.lost_after) for _ in seqs]   # the verdict batch_track would give
+    q_cw = cams.Q_cw.cpu().double().numpy()
     start = time.perf_counter()
     for t in tqdm(range(T), desc=desc, unit="frame", leave=False, disable=not progress):
         active = torch.tensor([t < s.frames for s in seqs], device=dev)
@@ -142,20 +145,26 @@ def track_batch(seqs: Sequence[Rendered], cfg: Config, desc: str = "track",
             r["alive"].append(out.alive[i].cpu().numpy())
             r["reported"].append(int(out.reported[i]))
             r["flags"].append(int(out.flags[i]))
+            monitors[i].update(t, int(out.flags[i]), bool(out.alive[i].any()), rep[i][3:6], q_cw[i])
     elapsed = time.perf_counter() - start
     result = []
     for i, s in enumerate(seqs):
         r = {k: np.asarray(v) for k, v in rec[i].items()}
         r["seconds"] = elapsed
         r["truth"] = s.truth[r["frame"]]
+        r["verdict"] = monitors[i].result(s.frames - 1)
         result.append(r)
     return result
 
 
 def score(run: dict[str, np.ndarray], cfg: Config) -> dict[str, Any]:
     """Figures of one tracked scenario (the elimination window after initialisation is skipped)."""
-    return track_metrics(run["state"], run["truth"], candidates=run["cand"], alive=run["alive"],
-                         reported=run["reported"], skip=cfg.candidates.elim_frames, frames=run["frame"])
+    out = track_metrics(run["state"], run["truth"], candidates=run["cand"], alive=run["alive"],
+                        reported=run["reported"], skip=cfg.candidates.elim_frames, frames=run["frame"])
+    if "verdict" in run:   # what the tool itself says: tracked, lost at frame k, failed to start
+        out["verdict"] = run["verdict"].status
+        out["verdict_frame"] = run["verdict"].frame
+    return out
 
 
 def evaluate(scenarios: Sequence, cfg: Config, *, ablations: bool = True, device=None,

@@ -79,6 +79,8 @@ TARGETS = (
     ("correct share >= 0.75 in >= 90 % of the scenes",
      lambda s: _share(s, lambda e: _nan(e["correct_share"]) >= 0.75), 0.90, ">="),
     ("track failure in <= 2 % of the scenes", lambda s: _share(s, lambda e: e["track_failure"]), 0.02, "<="),
+    ("no track failure silent (each declared lost or failed to start by the tool)",
+     lambda s: float(sum(bool(e["track_failure"]) and e.get("verdict", "tracked") == "tracked" for e in s)), 0.0, "<="),
 )
 
 
@@ -173,7 +175,10 @@ def distribution(scenes: list[dict]) -> dict[str, dict[str, float]]:
         out[key] = {"median": float(np.median(v)), "p10": float(np.percentile(v, 10)),
                     "p90": float(np.percentile(v, 90)), "mean": float(np.mean(v)), "n": int(len(v))}
     fails = [e for e in scenes if e.get("track_failure")]
-    out["track_failure"] = {"share": len(fails) / len(scenes) if scenes else math.nan, "n": len(fails)}
+    out["track_failure"] = {"share": len(fails) / len(scenes) if scenes else math.nan, "n": len(fails),
+                            # a failure the tool did not declare (verdict "tracked") is silent
+                            "silent": sum(e.get("verdict", "tracked") == "tracked" for e in fails)}
+    out["declared"] = {v: sum(e.get("verdict") == v for e in scenes) for v in ("tracked", "lost", "failed_to_start")}
     return out
 
 
@@ -236,7 +241,12 @@ def distribution_table(dist: dict) -> str:
         rows.append(f"| {lab} | {_fmt(d['median'], scale, digits)} | {_fmt(d['p10'], scale, digits)} "
                     f"| {_fmt(d['p90'], scale, digits)} | {_fmt(d['mean'], scale, digits)} |")
     tf = dist["track_failure"]
-    rows.append(f"| track failure (share of scenes) | {_fmt(tf['share'])} ({tf['n']}) | | | |")
+    rows.append(f"| track failure (share of scenes) | {_fmt(tf['share'])} ({tf['n']}, {tf.get('silent', 0)} silent) "
+                f"| | | |")
+    if "declared" in dist:
+        d = dist["declared"]
+        rows.append(f"| declared by the tool | tracked {d['tracked']}, lost {d['lost']}, "
+                    f"failed to start {d['failed_to_start']} | | | |")
     return "\n".join(rows)
 
 
