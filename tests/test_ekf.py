@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from torchtrack.config import Config
 from torchtrack.ekf import (GaussianState, free_pose_names, motion_model, observation_stride_mask,
-                            predict, return_to_level, update_information, update_level)
+                            predict, return_to_level, update_information, update_level, update_restricted)
 
 try:
     from tests.golden import ekf as golden
@@ -440,3 +440,48 @@ def test_observation_stride_mask():
     assert observation_stride_mask(3, 3, 1).all()
     with pytest.raises(ValueError, match="stride must be >= 1"):
         observation_stride_mask(3, 3, 0)
+
+
+class TestUpdateRestricted:
+    """One scalar observation through a gain restricted to some components (the walking direction's update)."""
+
+    def _state(self, seed=0, n=8):
+        g = torch.Generator().manual_seed(seed)
+        A = torch.randn(3, n, n, generator=g, dtype=torch.float64)
+        cov = A @ A.transpose(-1, -2) / n + 0.1 * torch.eye(n, dtype=torch.float64)
+        return GaussianState(torch.randn(3, n, generator=g, dtype=torch.float64), cov)
+
+    def test_every_component_is_the_optimal_update(self):
+        s = self._state()
+        H = torch.zeros(3, 8, dtype=torch.float64)
+        H[:, 0] = 1.0
+        W = torch.full((3,), 0.3, dtype=torch.float64)
+        r = torch.tensor([0.2, -0.5, 1.0], dtype=torch.float64)
+        got = update_restricted(s, H, W, r, torch.ones(3, dtype=torch.bool), torch.ones(8, dtype=torch.bool))
+        want = update_information(s, H[:, None], W[:, None], r[:, None], torch.ones(3, 1, dtype=torch.bool)).state
+        torch.testing.assert_close(got.mean, want.mean, rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(got.cov, want.cov, rtol=1e-10, atol=1e-12)
+
+    def test_only_the_chosen_components_move(self):
+        s = self._state(1)
+        H = torch.zeros(3, 8, dtype=torch.float64)
+        H[:, 0] = 1.0
+        mask = torch.zeros(8, dtype=torch.bool)
+        mask[[0, 4]] = True
+        r = torch.tensor([0.2, -0.5, 1.0], dtype=torch.float64)
+        valid = torch.tensor([True, True, False])
+        got = update_restricted(s, H, torch.full((3,), 0.3, dtype=torch.float64), r, valid, mask)
+        moved = (got.mean - s.mean).abs() > 0
+        assert not moved[:, ~mask].any() and moved[:2, 0].all()
+        assert torch.equal(got.mean[2], s.mean[2]) and torch.equal(got.cov[2], s.cov[2])   # not valid: kept
+        # The Joseph form's covariance is that of the estimate made with this gain: check it by sampling.
+        g = torch.Generator().manual_seed(2)
+        L = torch.linalg.cholesky(s.cov[0])
+        x = s.mean[0] + (L @ torch.randn(8, 200_000, generator=g, dtype=torch.float64)).T   # truths
+        y = x[:, 0] + 0.3 ** 0.5 * torch.randn(200_000, generator=g, dtype=torch.float64)   # measurements
+        ph = s.cov[0] @ H[0]
+        K = torch.where(mask, ph, torch.zeros_like(ph)) / (H[0] @ ph + 0.3)
+        est = s.mean[0] + (y - s.mean[0, 0])[:, None] * K
+        sample = torch.cov((est - x).T)
+        torch.testing.assert_close(got.cov[0], sample, atol=0.02, rtol=0.03)
+        assert torch.linalg.eigvalsh(got.cov).min() > 0

@@ -9,7 +9,7 @@ import torch
 import torchtrack.observation as observation
 from torchtrack.camera import Camera
 from torchtrack.config import Config
-from torchtrack.observation import predict_pixels, predict_shape, ry_width_curve
+from torchtrack.observation import observe_facing, predict_pixels, predict_shape, ry_width_curve
 from torchtrack.person import body_origin_image, render_person, shoulder_width_curve
 from torchtrack.rigid import pose_matrix, to_full
 from torchtrack.window import Window
@@ -401,3 +401,38 @@ class TestPredictShape:
 def test_doctests():
     result = doctest.testmod(observation, optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0 and result.failed == 0
+
+
+class TestObserveFacing:
+    """The walking direction as an observation of r_y (observation.observe_facing)."""
+
+    def test_residual_variance_and_speed_limit(self):
+        cfg = Config()
+        # free state [ry, tx, ty, tz | rates]; headings and velocities of four hypotheses
+        mean = torch.zeros(1, 4, 8, dtype=torch.float64)
+        mean[0, :, 0] = torch.tensor([0.0, 3.0, -0.5, 0.0], dtype=torch.float64)
+        mean[0, :, 5] = torch.tensor([0.03, -0.02, 0.0, 0.001], dtype=torch.float64)      # v_x
+        mean[0, :, 7] = torch.tensor([0.03, -0.02, 0.04, 0.001], dtype=torch.float64)     # v_z
+        g = torch.Generator().manual_seed(0)
+        A = torch.randn(1, 4, 8, 8, generator=g, dtype=torch.float64) * 1e-2
+        cov = A @ A.transpose(-1, -2)
+        fo = observe_facing(mean, cov, cfg)
+        assert fo.valid[0].tolist() == [True, True, True, False]     # 0.0014 m/frame is standing
+        psi = torch.atan2(mean[0, :, 5], mean[0, :, 7])
+        want = torch.remainder(psi - mean[0, :, 0] + math.pi, 2 * math.pi) - math.pi
+        torch.testing.assert_close(fo.residual[0, :3], want[:3])
+        # The direction's variance: its gradient through the velocity block, numerically.
+        for k in range(3):
+            def direction(v):
+                return torch.atan2(v[0], v[1])
+            v = mean[0, k, [5, 7]]
+            grad = torch.autograd.functional.jacobian(direction, v)
+            var = grad @ cov[0, k][[5, 7]][:, [5, 7]] @ grad + math.radians(cfg.ekf.facing_std) ** 2
+            assert float(fo.var[0, k]) == pytest.approx(float(var), rel=1e-9)
+        assert fo.jac[0, :, 0].eq(1).all() and fo.jac[0, :, 1:].eq(0).all()
+
+    def test_off(self):
+        cfg = Config().replace(**{"ekf.facing_std": 0.0})
+        mean = torch.zeros(1, 1, 8)
+        mean[0, 0, 5] = 0.05
+        assert not observe_facing(mean, torch.eye(8)[None, None], cfg).valid.any()

@@ -111,7 +111,7 @@ class EKFConfig:
     obs_stride: int = _f(2, lo=1, hi=64, doc="use every n-th pixel in x and y")
     use_shape: bool = _f(True, doc="use W_s and p_B in (11) (False: the paper's Fig. 10 ablation)")
     gate_sigma: float = _f(3.0, lo=0, doc="validation gate in innovation stds (0: off)")
-    facing_std: float = _f(20.0, lo=0, hi=180, doc="deg; the direction of a walking hypothesis' velocity observes its "
+    facing_std: float = _f(10.0, lo=0, hi=180, doc="deg; the direction of a walking hypothesis' velocity observes its "
                                                   "heading r_y with this std (0: off, the paper's (11))")
     facing_speed: float = _f(0.012, lo=0, doc="m/frame; slower hypotheses are not observed by their walking direction")
     consistency_max: float = _f(0.8, lo=0, doc="an occluded hypothesis whose pixel observations have a mean "

@@ -398,6 +398,42 @@ def update_information(state: GaussianState, H: Tensor, W_diag: Tensor, residual
     return UpdateResult(GaussianState(mean, cov), criterion, n_obs)
 
 
+def update_restricted(state: GaussianState, H: Tensor, W: Tensor, residual: Tensor, valid: Tensor,
+                      components: Tensor) -> GaussianState:
+    """One scalar observation applied through a gain restricted to some components **[choice]**.
+
+    With ``S = H X~ H^T + W`` the gain is ``K = M X~ H^T / S`` (``M`` the diagonal 0/1
+    mask of ``components``), so the other components' means stay where they are; the
+    covariance is the Joseph form ``(I - K H) X~ (I - K H)^T + K W K^T``, right for any
+    gain. With every component it is the optimal update (12)-(13).
+
+    Args:
+        state: ``mean (..., n)``, ``cov (..., n, n)``.
+        H: ``(..., n)`` the observation's row; W: ``(...)`` its variance; residual: ``(...)``.
+        valid: ``(...)`` bool, where to update (elsewhere the state is kept exactly).
+        components: ``(n,)`` bool, the components the gain may move.
+
+    Example:
+        >>> s = GaussianState(torch.zeros(2, dtype=torch.float64),
+        ...                   torch.tensor([[1.0, 0.5], [0.5, 1.0]], dtype=torch.float64))
+        >>> H = torch.tensor([1.0, 0.0], dtype=torch.float64)
+        >>> one = torch.tensor(1.0, dtype=torch.float64)
+        >>> out = update_restricted(s, H, one, 2 * one, torch.tensor(True), torch.tensor([True, False]))
+        >>> out.mean.tolist(), out.cov.diagonal().tolist()
+        ([1.0, 0.0], [0.5, 1.0])
+    """
+    cov = state.cov
+    ph = (cov @ H.unsqueeze(-1)).squeeze(-1)                                   # X~ H^T
+    S = (H * ph).sum(-1) + W
+    K = torch.where(components, ph, torch.zeros_like(ph)) / S.unsqueeze(-1)    # (..., n)
+    mean = state.mean + K * residual.unsqueeze(-1)
+    n = H.shape[-1]
+    A = torch.eye(n, dtype=cov.dtype, device=cov.device) - K.unsqueeze(-1) * H.unsqueeze(-2)
+    new_cov = _symmetrise(A @ cov @ A.transpose(-1, -2) + W[..., None, None] * K.unsqueeze(-1) * K.unsqueeze(-2))
+    keep = valid.unsqueeze(-1)
+    return GaussianState(torch.where(keep, mean, state.mean), torch.where(keep.unsqueeze(-1), new_cov, cov))
+
+
 def gate(state: GaussianState, H: Tensor, W_diag: Tensor, residual: Tensor, valid: Tensor,
          sigma: float) -> Tensor:
     """Validation gate: keep scalar observations whose residual is within ``sigma`` innovation stds.

@@ -495,9 +495,10 @@ def _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) -> _Obser
     v_all = v_all & ~inconsistent.unsqueeze(-1)
     upd = ekf.update_information(pred, H_all, W_all, r_all, v_all)
     # The walking direction observes r_y, after (11) and outside criterion (15).
+    # Its gain moves r_y and its rate only (the translation is the pixels' to say).
     fo = observation.observe_facing(upd.state.mean, upd.state.cov, cfg)
-    est = ekf.update_information(upd.state, fo.jac.unsqueeze(-2), fo.var.unsqueeze(-1), fo.residual.unsqueeze(-1),
-                                 (fo.valid & (upd.n_obs > 0)).unsqueeze(-1)).state
+    est = ekf.update_restricted(upd.state, fo.jac, fo.var, fo.residual, fo.valid & (upd.n_obs > 0),
+                                _rotation_components(cfg, upd.state.mean))
     ry = _pose_slot(cfg, "ry")
     if ry is not None:
         wrapped = est.mean.clone()
@@ -505,6 +506,15 @@ def _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) -> _Obser
         est = ekf.GaussianState(wrapped, est.cov)
     return _Observed(est, upd.criterion, upd.n_obs, reg, win.x0, win.y0, so.reason, so.y, shape_used,
                      win.inside.flatten(2).any(-1), inconsistent=inconsistent)
+
+
+def _rotation_components(cfg: Config, like: Tensor) -> Tensor:
+    """``(n,)`` bool: ``r_y`` and its rate in the free state."""
+    names = ekf.free_pose_names(cfg.state.free)
+    out = torch.zeros(2 * len(names), dtype=torch.bool, device=like.device)
+    if "ry" in names:
+        out[names.index("ry")] = out[len(names) + names.index("ry")] = True
+    return out
 
 
 def _inconsistent(r2: Tensor, innov: Tensor, valid: Tensor, reason: Tensor, n_pixel: int, cfg: Config) -> Tensor:

@@ -227,7 +227,8 @@ def _slot(cfg, component):
 
 
 def facing_update(x, X, cfg):
-    """The walking direction ``atan2(v_x, v_z)`` observes ``r_y``: one more scalar update after (11)."""
+    """The walking direction ``atan2(v_x, v_z)`` observes ``r_y``: one more scalar update after (11),
+    its gain restricted to ``r_y`` and its rate."""
     names = gekf.free_names(cfg.state.free)
     if cfg.ekf.facing_std <= 0 or not {"ry", "tx", "tz"} <= set(names):
         return x, X
@@ -241,11 +242,16 @@ def facing_update(x, X, cfg):
     g = np.zeros(len(x))
     g[ix], g[iz] = vz / s2, -vx / s2
     var = math.radians(cfg.ekf.facing_std) ** 2 + float(g @ X @ g)
-    Hrow = np.zeros((1, len(x)))
-    Hrow[0, iry] = 1.0
-    resid = np.array([gekf.wrap(math.atan2(vx, vz) - x[iry])])
-    x_new, X_new, _, _ = gekf.update_gain(x, X, Hrow, np.array([var]), resid, [True])
-    return x_new, X_new
+    # The gain moves r_y and its rate only; the covariance by the Joseph form (right for any gain).
+    h = np.zeros(len(x))
+    h[iry] = 1.0
+    resid = gekf.wrap(math.atan2(vx, vz) - x[iry])
+    S = float(h @ X @ h) + var
+    k = np.zeros(len(x))
+    for j in (iry, m + iry):
+        k[j] = float(X[j] @ h) / S
+    A = np.eye(len(x)) - np.outer(k, h)
+    return x + k * resid, A @ X @ A.T + var * np.outer(k, k)
 
 
 def walking_backwards(mean, cfg):
