@@ -245,10 +245,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help="which runs to make (default: all; with --no-ablations: full)")
     p.add_argument("--merge", type=Path, help="a JSON of an earlier run to merge into (--json is then written "
                                               "with both; this run's figures win)")
+    add_config_options(p)
+    return p
+
+
+def config_and_size(args: argparse.Namespace) -> tuple[Config, tuple[int, int] | None]:
+    """The configuration of ``--config``/``--set``/``--device`` and the ``--size`` WxH (or None)."""
+    overrides = list(args.set) + ([f"device={args.device}"] if args.device else [])
+    cfg = load_config(args.config, overrides)
+    size = None
+    if args.size:
+        w, h = args.size.lower().split("x")
+        size = (int(w), int(h))
+    return cfg, size
+
+
+def add_config_options(p: argparse.ArgumentParser) -> None:
+    """``--config``, ``--set`` and ``--device``, shared by the evaluation tools."""
     p.add_argument("--config", action="append", default=[], type=Path, help="config YAML (repeatable)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
     p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="overrides the config's device")
-    return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -256,12 +272,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from torchtrack.synth.scenarios import ScenarioError, load_scenario
 
     try:
-        overrides = list(args.set) + ([f"device={args.device}"] if args.device else [])
-        cfg = load_config(args.config, overrides)
-        size = None
-        if args.size:
-            w, h = args.size.lower().split("x")
-            size = (int(w), int(h))
+        cfg, size = config_and_size(args)
         scenarios = [load_scenario(s, frames=args.frames, size=size) for s in args.scenario]
     except (ConfigError, ScenarioError, ValueError) as e:
         print(f"eval_scenarios: {e}", file=sys.stderr)

@@ -28,7 +28,9 @@ from typing import Any, Sequence
 import numpy as np
 from tqdm import tqdm
 
-from torchtrack.config import Config, ConfigError, load_config, resolve_device
+from torchtrack.config import Config, ConfigError, resolve_device
+from torchtrack.cli.eval_scenarios import add_config_options, config_and_size
+from torchtrack.cli.evaluate import plain_json
 
 __all__ = ["main", "build_parser", "run_suite", "suite_scenes", "distribution", "check_targets",
            "format_report", "FIGURES", "TARGETS"]
@@ -286,18 +288,6 @@ def format_report(report: dict, *, n_worst: int = 10, yaml_dir: Path | None = No
     return "\n".join(lines)
 
 
-def _plain(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="eval_suite.py", description=__doc__.split("\n\n")[2],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -317,9 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--worst", type=int, default=10, help="how many worst scenes to list (default: %(default)s)")
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.add_argument("--config", action="append", default=[], type=Path, help="config YAML (repeatable)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
-    p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="overrides the config's device")
+    add_config_options(p)
     return p
 
 
@@ -330,12 +318,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.n < 1 or args.seed < 0 or args.batch_size < 1:
             raise ValueError("--n and --batch-size must be >= 1, --seed >= 0")
+        cfg, size = config_and_size(args)
         overrides = list(args.set) + ([f"device={args.device}"] if args.device else [])
-        cfg = load_config(args.config, overrides)
-        size = None
-        if args.size:
-            w, h = args.size.lower().split("x")
-            size = (int(w), int(h))
         if args.frames is not None and args.frames < 2:
             raise ValueError("--frames must be >= 2")
     except (ConfigError, ValueError) as e:
@@ -372,7 +356,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.json.with_suffix(args.json.suffix + ".tmp")
-        tmp.write_text(json.dumps(_plain(report), indent=1))
+        tmp.write_text(json.dumps(plain_json(report), indent=1))
         tmp.replace(args.json)
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)

@@ -654,14 +654,15 @@ def write_report(folder: Path, report: dict[str, Any], runs: dict[str, list[Targ
     return out
 
 
-def _plain(value: Any) -> Any:
+def plain_json(value: Any) -> Any:
+    """``value`` with dict keys as strings, arrays and NumPy scalars as Python values, non-finite floats None."""
     """JSON-ready: NaN as null, NumPy as Python."""
     if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
+        return {str(k): plain_json(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
+        return [plain_json(v) for v in value]
     if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
+        return plain_json(value.tolist())
     if isinstance(value, np.generic):
         value = value.item()
     if isinstance(value, float) and not math.isfinite(value):
@@ -721,7 +722,7 @@ def main(argv: list[str] | None = None) -> int:
         print("\n" + ablation_table(report["ablations"]))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(args.json, _plain(report))
+        atomic_write_json(args.json, plain_json(report))
         print(f"figures: {args.json}")
     if args.report:
         commands = _commands(report, runs, args, argv)
