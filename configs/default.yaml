@@ -13,6 +13,7 @@ model:                 # SPEC 1, person model (metres)
   torso_h: 0.56
   r: 0.11              # radius of the side cylinders
   shoulder_dy: 0.04    # shoulder line below the torso top
+  stature: 1.70        # head-top height above the floor of the person these dimensions describe
 
 state:                 # SPEC 2
   free: [ry, tx, ty, tz]   # free pose components; their rates are free too
@@ -110,3 +111,6 @@ init:                  # SPEC 9
   ry_samples: 360      # r_y grid for W_s(r_y) = W_s
   extrema: true        # [choice] also a candidate at each extremum of W_s(r_y) in the free slots
   extrema_gap: 20.0    # deg; an extremum this close to a solution adds none
+  body_size: true      # scale the model to the person: first-frame head-top height / model.stature
+  stature_min: 0.9     # m; the measured head-top height is clamped to [stature_min, stature_max]
+  stature_max: 2.3

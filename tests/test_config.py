@@ -136,3 +136,8 @@ def test_lost_after_is_a_validated_key():
     assert load_config(overrides=["candidates.lost_after=5"]).candidates.lost_after == 5
     with pytest.raises(ConfigError, match=r"'candidates.lost_after' must be >= 1"):
         load_config(overrides=["candidates.lost_after=0"])
+
+
+def test_stature_range_must_be_ordered():
+    with pytest.raises(ConfigError, match="init.stature_min"):
+        Config().replace(**{"init.stature_min": 2.0, "init.stature_max": 1.5})

@@ -16,7 +16,7 @@ from torchtrack.camera import (Camera, back_project, camera_to_world_from_height
                                disparity_to_depth, pixel_grid, pixel_rays, project, rigid_inverse,
                                transform_points)
 from torchtrack.rigid import (POSE_NAMES, free_indices, pose_matrix, pose_matrix_rate, rotation_matrix,
-                              to_free, to_full)
+                              scale_translation, to_free, to_full)
 
 try:
     from tests.golden import person as golden
@@ -184,6 +184,18 @@ class TestRigid:
             free_indices(("yaw",))
         with pytest.raises(ValueError, match="expected 8"):
             to_full(torch.zeros(3), ("ry", "tx", "ty", "tz"))
+
+    def test_scale_translation(self):
+        free = ("ry", "tx", "ty", "tz")
+        x12 = torch.arange(24, dtype=F64).reshape(2, 1, 12) + 1
+        cov = torch.ones(2, 1, 8, 8, dtype=F64)
+        full, c = scale_translation(x12, cov, free, torch.tensor([2.0, 0.5], dtype=F64))
+        is_t = torch.tensor([0, 0, 0, 1, 1, 1] * 2, dtype=torch.bool)
+        torch.testing.assert_close(full[0, 0, is_t], 2 * x12[0, 0, is_t])
+        torch.testing.assert_close(full[1, 0, is_t], 0.5 * x12[1, 0, is_t])
+        torch.testing.assert_close(full[:, :, ~is_t], x12[:, :, ~is_t])
+        d = torch.tensor([1, 2, 2, 2, 1, 2, 2, 2], dtype=F64)   # r_y, t, r_y rate, t rate
+        torch.testing.assert_close(c[0, 0], torch.outer(d, d))
 
     def test_to_full_under_jacfwd(self):
         free = ("ry", "tx", "ty", "tz")

@@ -60,7 +60,9 @@ def test_tracker_frame_agrees_with_the_golden(case):
     trk = Tracker(CFG, cam_t, boxes=box[None])
     for t in range(compare[0]):
         trk.update(left[t][None], right[t][None])
-    cam = golden.Camera(cam_t.f[0], cam_t.cx[0], cam_t.cy[0], cam_t.baseline[0], cam_t.Q_cw[0].double().numpy())
+    # The tracker's own camera: that of the world in which the model has the person's size (init.body_size).
+    c = trk.cam
+    cam = golden.Camera(c.f[0], c.cx[0], c.cy[0], c.baseline[0], c.Q_cw[0].double().numpy())
     H, W = size[1], size[0]
     compared, behind = 0, []
     for t in compare:

@@ -1,4 +1,5 @@
 """Initialisation of SPEC section 9 on flow and disparity rendered from the person model."""
+import dataclasses
 import math
 
 import numpy as np
@@ -22,14 +23,17 @@ F64 = torch.float64
 H, W = 120, 160
 F, CX, CY, BASE, CAM_H = 150.0, 80.0, 60.0, 0.24, 1.2   # disparities as at 320x240 with b = 0.12 m
 BACKGROUND_DISP = F * BASE / 6.0      # a wall 6 m away
+# The scenes render the model alone (no legs) at heights of its own choosing: the model's size, unscaled
+# (init.body_size, tested in TestBodySize on scenes of standing persons).
+BASE_CFG = Config().replace(**{"init.body_size": False})
 
 
-def scene(poses, dtype=torch.float32, moving=True, holes=0.0, seed=0):
+def scene(poses, dtype=torch.float32, moving=True, holes=0.0, seed=0, model=None, tilt=0.0):
     """Camera batch and first-frame maps of persons at ``poses`` [(r_y, t_x, t_y, t_z)], one per target."""
     B = len(poses)
-    cam = Camera.create(f=[F] * B, cx=CX, cy=CY, baseline=BASE, height=CAM_H, tilt=0.0, dtype=dtype)
+    cam = Camera.create(f=[F] * B, cx=CX, cy=CY, baseline=BASE, height=CAM_H, tilt=tilt, dtype=dtype)
     q = torch.tensor([[[0.0, ry, 0.0, tx, ty, tz]] for ry, tx, ty, tz in poses], dtype=dtype)
-    hit = render_person(cam, q, Config().model, H, W)
+    hit = render_person(cam, q, Config().model if model is None else model, H, W)
     on = hit.hit[:, 0]
     disp = torch.where(on, F * BASE / hit.depth[:, 0], torch.full_like(hit.depth[:, 0], BACKGROUND_DISP))
     speed = 2.0 if moving else 0.0
@@ -67,7 +71,7 @@ POSES = [(1.0, 0.0, 1.0, 3.0), (2.2, 0.4, 0.95, 2.6), (-0.9, -0.3, 1.05, 3.5)]
 class TestFirstFrameGolden:
     @pytest.mark.parametrize("mode", ["mode", "mean"])
     def test_matches_golden(self, mode):
-        cfg = Config().replace(**{"init.depth_estimate": mode})
+        cfg = BASE_CFG.replace(**{"init.depth_estimate": mode})
         cam, flow, fv, disp, dv, q = scene(POSES[:2], dtype=F64, holes=0.03)
         given = torch.zeros(2, dtype=torch.bool)
         got = first_frame(cam, flow, fv, disp, dv, cfg, cfg.model, None, given)
@@ -84,7 +88,7 @@ class TestFirstFrameGolden:
             np.testing.assert_allclose(got.q0[b, 0, 3:].numpy(), want["t"], atol=1e-9)
 
     def test_static_rectangle_matches_golden(self):
-        cfg = Config()
+        cfg = BASE_CFG
         cam, flow, fv, disp, dv, q = scene(POSES[:1], dtype=F64, moving=False)
         box = person_box(q).to(F64)
         got = first_frame(cam, flow, fv, disp, dv, cfg, cfg.model, box, torch.ones(1, dtype=torch.bool))
@@ -99,7 +103,7 @@ class TestFirstFrameGolden:
 class TestHeadingSolutions:
     @pytest.mark.parametrize("width", [14.0, 18.5, 21.0, 30.0, 5.0])
     def test_matches_golden(self, width):
-        cfg = Config()
+        cfg = BASE_CFG
         cam = Camera.create(f=F, cx=CX, cy=CY, baseline=BASE, height=CAM_H, tilt=0.0, dtype=F64)
         t = (0.3, 1.0, 3.0)
         q = torch.tensor([[[0.0, 0.0, 0.0, *t]]], dtype=F64)
@@ -113,7 +117,7 @@ class TestHeadingSolutions:
             assert abs(abs(wrap_angle(torch.tensor(got[0] - got[1], dtype=F64))) - math.pi) < 0.05
 
     def test_four_solutions_between_side_and_front_width(self):
-        cfg = Config()
+        cfg = BASE_CFG
         cam = Camera.create(f=F, cx=CX, cy=CY, baseline=BASE, height=CAM_H, tilt=0.0)
         q = torch.tensor([[[0.0, 0.0, 0.0, 0.0, 1.0, 3.0]]])
         ry, valid = heading_solutions(cam, q, torch.tensor([[18.0]]), cfg.model)
@@ -122,7 +126,7 @@ class TestHeadingSolutions:
 
 class TestInitialise:
     def test_recovers_translation_and_heading(self):
-        cfg = Config().replace(**{"init.extrema": False})
+        cfg = BASE_CFG.replace(**{"init.extrema": False})
         cam, flow, fv, disp, dv, q = scene(POSES, holes=0.02)
         out = initialise(cam, flow, fv, disp, dv, cfg)
         K = cfg.candidates.max_candidates
@@ -141,7 +145,7 @@ class TestInitialise:
         assert torch.equal(out.state.cov[0, 0], initial_covariance(cfg))
 
     def test_extrema_of_the_width_curve_are_extra_candidates(self):
-        cfg = Config()
+        cfg = BASE_CFG
         cam, flow, fv, disp, dv, q = scene(POSES, holes=0.02)
         plain = initialise(cam, flow, fv, disp, dv, cfg.replace(**{"init.extrema": False}))
         out = initialise(cam, flow, fv, disp, dv, cfg)
@@ -166,7 +170,7 @@ class TestInitialise:
 
     def test_few_moving_pixels_in_a_rectangle_start_from_the_depth_layer(self):
         # Walking towards the camera: only the swinging legs move (more than 5 % of the rectangle).
-        cfg = Config()
+        cfg = BASE_CFG
         cam, flow, fv, disp, dv, q = scene([(math.pi, 0.0, 1.0, 3.0)], holes=0.02)
         box = person_box(q)
         rows = torch.arange(H)[:, None].expand(H, W)
@@ -186,7 +190,7 @@ class TestInitialise:
         assert float((cand[k, 1:4] - q[0, 0, 3:]).norm()) < 0.06
 
     def test_rectangle_layer_matches_golden(self):
-        cfg = Config()
+        cfg = BASE_CFG
         cam, flow, fv, disp, dv, q = scene(POSES[:1], dtype=F64, holes=0.05)
         box = person_box(q, pad=12).to(F64)
         disp[0, :, int(box[0, 2]) - 4:] = disp[0, 40, 80]          # a wall strip at the person's depth, apart
@@ -204,7 +208,7 @@ class TestInitialise:
 
     def test_start_outside_the_rectangle_is_not_a_start(self):
         # A rectangle around a small flat patch: the model's body origin falls below the rectangle.
-        cfg = Config()
+        cfg = BASE_CFG
         cam, flow, fv, disp, dv, q = scene(POSES[:1])
         disp[:] = BACKGROUND_DISP
         disp[0, 40:60, 70:90] = F * BASE / 3.0
@@ -214,7 +218,7 @@ class TestInitialise:
         assert not out.ok.any() and not out.alive.any()
 
     def test_static_target_without_rectangle_is_an_error(self):
-        cfg = Config()
+        cfg = BASE_CFG
         cam, flow, fv, disp, dv, q = scene(POSES[:2])
         flow[1] = 0.0
         with pytest.raises(ValueError, match="target 1 shows no motion in the first frame pair; "
@@ -222,7 +226,7 @@ class TestInitialise:
             initialise(cam, flow, fv, disp, dv, cfg)
 
     def test_static_target_with_rectangle(self):
-        cfg = Config()
+        cfg = BASE_CFG
         cam, flow, fv, disp, dv, q = scene(POSES[:1], moving=False)
         box = person_box(q)
         out = initialise(cam, flow, fv, disp, dv, cfg, boxes=box)
@@ -237,7 +241,7 @@ class TestInitialise:
         assert loose.ok.all() and torch.equal(loose.region, out.region)
 
     def test_some_targets_with_rectangles(self):
-        cfg = Config()
+        cfg = BASE_CFG
         cam, flow, fv, disp, dv, q = scene(POSES[:2])
         flow[1] = 0.0                                        # target 1 static, with a rectangle
         box = torch.zeros(2, 4)
@@ -251,7 +255,7 @@ class TestInitialise:
 
     @batch_invariance
     def test_batch_invariance(self):
-        cfg = Config()
+        cfg = BASE_CFG
         cam, flow, fv, disp, dv, q = scene(POSES, holes=0.02)
         together = initialise(cam, flow, fv, disp, dv, cfg)
         # The region and the candidates are exact when no decision sits on a tie. S_0 keeps
@@ -285,7 +289,7 @@ class TestInitialise:
             torch.testing.assert_close(got[..., 1:], want[..., 1:], rtol=0, atol=pos_tol)
 
     def test_no_region_is_not_ok(self):
-        cfg = Config()
+        cfg = BASE_CFG
         cam, flow, fv, disp, dv, q = scene(POSES[:1])
         dv[:] = False                                        # no disparity anywhere
         out = initialise(cam, flow, fv, disp, dv, cfg)
@@ -293,7 +297,7 @@ class TestInitialise:
         assert torch.isfinite(out.state.mean).all()
 
     def test_bad_inputs(self):
-        cfg = Config()
+        cfg = BASE_CFG
         cam, flow, fv, disp, dv, q = scene(POSES[:1])
         with pytest.raises(ValueError, match=r"flow must have shape \(B, H, W, 2\)"):
             initialise(cam, flow[..., 0], fv, disp, dv, cfg)
@@ -311,3 +315,60 @@ class TestInitialise:
             initialise(cam, flow, fv, bad, dv, cfg)
         with pytest.raises(ValueError, match="batch|shape"):
             initialise(Camera.cat([cam, cam]), flow, fv, disp, dv, cfg)
+
+
+def scaled_model(s):
+    """The default model ``s`` times its size (its ``stature`` unchanged: what the tracker assumes)."""
+    m = Config().model
+    return dataclasses.replace(m, **{k: getattr(m, k) * s for k in model_dict(Config())})
+
+
+class TestBodySize:
+    """init.body_size: a standing person ``s`` times the model's size (a child, a tall adult)."""
+
+    @pytest.mark.parametrize("s,tilt", [(0.72, 0.0), (0.85, 0.25), (1.15, 0.0), (1.15, 0.08)])
+    def test_scale_and_start_of_a_scaled_person(self, s, tilt):
+        cfg = Config()
+        m = cfg.model
+        ry, tx, tz = 0.5, 0.1, 3.2
+        ty = s * (m.stature - (m.torso_h / 2 + m.neck + m.head_h))    # head top at s * stature
+        cam, flow, fv, disp, dv, _ = scene([(ry, tx, ty, tz)], model=scaled_model(s), tilt=tilt)
+        out = initialise(cam, flow, fv, disp, dv, cfg)
+        assert bool(out.ok[0])
+        # The vertex is measured to a pixel (1 px at 3.2 m and f = 150: 2 cm of 1.7 m) at the depth of O_b.
+        assert abs(float(out.scale[0]) - s) < 0.03 * s, float(out.scale[0])
+        cand = out.state.mean[0][out.alive[0]]
+        k = wrap_angle(cand[:, 0] - ry).abs().argmin()
+        # W_s is measured to a pixel (about 3 % of it here): the model's own size starts 7-13 deg off
+        # at these headings too.
+        assert math.degrees(float(wrap_angle(cand[k, 0] - torch.tensor(ry)).abs())) < 15.0
+        # The state is in the world shrunk by the scale; in metres it is the person's torso centre.
+        t = cand[k, 1:4] * out.scale[0]
+        assert float((t - torch.tensor([tx, ty, tz])).norm()) < 0.06, t
+
+    def test_off_keeps_the_model_and_errs_for_a_child(self):
+        # The metric fails where it should: with the adult model the child's start is far off.
+        s, m = 0.72, Config().model
+        ty = s * (m.stature - (m.torso_h / 2 + m.neck + m.head_h))
+        cam, flow, fv, disp, dv, _ = scene([(0.5, 0.1, ty, 3.2)], model=scaled_model(s))
+        out = initialise(cam, flow, fv, disp, dv, BASE_CFG)
+        assert float(out.scale[0]) == 1.0
+        cand = out.state.mean[0][out.alive[0]]
+        assert float((cand[:, 1:4] - torch.tensor([0.1, ty, 3.2])).norm(dim=-1).min()) > 0.06
+
+    def test_clamped_to_the_stature_range(self):
+        cfg = Config().replace(**{"init.stature_max": 1.8})
+        s, m = 1.3, cfg.model
+        ty = s * (m.stature - (m.torso_h / 2 + m.neck + m.head_h))
+        cam, flow, fv, disp, dv, _ = scene([(0.5, 0.0, ty, 3.6)], model=scaled_model(s))
+        out = initialise(cam, flow, fv, disp, dv, cfg)
+        assert float(out.scale[0]) == pytest.approx(1.8 / m.stature, rel=1e-5)
+
+    def test_head_cut_by_the_image_top_keeps_the_model_size(self):
+        s, m = 1.15, Config().model
+        ty = s * (m.stature - (m.torso_h / 2 + m.neck + m.head_h))
+        cam, flow, fv, disp, dv, _ = scene([(0.5, 0.1, ty, 3.2)], model=scaled_model(s), tilt=0.25)
+        cut = render_person(cam, torch.tensor([[[0.0, 0.5, 0.0, 0.1, ty, 3.2]]]), scaled_model(s), H, W).hit
+        assert bool(cut[0, 0, 0].any())   # the head reaches the top row
+        out = initialise(cam, flow, fv, disp, dv, Config())
+        assert float(out.scale[0]) == 1.0

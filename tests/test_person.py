@@ -1,4 +1,5 @@
 """Person model of SPEC section 1 and (A.2)-(A.5): batched torch against the NumPy golden."""
+import dataclasses
 import doctest
 import math
 
@@ -8,7 +9,7 @@ import torch
 from torch.func import jacfwd, vmap
 
 import torchtrack.person as person
-from torchtrack.camera import Camera, pixel_rays
+from torchtrack.camera import Camera, pixel_rays, scale_world
 from torchtrack.config import Config, ModelConfig
 from torchtrack.person import (PART_HEAD, PART_LEFT, PART_NONE, PART_RIGHT, PART_TORSO, body_origin_image,
                                body_to_camera, cast_person, render_person, shoulder, shoulder_width,
@@ -83,6 +84,21 @@ def _near_a_tie(heights, tilts, q, eps_px=1e-3):
 
 
 class TestCastPerson:
+    @pytest.mark.parametrize("s", [0.7, 1.2])
+    def test_a_scaled_person_is_the_model_in_a_shrunk_world(self, s):
+        # The premise of init.body_size: the model s times its size seen by a camera, and the model
+        # itself seen by scale_world(cam, s) at t / s, make the same image; depths scale by s.
+        cam, q = batch_of_cases(CASES[:6], F64)
+        big = dataclasses.replace(MODEL, **{k: getattr(MODEL, k) * s for k in (
+            "head_w", "head_h", "head_d", "neck", "torso_w", "torso_h", "r", "shoulder_dy")})
+        q_scaled = q.clone()
+        q_scaled[..., 3:6] = q[..., 3:6] * s
+        seen = render_person(cam, q_scaled, big, H, W)
+        shrunk = render_person(scale_world(cam, torch.full((6,), s, dtype=F64)), q, MODEL, H, W)
+        assert bool(seen.hit.any())
+        assert torch.equal(seen.hit, shrunk.hit) and torch.equal(seen.part, shrunk.part)
+        torch.testing.assert_close(seen.depth[seen.hit], s * shrunk.depth[seen.hit], rtol=1e-12, atol=0)
+
     def test_smoke_and_cardinality(self):
         cam = make_camera([1.2, 1.3], [0.0, 0.1])
         q = torch.zeros(2, 3, 6)

@@ -25,6 +25,7 @@ from torch import Tensor
 
 __all__ = [
     "Camera",
+    "scale_world",
     "camera_to_world_from_height_tilt",
     "project",
     "back_project",
@@ -128,6 +129,27 @@ class Camera(NamedTuple):
     @staticmethod
     def cat(cams: "list[Camera]") -> "Camera":
         return Camera(*(torch.cat(parts, 0) for parts in zip(*cams)))
+
+
+def scale_world(cam: Camera, scale: Tensor) -> Camera:
+    """The cameras of a world shrunk by ``scale (B,)`` about the world origin (on the floor).
+
+    A person ``scale`` times the model's size, seen by ``cam``, makes exactly the
+    images (and disparities) of the model itself seen by ``scale_world(cam, scale)``:
+    the intrinsics stay, the baseline and the camera's position are divided by
+    ``scale``. Translations in that world are the real ones divided by ``scale``
+    (docs/method.md, section 12, the person's size).
+
+    Example:
+        >>> cam = Camera.create(f=100.0, cx=0.0, cy=0.0, baseline=0.1, height=1.2, tilt=0.0)
+        >>> small = scale_world(cam, torch.tensor([0.5]))
+        >>> round(small.baseline.item(), 3), round(small.Q_cw[0, 1, 3].item(), 3)
+        (0.2, 2.4)
+    """
+    s = scale.to(dtype=cam.f.dtype, device=cam.f.device).reshape(-1)
+    q = cam.Q_cw.clone()
+    q[:, :3, 3] = q[:, :3, 3] / s[:, None]
+    return Camera(cam.f, cam.cx, cam.cy, cam.baseline / s, q)
 
 
 def check_camera(cam: Camera, where: str = "camera") -> None:

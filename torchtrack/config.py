@@ -71,6 +71,9 @@ class ModelConfig:
     torso_h: float = _f(0.56, lo=0, lo_open=True, doc="torso height")
     r: float = _f(0.11, lo=0, lo_open=True, doc="radius of the torso side cylinders")
     shoulder_dy: float = _f(0.04, lo=0, doc="shoulder line below the torso top")
+    stature: float = _f(1.70, lo=0, lo_open=True,
+                        doc="head-top height above the floor of the person these dimensions describe "
+                            "(init.body_size scales the model by the measured height over this)")
 
 
 @dataclass(frozen=True)
@@ -243,6 +246,11 @@ class InitConfig:
     extrema: bool = _f(True, doc="also start a candidate at each extremum of W_s(r_y) (front, back, sides) that "
                                  "is not within extrema_gap of a solution, in the free slots")
     extrema_gap: float = _f(20.0, lo=0, hi=180, doc="deg; an extremum this close to a solution adds no candidate")
+    body_size: bool = _f(True, doc="scale the model to the person: the head-top height measured in the first frame "
+                                   "over model.stature (docs/method.md, section 12)")
+    stature_min: float = _f(0.9, lo=0, lo_open=True, doc="m; a measured head-top height is clamped to "
+                                                         "[stature_min, stature_max]")
+    stature_max: float = _f(2.3, lo=0, lo_open=True, doc="m; see stature_min")
 
 
 @dataclass(frozen=True)
@@ -386,6 +394,9 @@ def _check_section(obj: Any, prefix: str) -> None:
     """Cross-field rules."""
     if isinstance(obj, MatchingConfig) and obj.sad_window % 2 == 0:
         raise ConfigError(f"config key '{prefix}sad_window' must be odd, got {obj.sad_window}")
+    if isinstance(obj, InitConfig) and obj.stature_min > obj.stature_max:
+        raise ConfigError(f"config key '{prefix}stature_min' ({obj.stature_min}) must not exceed "
+                          f"'{prefix}stature_max' ({obj.stature_max})")
     if isinstance(obj, StateConfig) and not obj.free:
         raise ConfigError(f"config key '{prefix}free' must name at least one component")
 

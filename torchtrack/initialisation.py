@@ -81,7 +81,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from torchtrack.camera import Camera, back_project, check_camera, project, transform_points
+from torchtrack.camera import Camera, back_project, check_camera, project, scale_world, transform_points
 from torchtrack.candidates import extrema_of_width, wrap_angle
 from torchtrack.config import Config, ModelConfig
 from torchtrack.ekf import GaussianState, free_pose_names
@@ -108,12 +108,15 @@ class Initialisation(NamedTuple):
         alive: ``(B, K)`` bool, the ``r_y`` solutions (up to 4) that are candidates.
         region: ``(B, H, W)`` bool ``S_0``.
         ok: ``(B,)`` bool, the target was initialised (``alive`` is all False otherwise).
+        scale: ``(B,)`` the person's size over the model's (1 without ``init.body_size``); ``state``
+            is in the world of :func:`torchtrack.camera.scale_world` ``(cam, scale)``.
     """
 
     state: GaussianState
     alive: Tensor
     region: Tensor
     ok: Tensor
+    scale: Tensor
 
 
 class FirstFrame(NamedTuple):
@@ -128,6 +131,7 @@ class FirstFrame(NamedTuple):
     z_s: Tensor      # (B,) depth of the visible surface f b / Z_m, m
     q0: Tensor       # (B, 1, 6) pose at depth z_s + r, r_y = 0
     ok: Tensor       # (B,) bool, everything was measured
+    vertex: Tensor   # (B, 2) px, the measured vertex (head top) ``(u, v)``
 
 
 # ---------------------------------------------------------------- checks
@@ -383,6 +387,11 @@ def initialise(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp
     given = torch.zeros(B, dtype=torch.bool, device=dev) if boxes is None else (
         has_box.to(dev) if has_box is not None else torch.ones(B, dtype=torch.bool, device=dev))
     m = first_frame(cam, flow, flow_valid, disp, disp_valid, cfg, model, boxes, given)
+    scale = torch.ones_like(cam.f)
+    if cfg.init.body_size:   # the model scaled to the person: the same measurement in the shrunk world
+        scale = body_scale(cam, m, model, cfg)
+        cam = scale_world(cam, scale)
+        m = first_frame(cam, flow, flow_valid, disp, disp_valid, cfg, model, boxes, given)
     bad = m.static & ~given
     if bool(bad.any()):
         n = int(bad.nonzero()[0, 0])
@@ -437,7 +446,7 @@ def initialise(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp
     mean = torch.cat([free, fill.expand(B, K - C, free.shape[-1])], 1)
     alive = torch.cat([alive_c, torch.zeros(B, K - C, dtype=torch.bool, device=dev)], 1)
     cov = initial_covariance(cfg, dtype, dev).expand(B, K, -1, -1).clone()
-    return Initialisation(GaussianState(mean, cov), alive, s_0, ok)
+    return Initialisation(GaussianState(mean, cov), alive, s_0, ok, scale)
 
 
 def first_frame(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp_valid: Tensor,
@@ -505,7 +514,33 @@ def first_frame(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, dis
         d_tc = vtx.d_tc[:, 0]
         vertex_row, centre = L_t[:, 0], p_x[:, 0]
     ok = depth_ok & top_ok & ok_s[:, 0] & ok_v[:, 0]
-    return FirstFrame(static, s_v, z_m, s_0, w_s[:, 0], p_b, z_s, q0, ok)
+    return FirstFrame(static, s_v, z_m, s_0, w_s[:, 0], p_b, z_s, q0, ok, torch.stack([p_x[:, 0], L_t[:, 0]], -1))
+
+
+def body_scale(cam: Camera, m: FirstFrame, model: ModelConfig, cfg: Config) -> Tensor:
+    """``(B,)`` the person's size over the model's: the head-top height of the first frame over ``model.stature``.
+
+    The head top lies on the body's vertical axis: its height is that of the
+    vertex ray where it passes nearest (horizontally) to the first translation
+    ``q0``'s vertical line. It is clamped to ``[init.stature_min, init.stature_max]``;
+    a target whose first frame measured nothing, or whose head top is cut by the
+    image's top edge, keeps the model's size (1).
+
+    Example:
+        >>> cam = Camera.create(f=100.0, cx=50.0, cy=50.0, baseline=0.1, height=1.0, tilt=0.0)
+        >>> q0 = torch.tensor([[[0.0, 0.0, 0.0, 0.0, 1.0, 4.0]]])
+        >>> m = FirstFrame(*(None,) * 7, q0, torch.tensor([True]), torch.tensor([[50.0, 30.0]]))
+        >>> round(body_scale(cam, m, Config().model, Config()).item(), 3)   # 1.8 m over 1.7 m
+        1.059
+    """
+    centre = cam.Q_cw[:, :3, 3]                                                     # (B, 3) world
+    ray = (cam.Q_cw[:, :3, :3] @ back_project(cam, m.vertex, torch.ones_like(m.vertex[:, 0]))[..., None])[..., 0]
+    to_axis = m.q0[:, 0, 3:6] - centre
+    flat = torch.tensor([1.0, 0.0, 1.0], dtype=ray.dtype, device=ray.device)
+    lam = (to_axis * ray * flat).sum(-1) / (ray * ray * flat).sum(-1).clamp_min(1e-12)
+    height = (centre[:, 1] + lam * ray[:, 1]).clamp(cfg.init.stature_min, cfg.init.stature_max)
+    seen = m.ok & (m.vertex[:, 1] >= 1) & (lam > 0)
+    return torch.where(seen, height / model.stature, torch.ones_like(height))
 
 
 def _rays_over_model(cam: Camera, q: Tensor, model: ModelConfig, n: int = _OFFSET_GRID) -> Tensor:

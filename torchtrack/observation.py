@@ -74,7 +74,7 @@ from torchtrack.candidates import wrap_angle
 from torchtrack.config import Config, ModelConfig
 from torchtrack.ekf import free_pose_names
 from torchtrack.person import (_EPS as _PLANE_EPS, PART_HEAD, PART_LEFT, PART_RIGHT, PART_TORSO, _fallback_plane,
-                               body_origin_image, body_to_camera, cast_person, shoulder,
+                               body_origin_image, body_to_camera, cast_person, head_corners, shoulder,
                                shoulder_width_curve, vertex_image)
 from torchtrack.rigid import free_indices, rotation_matrix, rotation_matrix_rate, to_full
 from torchtrack.window import Window
@@ -360,15 +360,6 @@ def predict_pixels(cam: Camera, mean: Tensor, window: Window, cfg: Config, *,
                            cast.hit.reshape(shape), cast.depth.reshape(shape))
 
 
-def head_corners(model: ModelConfig, *, dtype=torch.float32, device=None) -> Tensor:
-    """``(8, 3)`` body-frame corners of the head box."""
-    lo = model.torso_h / 2 + model.neck
-    xs = torch.tensor([-model.head_w / 2, model.head_w / 2], dtype=dtype, device=device)
-    ys = torch.tensor([lo, lo + model.head_h], dtype=dtype, device=device)
-    zs = torch.tensor([-model.head_d / 2, model.head_d / 2], dtype=dtype, device=device)
-    return torch.cartesian_prod(xs, ys, zs)
-
-
 def _shape_h(cam: Camera, q: Tensor, model: ModelConfig) -> Tensor:
     """``[W_s, x_B, y_B]`` ``(B, K, 3)`` of poses ``q (B, K, 6)``: (A.4) exact form and (A.5)."""
     p_B, _ = body_origin_image(cam, q)
@@ -399,7 +390,7 @@ def predict_shape(cam: Camera, mean: Tensor, cfg: Config) -> ShapePrediction:
         >>> mean = torch.tensor([[[0.0, 0.3, 1.2, 3.0, 0.0, 0.0, 0.0, 0.0]]], dtype=torch.float64)
         >>> s = predict_shape(cam.to(torch.float64), mean, Config())
         >>> [round(v, 2) for v in s.h[0, 0].tolist()], round(float(s.d_tc), 1)   # p_B = (160 + 300 * 0.3 / 3, 120)
-        ([44.17, 190.0, 120.0], 56.0)
+        ([44.17, 190.0, 120.0], 57.9)
         >>> [round(v, 1) for v in s.jac[0, 0, 1].tolist()]                       # dx_B/dt_x = f / Z, dx_B/dt_z = -f X / Z^2
         [0.0, 100.0, 0.0, -10.0, 0.0, 0.0, 0.0, 0.0]
     """

@@ -69,6 +69,7 @@ __all__ = [
     "shoulder_width_curve",
     "body_origin_image",
     "vertex_image",
+    "head_corners",
 ]
 
 PART_NONE, PART_HEAD, PART_TORSO, PART_LEFT, PART_RIGHT = -1, 0, 1, 2, 3
@@ -124,14 +125,17 @@ class Shoulder(NamedTuple):
 
 
 class Vertex(NamedTuple):
-    """The projected vertex (top of the head); every field has leading dims ``(B, K)``.
+    """The vertex (top of the head) in the image; every field has leading dims ``(B, K)``.
 
     Attributes:
-        uv: ``(B, K, 2)`` image point of the vertex.
-        depth: its ``Z_c``.
-        d_tc: image vertical distance ``v_B - v_vertex`` from the projected vertex
-            down to the projected ``O_b`` (positive for an upright person), so
-            that ``p_B.y = L_t + d_tc`` (SPEC section 6).
+        uv: ``(B, K, 2)`` the column of the projected vertex point and the row of the
+            head's silhouette top (the highest of the head box's projected corners:
+            what the image shows as the top of the head, seen from above or below;
+            docs/method.md, section 9).
+        depth: ``Z_c`` of the vertex point.
+        d_tc: image vertical distance ``v_B - v`` from that row down to the
+            projected ``O_b`` (positive for an upright person), so that
+            ``p_B.y = L_t + d_tc`` (SPEC section 6).
     """
 
     uv: Tensor
@@ -638,11 +642,24 @@ def vertex_image(cam: Camera, q: Tensor, model: ModelConfig) -> Vertex:
         >>> from torchtrack.config import ModelConfig
         >>> cam = Camera.create(f=300.0, cx=160.0, cy=120.0, baseline=0.1, height=1.2, tilt=0.0)
         >>> v = vertex_image(cam, torch.tensor([[[0.0, 0.0, 0.0, 0.0, 1.2, 3.0]]]), ModelConfig())
-        >>> round(float(v.uv[0, 0, 1]), 2), round(float(v.d_tc), 2)   # 300 * 0.56 / 3
-        (64.0, 56.0)
+        >>> round(float(v.uv[0, 0, 1]), 2), round(float(v.d_tc), 2)   # the head's near top edge: 300 * 0.56 / 2.9
+        (62.07, 57.93)
     """
     _check_model(model)
     _check_pose(q, cam, exact_dims=None)
     p_o, p_v = _points_c(cam, q, model, ("origin", "vertex"))
     uv_o, uv_v = _project_uv(cam, p_o), _project_uv(cam, p_v)
-    return Vertex(uv_v, p_v[..., 2], uv_o[..., 1] - uv_v[..., 1])
+    q_bc = body_to_camera(cam, q)
+    corners = _apply(q_bc[..., None, :, :], head_corners(model, dtype=q.dtype, device=q.device))  # (B, ..., 8, 3)
+    top = _project_uv(cam, corners)[..., 1].amin(-1)
+    uv = torch.stack([uv_v[..., 0], top], -1)
+    return Vertex(uv, p_v[..., 2], uv_o[..., 1] - top)
+
+
+def head_corners(model: ModelConfig, *, dtype=torch.float32, device=None) -> Tensor:
+    """``(8, 3)`` body-frame corners of the head box."""
+    lo = model.torso_h / 2 + model.neck
+    xs = torch.tensor([-model.head_w / 2, model.head_w / 2], dtype=dtype, device=device)
+    ys = torch.tensor([lo, lo + model.head_h], dtype=dtype, device=device)
+    zs = torch.tensor([-model.head_d / 2, model.head_d / 2], dtype=dtype, device=device)
+    return torch.cartesian_prod(xs, ys, zs)

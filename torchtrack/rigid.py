@@ -34,6 +34,7 @@ __all__ = [
     "free_indices",
     "to_full",
     "to_free",
+    "scale_translation",
     "rotation_matrix",
     "rotation_matrix_rate",
     "pose_matrix",
@@ -71,6 +72,16 @@ def to_full(x: Tensor, free: Sequence[str], fill: Tensor | None = None) -> Tenso
 def to_free(x12: Tensor, free: Sequence[str]) -> Tensor:
     """Free components ``(..., n)`` of 12-D states ``(..., 12)``."""
     return x12[..., free_indices(free)]
+
+
+def scale_translation(x12: Tensor, cov: Tensor, free: Sequence[str], scale: Tensor) -> tuple[Tensor, Tensor]:
+    """Full states ``(B, K, 12)`` and free covariances ``(B, K, n, n)`` with the translation and its rate times
+    ``scale (B,)`` (the state of :func:`torchtrack.camera.scale_world`'s world back in metres)."""
+    s = scale.to(x12.dtype).reshape(-1, *(1,) * (x12.dim() - 1))
+    is_t = torch.tensor([n.startswith("t") for n in STATE_NAMES], device=x12.device)
+    full = torch.where(is_t, x12 * s, x12)
+    d = torch.where(is_t[free_indices(free)], s, torch.ones_like(s))             # (B, 1.., n)
+    return full, cov * d[..., :, None] * d[..., None, :]
 
 
 def _axis_rotations(r: Tensor):

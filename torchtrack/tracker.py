@@ -28,11 +28,11 @@ from torch import Tensor
 
 from torchtrack import candidates as cand
 from torchtrack import ekf, observation, region, shape
-from torchtrack.camera import Camera, check_camera
+from torchtrack.camera import Camera, check_camera, scale_world
 from torchtrack.config import Config
 from torchtrack.initialisation import initialise
 from torchtrack.matching import MatchResult, match
-from torchtrack.rigid import POSE_NAMES, free_indices, to_full
+from torchtrack.rigid import POSE_NAMES, free_indices, scale_translation, to_full
 from torchtrack.window import Window, gather_windows, hypothesis_window, size_groups
 
 __all__ = [
@@ -540,8 +540,12 @@ def _inconsistent(r2: Tensor, innov: Tensor, valid: Tensor, reason: Tensor, n_pi
 
 
 def start(cam: Camera, m: MatchResult, seq: Tensor, cfg: Config,
-          boxes: Tensor | None = None) -> tuple[TrackerState, FrameOutput]:
+          boxes: Tensor | None = None) -> tuple[TrackerState, FrameOutput, Tensor]:
     """Initial state from the first frame pair (SPEC section 9), one per target.
+
+    Returns the state, the output and ``scale (B,)``, each person's size over the
+    model's: the state and the output are in the world of
+    :func:`torchtrack.camera.scale_world` ``(cam, scale)``.
 
     Args:
         cam: ``(B,)`` cameras.
@@ -575,7 +579,13 @@ def start(cam: Camera, m: MatchResult, seq: Tensor, cfg: Config,
     iy = _pose_slot(cfg, "ty")
     height = None if iy is None else est.mean[..., iy].clone()
     unobserved = torch.zeros(B, K, dtype=torch.long, device=est.mean.device)
-    return TrackerState(est, track, reported, unobserved, height), out
+    return TrackerState(est, track, reported, unobserved, height), out, init.scale
+
+
+def in_metres(out: FrameOutput, scale: Tensor, cfg: Config) -> FrameOutput:
+    """``out`` of the world of :func:`torchtrack.camera.scale_world` ``(cam, scale)`` back in metres."""
+    state, cov = scale_translation(out.state, out.cov, cfg.state.free, scale)
+    return out._replace(state=state, cov=cov)
 
 
 class Tracker:
@@ -593,6 +603,11 @@ class Tracker:
     Feed frames with :meth:`update` ``(left, right)`` of shape ``(S, H, W)``; the
     first two calls initialise (the camera is static in the first pair): frame 0
     returns ``None``, frame 1 the initial state, every later call a :class:`FrameOutput`.
+
+    After the first pair, ``scale (B,)`` holds each person's size over the model's
+    (``init.body_size``) and ``cam`` the targets' cameras of the world in which the
+    model has the person's size (:func:`torchtrack.camera.scale_world`); ``state``
+    is in that world, every :class:`FrameOutput` in metres.
     """
 
     def __init__(self, cfg: Config, cameras: Camera, seq: Tensor | None = None,
@@ -605,6 +620,7 @@ class Tracker:
             raise ValueError(f"seq must index the {S} sequences, got {self.seq.tolist()}")
         self.cameras = cameras
         self.cam = cameras.index(self.seq)
+        self.scale = torch.ones_like(self.cam.f)
         self.boxes = boxes
         dtype = cameras.f.dtype
         self.motion = (ekf.motion_model(cfg, dtype=dtype, device=cameras.f.device)
@@ -629,12 +645,13 @@ class Tracker:
         if self.state is None:
             m = self.match(left, right)
             self._prev = left
-            self.state, out = start(self.cam, m, self.seq, self.cfg, self.boxes)
-            return out
+            self.state, out, self.scale = start(self.cam, m, self.seq, self.cfg, self.boxes)
+            self.cam = scale_world(self.cam, self.scale)
+            return in_metres(out, self.scale, self.cfg)
         act = None if active is None else active.to(self.seq.device)[self.seq]
         self.state, out = step(self.state, self.cam, lambda roi: self.match(left, right, roi),
                                tuple(left.shape[-2:]), self.seq, self.cfg, self.motion, act,
                                num_sequences=self.cameras.f.shape[0], timer=self.timer,
                                compiled=self.compiled)
         self._prev = left
-        return out
+        return in_metres(out, self.scale, self.cfg)

@@ -113,9 +113,10 @@ def first_frame(flow, flow_valid, disp, disp_valid, f, cx, cy, baseline, cam_hei
 
     vertex_row = top
     z = z_s
+    delta = 0.0   # pass 1: how far the head's silhouette top lies above the projected vertex point
     for _ in range(2):
-        shoulder_row = vertex_row + f * (m["head_h"] + m["neck"] + m["shoulder_dy"]) / z
-        d_tc = f * (m["head_h"] + m["neck"] + m["torso_h"] / 2) / z
+        shoulder_row = vertex_row + f * (m["head_h"] + m["neck"] + m["shoulder_dy"]) / z + delta
+        d_tc = f * (m["head_h"] + m["neck"] + m["torso_h"] / 2) / z + delta
         widths, mids = [], []
         Ls = int(np.round(shoulder_row))
         for j in range(c["n_rows"]):
@@ -151,8 +152,13 @@ def first_frame(flow, flow_valid, disp, disp_valid, f, cx, cy, baseline, cam_hei
         x_c = (p_b[0] - cx) * depth / f
         y_c = (p_b[1] - cy) * depth / f
         t = (x_c, cam_height - y_c, depth)
-        # Pass 1 takes the offsets at the pose just found (on the body axis, at depth `depth`).
+        # Pass 1 takes the offsets at the pose just found (on the body axis, at depth `depth`, r_y = 0;
+        # a level camera: an image row depends on the height and the depth only).
         vertex_row, centre, z = L_t, p_x, depth
+        lo = t[1] + m["torso_h"] / 2 + m["neck"]
+        rows = [cy + f * (cam_height - y) / (depth + dz) for y in (lo, lo + m["head_h"])
+                for dz in (-m["head_d"] / 2, m["head_d"] / 2)]
+        delta = cy + f * (cam_height - (lo + m["head_h"])) / depth - min(rows)
     out.update(width=width, p_b=np.array(p_b), t=np.array(t), ok=True)
     return out
 

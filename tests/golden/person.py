@@ -187,8 +187,17 @@ def body_origin_image(f, cx, cy, Q_cw, q):
 
 
 def vertex_image(f, cx, cy, Q_cw, q, model):
-    """``(u_t, v_t, Z_t, d_tc)`` with ``d_tc = y_B - v_t``."""
+    """``(u_t, v_t, Z_t, d_tc)``: the vertex point's column and depth, ``v_t`` the highest image row of the
+    head box's corners (the top of its silhouette), ``d_tc = y_B - v_t``."""
     p = to_camera(Q_cw, q, model_points(model)["vertex"])
-    u, v = f * p[0] / p[2] + cx, f * p[1] / p[2] + cy
+    u = f * p[0] / p[2] + cx
+    lo = model.torso_h / 2 + model.neck
+    rows = []
+    for x in (-model.head_w / 2, model.head_w / 2):
+        for y in (lo, lo + model.head_h):
+            for z in (-model.head_d / 2, model.head_d / 2):
+                c = to_camera(Q_cw, q, np.array([x, y, z]))
+                rows.append(f * c[1] / c[2] + cy)
+    v = min(rows)
     _, y_b, _ = body_origin_image(f, cx, cy, Q_cw, q)
     return u, v, p[2], y_b - v
