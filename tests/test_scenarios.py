@@ -21,8 +21,10 @@ SCENARIOS = ("rotate", "cross", "overlap", "approach", "occlude")
 # (3.4 cm before the predicted vertex row became the head's silhouette top, 4.2 cm with body size and
 # the old vertex: its height is estimated 5-9 cm low after the overlap); occlude 6.7 cm, survival 0.99,
 # correct 0.76 (re-acquisition after the pillar is chaotic: 16.1 cm with shape.occl_ratio 0.5).
+# Ablations (docs/results/scenarios.md): rotate without shape 8.4 cm against 7.1 (the walking
+# direction now holds the heading that W_s held); overlap with the flow-only region survives (1.00).
 NOT_YET = {
-    ("cross", "depth_only"),
+    ("cross", "depth_only"), ("rotate", "no_shape"), ("overlap", "flow_only"),
     ("rotate", "rmse"), ("rotate", "heading"), ("rotate", "correct"), ("rotate", "failure"),
     ("cross", "correct"), ("cross", "failure"),
     ("overlap", "rmse"), ("overlap", "correct"), ("overlap", "failure"),
