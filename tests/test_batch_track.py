@@ -110,8 +110,11 @@ class TestOutputs:
         assert sum(s["flags"]["1"].values()) >= FRAMES - 1
         assert {"torchtrack", "torch", "numpy", "opencv"} <= set(s["versions"])
         b = json.loads((out / "seq_b" / "summary.json").read_text())
+        size = {k: b["targets"][0].pop(k) for k in ("scale", "stature_m")}
         assert b["targets"] == [{"id": bt.MOTION_TARGET, "init": "motion", "box": None, "status": "tracked",
                                  "frame": None, "since": None, "reason": ""}]
+        # The scenes' people are the model's own size (1.70 m): the measured scale within 5 %.
+        assert abs(size["scale"] - 1.0) < 0.05 and size["stature_m"] == pytest.approx(1.7 * size["scale"], abs=1e-3)
         assert s["outcome"] == b["outcome"] == "tracked"
         assert set(s["source"]) == {"path", "calib", "init", "frames", "all"}
         assert s["source"]["path"] == str((data / "seq_a").resolve())

@@ -38,6 +38,8 @@ Example:
 """
 from __future__ import annotations
 
+import dataclasses
+
 from typing import NamedTuple
 
 import torch
@@ -70,6 +72,7 @@ __all__ = [
     "body_origin_image",
     "vertex_image",
     "head_corners",
+    "scaled_model",
 ]
 
 PART_NONE, PART_HEAD, PART_TORSO, PART_LEFT, PART_RIGHT = -1, 0, 1, 2, 3
@@ -654,6 +657,17 @@ def vertex_image(cam: Camera, q: Tensor, model: ModelConfig) -> Vertex:
     top = _project_uv(cam, corners)[..., 1].amin(-1)
     uv = torch.stack([uv_v[..., 0], top], -1)
     return Vertex(uv, p_v[..., 2], uv_o[..., 1] - top)
+
+
+def scaled_model(model: ModelConfig, scale: float) -> ModelConfig:
+    """``model`` with every dimension times ``scale`` (``stature`` kept: the model's reference).
+
+    Example:
+        >>> round(scaled_model(ModelConfig(), 0.5).torso_h, 3)
+        0.28
+    """
+    dims = ("head_w", "head_h", "head_d", "neck", "torso_w", "torso_h", "r", "shoulder_dy")
+    return dataclasses.replace(model, **{k: getattr(model, k) * float(scale) for k in dims})
 
 
 def head_corners(model: ModelConfig, *, dtype=torch.float32, device=None) -> Tensor:

@@ -35,7 +35,7 @@ from matplotlib.figure import Figure
 
 from torchtrack.camera import Camera
 from torchtrack.config import ModelConfig
-from torchtrack.person import body_origin_image, render_person, shoulder, vertex_image
+from torchtrack.person import body_origin_image, render_person, scaled_model, shoulder, vertex_image
 from torchtrack.rigid import rotation_matrix
 
 __all__ = ["TARGET_COLOURS", "overlay_scale", "overlay_frame", "write_video", "top_view", "criterion_plot"]
@@ -56,7 +56,7 @@ def overlay_scale(size: tuple[int, int], min_side: int = 480) -> int:
 
 def overlay_frame(image: np.ndarray, cam: Camera, poses: torch.Tensor, regions: np.ndarray,
                   model: ModelConfig, *, labels: Sequence[str] | None = None, scale: int = 1,
-                  title: str | None = None) -> np.ndarray:
+                  title: str | None = None, sizes: Sequence[float] | None = None) -> np.ndarray:
     """One frame with the estimates of ``N`` targets drawn on it (Fig. 9).
 
     Args:
@@ -68,6 +68,8 @@ def overlay_frame(image: np.ndarray, cam: Camera, poses: torch.Tensor, regions: 
         labels: optional text per target, written at the vertex.
         scale: integer up-scaling of the picture (lines stay thin).
         title: optional text in the top-left corner.
+        sizes: optional ``(N,)`` each target's size over the model's (``Tracker.scale``); the
+            outline is drawn with the model scaled by it.
 
     Returns:
         ``(H * scale, W * scale, 3)`` uint8 RGB picture.
@@ -83,12 +85,18 @@ def overlay_frame(image: np.ndarray, cam: Camera, poses: torch.Tensor, regions: 
     if N == 0:
         return out
     q = poses[None, :, :6].to(cam.f.dtype).to(cam.f.device)
+    sizes = [1.0] * N if sizes is None else [float(v) for v in sizes]
+    hit, vert, s_left, s_right, s_row = [], [], [], [], []
     with torch.no_grad():
-        hit = render_person(cam, q, model, H, W).hit[0].cpu().numpy()
-        sh = shoulder(cam, q, model)
-        vert = vertex_image(cam, q, model).uv[0].cpu().numpy()
+        for i in range(N):   # one model size per target
+            m_i, q_i = scaled_model(model, sizes[i]), q[:, i:i + 1]
+            hit.append(render_person(cam, q_i, m_i, H, W).hit[0, 0].cpu().numpy())
+            sh = shoulder(cam, q_i, m_i)
+            vert.append(vertex_image(cam, q_i, m_i).uv[0, 0].cpu().numpy())
+            s_left.append(float(sh.left[0, 0]))
+            s_right.append(float(sh.right[0, 0]))
+            s_row.append(float(sh.row[0, 0]))
         origin = body_origin_image(cam, q)[0][0].cpu().numpy()
-    s_left, s_right, s_row = (t[0].cpu().numpy() for t in (sh.left, sh.right, sh.row))
     s = float(scale)
     # Pixel centres are at integer coordinates: (u, v) -> ((u + 0.5) s, (v + 0.5) s).
     px = lambda u, v: (int(round((u + 0.5) * s)), int(round((v + 0.5) * s)))  # noqa: E731

@@ -424,6 +424,7 @@ class Job:
     warnings: list[str] = field(default_factory=list)
     monitors: list[LossMonitor] = field(default_factory=list)  # one per target
     shown: list[int] | None = None   # targets (indices) that started: those written, from frame 1
+    sizes: list[float] | None = None  # each target's size over the model's (init.body_size), from frame 1
     statuses: list[TargetStatus] = field(default_factory=list)
     done: bool = False
     failed: bool = False
@@ -572,8 +573,8 @@ def _finish(job: Job, cfg: Config, device: torch.device, opts: Options, timing: 
         "frames": {"total": job.seq.num_frames, "used": job.frames, "rows": rows,
                    "first_row": job.out_frames[0] if rows else None},
         "targets": [{"id": tid, "init": "motion" if box is None else "box",
-                     "box": None if box is None else list(box), **st.to_dict()}
-                    for tid, box, st in zip(job.targets, job.boxes, job.statuses)],
+                     "box": None if box is None else list(box), **st.to_dict(), **_target_size(job, i, cfg)}
+                    for i, (tid, box, st) in enumerate(zip(job.targets, job.boxes, job.statuses))],
         "candidate_slots": cfg.candidates.max_candidates,
         "covariance_columns": ["var_" + n for n in free_names(cfg.state.free)],
         "config": config_to_dict(cfg),
@@ -617,9 +618,18 @@ def _failure(job: Job, error: BaseException, frame: int | None = None) -> dict[s
             "type": type(error).__name__, "frame": frame, "status": "failed"}
 
 
-def _first_frame(job: Job, out_alive: np.ndarray) -> None:
-    """On the initial frame: the targets with an alive candidate are those that started."""
+def _target_size(job: Job, i: int, cfg: Config) -> dict[str, Any]:
+    """summary.json's size of target ``i``: its scale over the model and its head-top height (None: not started)."""
+    if job.sizes is None or i not in (job.shown or []):
+        return {"scale": None, "stature_m": None}
+    s = job.sizes[i]
+    return {"scale": round(s, 4), "stature_m": round(s * cfg.model.stature, 3)}
+
+
+def _first_frame(job: Job, out_alive: np.ndarray, sizes: np.ndarray) -> None:
+    """On the initial frame: the targets with an alive candidate are those that started; their sizes."""
     job.shown = [i for i in range(len(job.targets)) if bool(out_alive[i].any())]
+    job.sizes = [float(v) for v in sizes]
 
 
 def _write_frame(job: Job, t: int, sl: slice, arrays: dict[str, Any], overlay_args) -> None:
@@ -646,7 +656,7 @@ def _write_frame(job: Job, t: int, sl: slice, arrays: dict[str, Any], overlay_ar
         image = batch.left[b].round().clamp(0, 255).to(torch.uint8).cpu().numpy()
         pic = plots.overlay_frame(image, cams.index(slice(b, b + 1)).to("cpu"), poses, regions[pick],
                                   cfg.model, labels=[f"#{tid}" for tid in job.shown_targets], scale=scale,
-                                  title=f"{job.name}  frame {t}")
+                                  title=f"{job.name}  frame {t}", sizes=[job.sizes[i] for i in keep])
         path = job.tmp / "overlay" / f"{t:06d}.png"
         if not cv2.imwrite(str(path), pic[..., ::-1]):
             full = shutil.disk_usage(path.parent).free < pic.nbytes
@@ -730,7 +740,7 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
                     continue
                 sl = slice(first[b], first[b] + len(j.targets))
                 if j.shown is None:
-                    _first_frame(j, arrays["alive"][sl])
+                    _first_frame(j, arrays["alive"][sl], trk.scale[sl].detach().cpu().numpy())
                 for i, m in enumerate(j.monitors):
                     g = first[b] + i
                     rep = int(arrays["rep"][g])
