@@ -1,5 +1,4 @@
 """Initialisation of SPEC section 9 on flow and disparity rendered from the person model."""
-import dataclasses
 import math
 
 import numpy as np
@@ -10,7 +9,7 @@ from torchtrack.camera import Camera
 from torchtrack.candidates import wrap_angle
 from torchtrack.config import Config
 from torchtrack.initialisation import first_frame, heading_solutions, initial_covariance, initialise
-from torchtrack.person import render_person, shoulder_width_curve
+from torchtrack.person import render_person, scaled_model as _scaled, shoulder_width_curve
 
 try:
     from tests.golden import initialisation as golden
@@ -317,12 +316,6 @@ class TestInitialise:
             initialise(Camera.cat([cam, cam]), flow, fv, disp, dv, cfg)
 
 
-def scaled_model(s):
-    """The default model ``s`` times its size (its ``stature`` unchanged: what the tracker assumes)."""
-    m = Config().model
-    return dataclasses.replace(m, **{k: getattr(m, k) * s for k in model_dict(Config())})
-
-
 class TestBodySize:
     """init.body_size: a standing person ``s`` times the model's size (a child, a tall adult)."""
 
@@ -332,7 +325,7 @@ class TestBodySize:
         m = cfg.model
         ry, tx, tz = 0.5, 0.1, 3.2
         ty = s * (m.stature - (m.torso_h / 2 + m.neck + m.head_h))    # head top at s * stature
-        cam, flow, fv, disp, dv, _ = scene([(ry, tx, ty, tz)], model=scaled_model(s), tilt=tilt)
+        cam, flow, fv, disp, dv, _ = scene([(ry, tx, ty, tz)], model=_scaled(Config().model, s), tilt=tilt)
         out = initialise(cam, flow, fv, disp, dv, cfg)
         assert bool(out.ok[0])
         # The vertex is measured to a pixel (1 px at 3.2 m and f = 150: 2 cm of 1.7 m) at the depth of O_b.
@@ -350,7 +343,7 @@ class TestBodySize:
         # The metric fails where it should: with the adult model the child's start is far off.
         s, m = 0.72, Config().model
         ty = s * (m.stature - (m.torso_h / 2 + m.neck + m.head_h))
-        cam, flow, fv, disp, dv, _ = scene([(0.5, 0.1, ty, 3.2)], model=scaled_model(s))
+        cam, flow, fv, disp, dv, _ = scene([(0.5, 0.1, ty, 3.2)], model=_scaled(Config().model, s))
         out = initialise(cam, flow, fv, disp, dv, BASE_CFG)
         assert float(out.scale[0]) == 1.0
         cand = out.state.mean[0][out.alive[0]]
@@ -360,15 +353,15 @@ class TestBodySize:
         cfg = Config().replace(**{"init.stature_max": 1.8})
         s, m = 1.3, cfg.model
         ty = s * (m.stature - (m.torso_h / 2 + m.neck + m.head_h))
-        cam, flow, fv, disp, dv, _ = scene([(0.5, 0.0, ty, 3.6)], model=scaled_model(s))
+        cam, flow, fv, disp, dv, _ = scene([(0.5, 0.0, ty, 3.6)], model=_scaled(Config().model, s))
         out = initialise(cam, flow, fv, disp, dv, cfg)
         assert float(out.scale[0]) == pytest.approx(1.8 / m.stature, rel=1e-5)
 
     def test_head_cut_by_the_image_top_keeps_the_model_size(self):
         s, m = 1.15, Config().model
         ty = s * (m.stature - (m.torso_h / 2 + m.neck + m.head_h))
-        cam, flow, fv, disp, dv, _ = scene([(0.5, 0.1, ty, 3.2)], model=scaled_model(s), tilt=0.25)
-        cut = render_person(cam, torch.tensor([[[0.0, 0.5, 0.0, 0.1, ty, 3.2]]]), scaled_model(s), H, W).hit
+        cam, flow, fv, disp, dv, _ = scene([(0.5, 0.1, ty, 3.2)], model=_scaled(Config().model, s), tilt=0.25)
+        cut = render_person(cam, torch.tensor([[[0.0, 0.5, 0.0, 0.1, ty, 3.2]]]), _scaled(Config().model, s), H, W).hit
         assert bool(cut[0, 0, 0].any())   # the head reaches the top row
         out = initialise(cam, flow, fv, disp, dv, Config())
         assert float(out.scale[0]) == 1.0

@@ -1,5 +1,4 @@
 """Person model of SPEC section 1 and (A.2)-(A.5): batched torch against the NumPy golden."""
-import dataclasses
 import doctest
 import math
 
@@ -12,7 +11,7 @@ import torchtrack.person as person
 from torchtrack.camera import Camera, pixel_rays, scale_world
 from torchtrack.config import Config, ModelConfig
 from torchtrack.person import (PART_HEAD, PART_LEFT, PART_NONE, PART_RIGHT, PART_TORSO, body_origin_image,
-                               body_to_camera, cast_person, render_person, shoulder, shoulder_width,
+                               body_to_camera, cast_person, render_person, scaled_model, shoulder, shoulder_width,
                                shoulder_width_curve, vertex_image)
 
 try:
@@ -89,8 +88,8 @@ class TestCastPerson:
         # The premise of init.body_size: the model s times its size seen by a camera, and the model
         # itself seen by scale_world(cam, s) at t / s, make the same image; depths scale by s.
         cam, q = batch_of_cases(CASES[:6], F64)
-        big = dataclasses.replace(MODEL, **{k: getattr(MODEL, k) * s for k in (
-            "head_w", "head_h", "head_d", "neck", "torso_w", "torso_h", "r", "shoulder_dy")})
+        big = scaled_model(MODEL, s)
+        assert big.torso_h == pytest.approx(s * MODEL.torso_h) and big.head_d == pytest.approx(s * MODEL.head_d)
         q_scaled = q.clone()
         q_scaled[..., 3:6] = q[..., 3:6] * s
         seen = render_person(cam, q_scaled, big, H, W)

@@ -90,7 +90,8 @@ from torchtrack.rigid import to_free
 from torchtrack.shape import measure_shoulder, measure_vertex
 from torchtrack.window import image_boxes
 
-__all__ = ["Initialisation", "FirstFrame", "MAX_SOLUTIONS", "initialise", "first_frame", "heading_solutions", "initial_covariance"]
+__all__ = ["Initialisation", "FirstFrame", "MAX_SOLUTIONS", "initialise", "first_frame", "body_scale",
+           "heading_solutions", "initial_covariance"]
 
 MAX_SOLUTIONS = 4
 _BISECTION_STEPS = 30
