@@ -35,8 +35,9 @@ No shape observation (``used = False``) when, in this order of precedence
 
 2. occluded **[choice]**: fewer than ``occl_ratio`` of the predicted
    silhouette's pixels are in ``S_t``, or more than ``occl_front_ratio`` of
-   them see a valid disparity above ``d~ + occl_sigma sqrt(V_d~^2)`` (something
-   is in front);
+   them see a valid disparity above ``d~ + occl_sigma sqrt(var)`` (something
+   is in front; ``var`` by ``occl_front_var``, by default the observed
+   disparity's ``V_d^2``: :func:`front_variance`);
 1. the region failed: fewer than 2 shoulder rows with a run, or no band row
    with more than ``N_t`` pixels;
 3. merged persons: ``W_s > merge_ratio x`` the predicted ``W_s``.
@@ -295,7 +296,7 @@ def occlusion_shares(region: Tensor, silhouette: Tensor, front: Tensor, disp_val
     ``seen`` counts those in ``S_t``. ``"observed"`` (**[choice]**): ``seen`` is over the silhouette
     pixels with every cue observed (``observed``), ``front_share`` over those with a valid
     disparity: a pixel that keeps its prior (``region.partial = prior``) says nothing about what is
-    seen there (default). ``"likely"`` (**[choice]**, opt-in): as ``observed``, but ``seen`` counts the pixels
+    seen there. ``"likely"`` (**[choice]**, the default): as ``observed``, but ``seen`` counts the pixels
     that agree with the target by their observation alone (``likely``, :func:`agrees_with_target`) instead
     of those in ``S_t``: where the prior (6) is 1 a pixel is in ``S_t`` whatever it observes, so an
     occluder or a wall covering the predicted silhouette still counts as "in ``S_t``". Without
