@@ -8,7 +8,8 @@ import torch
 from torchtrack.camera import Camera
 from torchtrack.candidates import wrap_angle
 from torchtrack.config import Config
-from torchtrack.initialisation import first_frame, heading_solutions, initial_covariance, initialise
+from torchtrack.initialisation import (FirstFrame, body_scale, first_frame, heading_solutions,
+                                       initial_covariance, initialise)
 from torchtrack.person import render_person, scaled_model as _scaled, shoulder_width_curve
 
 try:
@@ -365,3 +366,23 @@ class TestBodySize:
         assert bool(cut[0, 0, 0].any())   # the head reaches the top row
         out = initialise(cam, flow, fv, disp, dv, Config())
         assert float(out.scale[0]) == 1.0
+
+    def test_body_scale_matches_golden(self):
+        # Tilted and rolled-free cameras, vertices left and right of the body's line, one clamped.
+        cfg = Config().replace(**{"init.stature_max": 2.0})
+        heights, tilts = [1.2, 2.3, 0.9, 1.6], [0.0, 0.35, -0.1, 0.2]
+        cam = Camera.create(f=[150.0, 300.0, 220.0, 500.0], cx=[80.0, 160.0, 110.0, 320.0],
+                            cy=[60.0, 120.0, 90.0, 240.0], baseline=0.12, height=heights, tilt=tilts, dtype=F64)
+        t0 = torch.tensor([[0.1, 1.0, 3.0], [-0.8, 0.9, 4.5], [0.5, 1.1, 2.2], [0.0, 1.3, 2.0]], dtype=F64)
+        vertex = torch.tensor([[82.0, 30.0], [120.0, 70.0], [150.0, 30.0], [320.0, 5.0]], dtype=F64)
+        q0 = torch.cat([torch.zeros(4, 3, dtype=F64), t0], -1)[:, None]
+        m = FirstFrame(*(None,) * 7, q0, torch.ones(4, dtype=torch.bool), vertex)
+        got = body_scale(cam, m, cfg.model, cfg)
+        for b in range(4):
+            want = golden.body_scale(float(cam.f[b]), float(cam.cx[b]), float(cam.cy[b]), cam.Q_cw[b].numpy(),
+                                     vertex[b].tolist(), t0[b].tolist(), cfg.model.stature,
+                                     cfg.init.stature_min, cfg.init.stature_max)
+            assert float(got[b]) == pytest.approx(want, rel=1e-12), b
+        # Only the last is above stature_max (its ray passes the body's line 2.09 m up): clamped.
+        assert (got * cfg.model.stature < 2.0 - 1e-3).tolist() == [True, True, True, False]
+        assert float(got[3]) == pytest.approx(2.0 / cfg.model.stature, rel=1e-12)

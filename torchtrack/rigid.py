@@ -77,10 +77,11 @@ def to_free(x12: Tensor, free: Sequence[str]) -> Tensor:
 def scale_translation(x12: Tensor, cov: Tensor, free: Sequence[str], scale: Tensor) -> tuple[Tensor, Tensor]:
     """Full states ``(B, K, 12)`` and free covariances ``(B, K, n, n)`` with the translation and its rate times
     ``scale (B,)`` (the state of :func:`torchtrack.camera.scale_world`'s world back in metres)."""
-    s = scale.to(x12.dtype).reshape(-1, *(1,) * (x12.dim() - 1))
-    is_t = torch.tensor([n.startswith("t") for n in STATE_NAMES], device=x12.device)
-    full = torch.where(is_t, x12 * s, x12)
-    d = torch.where(is_t[free_indices(free)], s, torch.ones_like(s))             # (B, 1.., n)
+    s = scale.to(x12.dtype).reshape(-1, *(1,) * (x12.dim() - 1))              # (B, 1, .., 1)
+    one = torch.ones_like(s)
+    # Factors built from tensors already on the device (no host list copied per frame); times 1 is exact.
+    full = x12 * torch.cat([s if n.startswith("t") else one for n in STATE_NAMES], -1)
+    d = torch.cat([s if STATE_NAMES[i].startswith("t") else one for i in free_indices(free)], -1)  # (B, 1.., n)
     return full, cov * d[..., :, None] * d[..., None, :]
 
 

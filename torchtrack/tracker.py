@@ -509,11 +509,12 @@ def _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) -> _Obser
 
 
 def _rotation_components(cfg: Config, like: Tensor) -> Tensor:
-    """``(n,)`` bool: ``r_y`` and its rate in the free state."""
-    names = ekf.free_pose_names(cfg.state.free)
-    out = torch.zeros(2 * len(names), dtype=torch.bool, device=like.device)
-    if "ry" in names:
-        out[names.index("ry")] = out[len(names) + names.index("ry")] = True
+    """``(n,)`` bool: ``r_y`` and its rate in the free state ``like (..., n)``."""
+    n = like.shape[-1]
+    out = torch.zeros(n, dtype=torch.bool, device=like.device)
+    iry = _pose_slot(cfg, "ry")
+    if iry is not None:
+        out[iry] = out[n // 2 + iry] = True
     return out
 
 

@@ -203,3 +203,16 @@ def heading_solutions(width, t, f, cam_height, m, samples=360, steps=60):
             sols.append(0.5 * (lo + hi))
     wrap = lambda x: math.pi - ((math.pi - x) % (2 * math.pi))
     return [wrap(s) for s in sols[:4]]
+
+
+def body_scale(f, cx, cy, Q_cw, vertex, t0, stature, lo, hi):
+    """The person's size over the model's: the height of the vertex ray where it passes nearest (in the
+    floor plane) to the vertical line through ``t0``, clamped to ``[lo, hi]``, over ``stature``."""
+    Q_cw = np.asarray(Q_cw, dtype=float)
+    centre = Q_cw[:3, 3]
+    ray = Q_cw[:3, :3] @ np.array([(vertex[0] - cx) / f, (vertex[1] - cy) / f, 1.0])
+    # Minimise |(centre + lam ray - t0)_xz|^2 over lam.
+    dx, dz = t0[0] - centre[0], t0[2] - centre[2]
+    lam = (dx * ray[0] + dz * ray[2]) / (ray[0] ** 2 + ray[2] ** 2)
+    height = min(max(centre[1] + lam * ray[1], lo), hi)
+    return height / stature
