@@ -1,10 +1,10 @@
-# torchtrack defaults: every constant of the method, with its SPEC.md section.
+# torchtrack defaults: every constant of the method, with its docs/method.md section.
 # Override with `--config FILE.yaml` (same layout, any subset) or `--set key=value`.
 # Numbers may be written in e-notation (1e-3); integer keys have upper bounds (see torchtrack/config.py).
 
 device: cpu            # cpu | cuda | auto
 
-model:                 # SPEC 1, person model (metres)
+model:                 # docs/method.md section 4.2, person model (metres)
   head_w: 0.16
   head_h: 0.24
   head_d: 0.20
@@ -15,18 +15,18 @@ model:                 # SPEC 1, person model (metres)
   shoulder_dy: 0.04    # shoulder line below the torso top
   stature: 1.70        # head-top height above the floor of the person these dimensions describe
 
-state:                 # SPEC 2
+state:                 # docs/method.md section 4.3
   free: [ry, tx, ty, tz]   # free pose components; their rates are free too
 
-ekf:                   # SPEC 2 and 7, (9)-(13)
+ekf:                   # docs/method.md sections 6 and 10, (9)-(13)
   acc_rot: 0.01        # rad/frame^2
   acc_trans: 0.01      # m/frame^2
-  acc_trans_unobserved: 0.003  # m/frame^2, after a frame without observation (= acc_trans: SPEC)
-  acc_rot_unobserved: 0.005  # rad/frame^2, after a frame without observation (= acc_rot: SPEC)
-  vertical_rate_decay: 1.0  # t_y's rate x this per prediction (1: constant velocity, SPEC)
-  vertical_rate_decay_unobserved: 0.65  # the same after a frame without observation (1: as above, SPEC)
+  acc_trans_unobserved: 0.003  # m/frame^2, after a frame without observation (first = acc_trans)
+  acc_rot_unobserved: 0.005  # rad/frame^2, after a frame without observation (first = acc_rot)
+  vertical_rate_decay: 1.0  # t_y's rate x this per prediction (1: constant velocity, as first written)
+  vertical_rate_decay_unobserved: 0.65  # the same after a frame without observation (first 1: as above)
   height_return_unobserved: 0.5  # after height_return_after frames without observation, t_y keeps this share
-  height_return_after: 2         #   of its offset from the mean height per prediction (1: off, SPEC)
+  height_return_after: 2         #   of its offset from the mean height per prediction (1: off, as first written)
   height_mean_weight: 0.1        # the mean height: exponential average of t_y over observed frames
   obs_stride: 2        # every n-th pixel in x and y
   use_shape: true      # W_s and p_B in (11)
@@ -35,14 +35,15 @@ ekf:                   # SPEC 2 and 7, (9)-(13)
   facing_speed: 0.012  # m/frame; slower hypotheses are not observed by their walking direction
   consistency_max: 0.8 # occluded: pixel observations with a mean r^2/(HXH^T+W) above this: no update (0: off)
 
-matching:              # SPEC 3, (16)-(18)
+matching:              # docs/method.md section 5, (16)-(18)
   sad_window: 7
   d_max: 128           # at reference_width
   flow_radius: 10      # at reference_width
   reference_width: 320
   scale_with_width: true
   subpixel: true
-  disparity_subpixel: equiangular  # parabola (SPEC 3) | equiangular: V fit, less pixel-locking (docs/tracking.md)
+  disparity_subpixel: equiangular  # parabola (first choice) | equiangular: V fit, less pixel-locking,
+                                   #   docs/notes/2026-12-13-rotate-depth-bias.md
   c_v: 2.0             # (16), tuned (docs/matching.md)
   c_d: 0.5             # (17), tuned (docs/matching.md)
   k_v: 50.0            # (18)
@@ -60,7 +61,7 @@ matching:              # SPEC 3, (16)-(18)
   prefilter_cap: 31.0  # disparity SAD on the x-derivative clipped to +-31 (0: raw images)
   compile: false       # torch.compile the per-chunk search (slow first call, faster after)
 
-region:                # SPEC 5, (3)-(8)
+region:                # docs/method.md section 8, (3)-(8)
   prior: cubature      # cubature | mc
   cubature_w0: 0.2
   mc_samples: 64
@@ -69,26 +70,23 @@ region:                # SPEC 5, (3)-(8)
   t_T: 0.5
   cues: both           # both | flow | disparity
   partial: prior       # prior | marginal: pixels with some invalid components
-  prior_max: 0.9       # cap on the prior (1: none, SPEC): observations can take a pixel out of S_t
-  obs_var_scale: 0.05  # W_i of the likelihood (5): max(scale x (18), var_min), SPEC 1; the EKF keeps (18)
+  prior_max: 0.9       # cap on the prior (1: none, as first written): observations can take a pixel out of S_t
+  obs_var_scale: 0.05  # W_i of the likelihood (5): max(scale x (18), var_min), first 1; the EKF keeps (18)
   window_fill: 0.6     # hypotheses share a window size while their boxes fill this share of it (0: one size)
 
-shape:                 # SPEC 6
+shape:                 # docs/method.md section 9
   n_shoulder_rows: 5
   gap: 2
-  var_floor: 4.0        # px^2; SPEC 0.25, raised: see docs/tracking.md
+  var_floor: 4.0        # px^2; first 0.25, raised: see docs/notes/2026-12-13-shape-var-floor.md
   n_top: 3
-  occl_ratio: 0.8          # SPEC 0.5, on the observed basis (docs/tracking.md)
-  occl_front_ratio: 0.3    # SPEC 0.3; more in front: behind an occluder
+  occl_ratio: 0.8          # first 0.5, on the observed basis (docs/notes/2026-12-13-occlusion.md)
+  occl_front_ratio: 0.3    # first 0.3; more in front: behind an occluder
   occl_sigma: 3.0
-  occl_front_var: observation  # prediction (as before) | innovation | observation
-  occl_basis: likely       # all (SPEC) | observed | likely (seen = agrees with the target)
-  occl_pixels: likely      # region (SPEC) | observed | likely (behind an occluder: pixels agreeing with the target)
   occl_predict_ratio: 0.2  # occluded, not behind an occluder, more in front: prediction only (1: never)
   occl_min_seen: 0.2       # behind an occluder with less of the silhouette seen: prediction only (0: never)
   merge_ratio: 1.3
 
-candidates:            # SPEC 8, (14)-(15)
+candidates:            # docs/method.md section 11, (14)-(15)
   vicinity_deg: 10.0
   elim_frames: 5
   elim_ratio: 1.5
@@ -99,7 +97,7 @@ candidates:            # SPEC 8, (14)-(15)
   keep_reported: true  # no candidate observed this frame (or none over elim_frames): keep the reported one
   lost_after: 50       # frames in a row without an observation of the reported candidate: the target is lost (batch_track)
 
-init:                  # SPEC 9
+init:                  # docs/method.md section 12
   init_flow: 1.0
   init_disp: 3.0
   std_rot: 0.2

@@ -107,7 +107,8 @@ def eval_flow(scene: Path, cfg, pictures: Path | None) -> dict:
     gt = read_flo(scene / meta["gt"])
     known = (np.abs(gt) < 1e9).all(-1)
     gt = np.where(known[..., None], gt, 0.0)
-    # SPEC flow at t is on t's grid and points from t-1 to t: with t-1 = frame1 and t = frame0 it is -gt
+    # The flow at t (docs/method.md section 5) is on t's grid and points from t-1 to t: with t-1 = frame1
+    # and t = frame0 it is -gt
     t0 = time.perf_counter()
     res = optical_flow(to_tensor(f1), to_tensor(f0), cfg)
     t_ours = time.perf_counter() - t0

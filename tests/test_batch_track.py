@@ -20,7 +20,7 @@ import torch
 from torchtrack.cli import batch_track as bt
 from torchtrack.cli.outputs import TracksError, TracksWriter, read_tracks, track_columns
 from torchtrack.config import load_config
-from torchtrack.rigid import STATE_NAMES
+from torchtrack.state import STATE_NAMES
 from torchtrack.tracker import Tracker
 
 SIZE = (160, 120)  # the smallest size at which the demo's person starts (96x72 fails to start)
@@ -154,7 +154,7 @@ class TestOutputs:
         assert new["frames"]["used"] == 2 and len(new_rows) == K
         # alone, the sequence gives the rows it gave in the batch of three (batch invariance)
         first = old_rows["frame"] == 1
-        # The initial state (SPEC 9): test_initialisation.py's rounding bound, about 1e-4 m and rad
+        # The initial state (docs/method.md section 12): test_initialisation.py's rounding bound, about 1e-4 m and rad
         # (a mean over 2304 rays of up to 0.11 m and 100 roundings of the scene's 4 m); the
         # candidates are exact away from a tie of W_s(r_y) with the measured width.
         np.testing.assert_allclose(new_rows.state, old_rows.state[first], rtol=0, atol=2e-4)

@@ -1,4 +1,4 @@
-"""Candidates of SPEC section 8: extrema of W_s(r_y), mirrored candidates (14),
+"""Candidates of docs/method.md section 11: extrema of W_s(r_y), mirrored candidates (14),
 elimination by the criterion (15), reported candidate."""
 import math
 
@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 
 from torchtrack.candidates import (CandidateTrack, Extrema, extrema_of_width, inherit, mirror_candidates,
                                    nearest_extremum, new_track, reported_candidate,
-                                   select_candidate, step_candidates, update_elimination,
-                                   wrap_angle)
+                                   select_candidate, step_candidates, update_elimination)
+from torchtrack.state import wrap_angle
 from torchtrack.config import Config
 from torchtrack.ekf import GaussianState
 

@@ -1,4 +1,4 @@
-"""EKF of SPEC sections 2 and 7: prediction (9)-(10), information-form update
+"""EKF of docs/method.md sections 6 and 10: prediction (9)-(10), information-form update
 against the literal gain form (12)-(13), criterion (15)."""
 import numpy as np
 import pytest
@@ -7,7 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from torchtrack.config import Config
-from torchtrack.ekf import (GaussianState, free_pose_names, motion_model, observation_stride_mask,
+from torchtrack.state import free_pose_names
+from torchtrack.ekf import (GaussianState, motion_model, stride_mask,
                             predict, return_to_level, update_information, update_level, update_restricted)
 
 try:
@@ -434,12 +435,15 @@ def test_covariance_stays_spd_over_many_steps(seed, free, acc, log_w, p_valid):
     assert torch.linalg.eigvalsh(s.cov).min() > 0
 
 
-def test_observation_stride_mask():
-    m = observation_stride_mask(5, 6, 2)
+def test_stride_mask():
+    v, u = torch.meshgrid(torch.arange(5), torch.arange(6), indexing="ij")
+    m = stride_mask(u, v, 2)
     assert m.shape == (5, 6) and m.sum() == 9 and m[0, 0] and not m[1, 0] and m[4, 4]
-    assert observation_stride_mask(3, 3, 1).all()
+    assert stride_mask(u, v, 1).all()
+    # the image's grid: a window starting at an odd column keeps the image's even columns
+    assert stride_mask(u[:, 1:], v[:, 1:], 2)[0].tolist() == [False, True, False, True, False]
     with pytest.raises(ValueError, match="stride must be >= 1"):
-        observation_stride_mask(3, 3, 0)
+        stride_mask(u, v, 0)
 
 
 class TestUpdateRestricted:

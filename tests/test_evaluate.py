@@ -20,7 +20,7 @@ from torchtrack.cli import evaluate as ev
 from torchtrack.config import load_config
 from torchtrack.dataset import read_dataset
 from torchtrack.evaluation import track_metrics
-from torchtrack.rigid import STATE_NAMES
+from torchtrack.state import STATE_NAMES
 from torchtrack.tracker import FrameOutput
 
 SIZE = (160, 120)  # the smallest where the demo person initialises

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from torchtrack.evaluation import (candidate_choice, correct_candidate, correct_frames, failure_frame,
-                                   heading_error_deg, lost_frames, pool_metrics, track_metrics,
-                                   wrap_angle)
+                                   heading_error_deg, lost_frames, pool_metrics, track_metrics)
+from torchtrack.state import wrap_angle
 
 
 def _states(ry_deg, x=0.0):

@@ -1,4 +1,4 @@
-"""Camera (SPEC section 0, (A.2)-(A.3)) and rigid transforms (Eqs. (1)-(2))."""
+"""Camera (docs/method.md section 4.4, (A.2)-(A.3)) and rigid transforms (Eqs. (1)-(2))."""
 import doctest
 import math
 
@@ -15,8 +15,8 @@ import torchtrack.rigid as rigid_mod
 from torchtrack.camera import (Camera, back_project, camera_to_world_from_height_tilt, depth_to_disparity,
                                disparity_to_depth, pixel_grid, pixel_rays, project, rigid_inverse,
                                transform_points)
-from torchtrack.rigid import (POSE_NAMES, free_indices, pose_matrix, pose_matrix_rate, rotation_matrix,
-                              scale_translation, to_free, to_full)
+from torchtrack.rigid import pose_matrix, pose_matrix_rate, rotation_matrix, scale_translation
+from torchtrack.state import POSE_NAMES, free_indices, to_free, to_full
 
 try:
     from tests.golden import person as golden

@@ -1,4 +1,6 @@
-"""The torch tracker's frame (SPEC 10) against the NumPy golden of one frame (``tests/golden/tracker.py``).
+"""The torch tracker's frame (docs/method.md section 2) against the NumPy golden of one frame.
+
+The golden is ``tests/golden/tracker.py``.
 
 A tiny clip of the demo scene; for each of two frames both start from the torch
 tracker's previous state and use the same matching (the matching has its own

@@ -1,4 +1,4 @@
-"""Initialisation of SPEC section 9 on flow and disparity rendered from the person model."""
+"""Initialisation of docs/method.md section 12 on flow and disparity rendered from the person model."""
 import math
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from torchtrack.camera import Camera
-from torchtrack.candidates import wrap_angle
+from torchtrack.state import wrap_angle
 from torchtrack.config import Config
 from torchtrack.initialisation import (FirstFrame, body_scale, first_frame, heading_solutions,
                                        initial_covariance, initialise)

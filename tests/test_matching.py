@@ -1,4 +1,4 @@
-"""SAD disparity and optical flow (SPEC section 3, (16)-(18)) against the NumPy golden and real images."""
+"""SAD disparity and optical flow (docs/method.md section 5, (16)-(18)) against the NumPy golden and real images."""
 from __future__ import annotations
 
 import dataclasses
@@ -33,9 +33,9 @@ BASE = {"matching.scale_with_width": False, "matching.d_max": 6, "matching.flow_
 
 
 def _assert_corner_test_away_from_a_tie(*images, cfg=None) -> None:
-    """The flow's corner test (SPEC 3) compares a Gaussian-weighted sum (7 x 7: 49 roundings of values
-    up to its maximum) with c_corner; on these images no pixel is within 10 times that bound of it,
-    so the validity of flow is exact whatever the shape of the computation."""
+    """The flow's corner test (docs/method.md section 5) compares a Gaussian-weighted sum (7 x 7: 49
+    roundings of values up to its maximum) with c_corner; on these images no pixel is within 10 times
+    that bound of it, so the validity of flow is exact whatever the shape of the computation."""
     m = (cfg or make_cfg()).matching
     for img in images:
         cs = corner_strength(img, m.sad_window)

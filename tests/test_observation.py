@@ -1,4 +1,4 @@
-"""Predicted observations of SPEC section 4 ((A.1)-(A.5)): batched torch against the NumPy golden."""
+"""Predicted observations of docs/method.md section 7 ((A.1)-(A.5)): batched torch against the NumPy golden."""
 import doctest
 import math
 
@@ -11,7 +11,8 @@ from torchtrack.camera import Camera
 from torchtrack.config import Config
 from torchtrack.observation import observe_facing, predict_pixels, predict_shape, ry_width_curve
 from torchtrack.person import body_origin_image, render_person, shoulder_width_curve
-from torchtrack.rigid import pose_matrix, to_full
+from torchtrack.rigid import pose_matrix
+from torchtrack.state import to_full
 from torchtrack.window import Window
 
 try:

@@ -1,4 +1,4 @@
-"""Person model of SPEC section 1 and (A.2)-(A.5): batched torch against the NumPy golden."""
+"""Person model of docs/method.md section 4.2 and (A.2)-(A.5): batched torch against the NumPy golden."""
 import doctest
 import math
 
@@ -319,7 +319,7 @@ class TestShoulder:
 
     @pytest.mark.parametrize("tx,z", [(0.0, 3.0), (0.4, 2.5), (-0.3, 5.0)])
     def test_curve_extrema(self, tx, z):
-        # Maxima near the frontal and back views, minima near the side views (SPEC section 8).
+        # Maxima near the frontal and back views, minima near the side views (docs/method.md section 11).
         cam = make_camera([1.2], [0.0], F64, f=300.0, cx=160.0, cy=120.0)
         q = torch.tensor([[[0.0, 0.0, 0.0, tx, 1.1, z]]], dtype=F64)
         grid = torch.linspace(-math.pi, math.pi, 721, dtype=F64)[:-1]

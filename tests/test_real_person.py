@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from torchtrack.camera import Camera
-from torchtrack.candidates import wrap_angle
+from torchtrack.state import wrap_angle
 from torchtrack.config import Config
 from torchtrack.tracker import Tracker
 

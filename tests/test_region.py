@@ -9,7 +9,7 @@ from torchtrack.camera import Camera
 from torchtrack.config import Config
 from torchtrack.person import render_person
 from torchtrack.region import likelihood_variance, posterior, prior, uniform_ranges
-from torchtrack.rigid import to_full
+from torchtrack.state import to_full
 from torchtrack.window import Window, cubature_points, gather_window, hypothesis_window, size_groups
 
 try:

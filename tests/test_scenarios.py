@@ -1,4 +1,4 @@
-"""The paper's experiments on the synthetic scenarios (SPEC 11), against the renderer's truth.
+"""The paper's experiments on the synthetic scenarios (docs/evaluation.md), against the renderer's truth.
 
 Slow (each scenario is 90-100 frames at 320x240): ``make test-all`` runs them,
 ``scripts/eval_scenarios.py`` prints the same figures as a table. Targets that

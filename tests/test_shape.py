@@ -1,4 +1,4 @@
-"""Shape observations of SPEC section 6 against the NumPy golden, and the no-shape cases."""
+"""Shape observations of docs/method.md section 9 against the NumPy golden, and the no-shape cases."""
 import math
 
 import numpy as np
@@ -276,7 +276,8 @@ class TestObserveShape:
         assert out.y[0, 0, 0] == 8.0 and obs.y[0, 0, 0] == 14.0
 
 
-# ---------------------------------------------------------------- occlusion ([choice]s of docs/tracking.md)
+# ---------------------------------------------------------------- occlusion ([choice]s of docs/method.md section 16.5;
+# evidence in docs/notes/2026-12-13-occlusion.md and docs/notes/2026-12-13-behind-an-occluder.md)
 
 def _occl_inputs():
     sil = torch.zeros(1, 1, 4, 10, dtype=torch.bool)
@@ -292,41 +293,24 @@ def _occl_inputs():
 
 
 def test_occlusion_shares_over_the_observed_pixels():
-    from torchtrack.shape import in_front, occlusion_shares
+    from torchtrack.occlusion import in_front, occlusion_shares
     region, sil, observed, disp_obs, disp_valid = _occl_inputs()
-    cfg = Config().replace(**{"shape.occl_basis": "observed"})
-    front = in_front(disp_obs, disp_valid, torch.full(sil.shape, 10.0), torch.ones(sil.shape), cfg)
-    seen, share, n = occlusion_shares(region, sil, front, disp_valid, observed, cfg)
+    front = in_front(disp_obs, disp_valid, torch.full(sil.shape, 10.0), torch.ones(sil.shape), Config())
+    seen, share, n = occlusion_shares(region, sil, front, disp_valid, observed)
     assert n.item() == 32 and seen.item() == pytest.approx(0.5) and share.item() == pytest.approx(0.5)
-    seen_all, share_all, _ = occlusion_shares(region, sil, front, disp_valid, observed,
-                                              cfg.replace(**{"shape.occl_basis": "all"}))
+    # without the observed basis: the paper's shares over all silhouette pixels
+    seen_all, share_all, _ = occlusion_shares(region, sil, front, disp_valid)
     assert seen_all.item() == pytest.approx(24 / 32) and share_all.item() == pytest.approx(8 / 32)
 
 
-def test_front_variance_modes():
-    from torchtrack.shape import front_variance
-    spread, obs_var, valid = torch.tensor([1.0, 1.0]), torch.tensor([4.0, 4.0]), torch.tensor([True, False])
-    f = lambda mode: front_variance(spread, obs_var, valid, Config().replace(**{"shape.occl_front_var": mode})).tolist()
-    assert f("prediction") == [1.0, 1.0] and f("innovation") == [5.0, 1.0] and f("observation") == [4.0, 0.0]
-
-
-def test_update_region_of_an_occluded_hypothesis():
-    from torchtrack.shape import update_region
-    region, sil, observed, disp_obs, disp_valid = _occl_inputs()
-    front = disp_obs > 12
-    cfg = Config().replace(**{"shape.occl_pixels": "observed", "shape.occl_predict_ratio": 0.2})
-    yes, no = torch.tensor([[True]]), torch.tensor([[False]])
-    small, large = torch.tensor([[0.1]]), torch.tensor([[0.5]])
-    assert torch.equal(update_region(region, observed, front, no, large, cfg), region)
-    partial = update_region(region, observed, front, yes, small, cfg)
-    assert torch.equal(partial, region & observed & ~front)
-    assert not update_region(region, observed, front, yes, large, cfg).any()   # hidden: prediction only
-    spec = cfg.replace(**{"shape.occl_pixels": "region"})
-    assert torch.equal(update_region(region, observed, front, yes, large, spec), region)
+def test_front_variance_is_the_observed_one():
+    from torchtrack.occlusion import front_variance
+    obs_var, valid = torch.tensor([4.0, 4.0]), torch.tensor([True, False])
+    assert front_variance(obs_var, valid).tolist() == [4.0, 0.0]
 
 
 def test_agrees_with_target_per_component():
-    from torchtrack.shape import agrees_with_target
+    from torchtrack.occlusion import agrees_with_target
     obs = torch.tensor([[1.0, 0.0, 10.0], [-2.5, 0.0, 10.0], [1.0, 0.0, 16.0], [1.0, 0.0, 4.0], [9.0, 9.0, 9.0]])
     h = torch.tensor([[1.0, 0.0, 10.0]]).expand(5, 3)
     valid = torch.ones(5, 3, dtype=torch.bool)
@@ -340,27 +324,25 @@ def test_agrees_with_target_per_component():
 
 
 def test_occlusion_shares_likely_basis():
-    from torchtrack.shape import in_front, occlusion_shares
+    from torchtrack.occlusion import in_front, occlusion_shares
     region, sil, observed, disp_obs, disp_valid = _occl_inputs()
-    cfg = Config().replace(**{"shape.occl_basis": "likely"})
-    front = in_front(disp_obs, disp_valid, torch.full(sil.shape, 10.0), torch.ones(sil.shape), cfg)
+    front = in_front(disp_obs, disp_valid, torch.full(sil.shape, 10.0), torch.ones(sil.shape), Config())
     likely = observed & (disp_obs < 12)
-    seen, share, n = occlusion_shares(sil, sil, front, disp_valid, observed, cfg, likely)
+    seen, share, n = occlusion_shares(sil, sil, front, disp_valid, observed, likely)
     # S_t holds the whole silhouette (prior 1); what counts is the observation.
     assert seen.item() == pytest.approx(0.5) and share.item() == pytest.approx(0.5)
-    seen_obs, _, _ = occlusion_shares(sil, sil, front, disp_valid, observed,
-                                      cfg.replace(**{"shape.occl_basis": "observed"}), likely)
+    seen_obs, _, _ = occlusion_shares(sil, sil, front, disp_valid, observed)     # in S_t instead
     assert seen_obs.item() == pytest.approx(1.0)
 
 
-def test_update_region_likely_and_min_seen():
-    from torchtrack.shape import update_region
+def test_update_region_behind_an_occluder_and_otherwise():
+    from torchtrack.occlusion import update_region
     region, sil, observed, disp_obs, disp_valid = _occl_inputs()
     front = torch.zeros_like(region)
     likely = observed.clone()
     likely[..., 0, :] = False                      # one row's observations do not fit the target
-    cfg = Config().replace(**{"shape.occl_pixels": "likely", "shape.occl_front_ratio": 0.3,
-                              "shape.occl_predict_ratio": 0.2, "shape.occl_min_seen": 0.05})
+    cfg = Config().replace(**{"shape.occl_front_ratio": 0.3, "shape.occl_predict_ratio": 0.2,
+                              "shape.occl_min_seen": 0.05})
     yes, no = torch.tensor([[True]]), torch.tensor([[False]])
     behind, entering, little = torch.tensor([[0.9]]), torch.tensor([[0.25]]), torch.tensor([[0.1]])
     seen = lambda v: torch.tensor([[v]])
@@ -376,10 +358,7 @@ def test_update_region_likely_and_min_seen():
     assert torch.equal(update_region(region, observed, front, yes, little, cfg, likely, seen(0.01)),
                        region & observed)
     assert not update_region(region, observed, front, yes, entering, cfg, likely, seen(0.5)).any()
-    # Without likely: the observed pixels of every occluded hypothesis; both rules blind it.
-    obs_mode = cfg.replace(**{"shape.occl_pixels": "observed"})
-    assert torch.equal(update_region(region, observed, front, yes, behind, obs_mode, likely, seen(0.5)),
-                       torch.zeros_like(region))    # more than occl_predict_ratio in front
-    assert torch.equal(update_region(region, observed, front, yes, little, obs_mode, likely, seen(0.5)),
-                       region & observed)
-    assert not update_region(region, observed, front, yes, little, obs_mode, likely, seen(0.01)).any()
+    # pixels in front never enter
+    front2 = disp_obs > 12
+    assert torch.equal(update_region(region, observed, front2, yes, little, cfg, likely, seen(0.5)),
+                       region & observed & ~front2)

@@ -132,6 +132,22 @@ def test_targets_by_hand():
     assert all(eval_suite.check_targets([good] * 10)[i]["pass"] for i in range(len(eval_suite.TARGETS)))
 
 
+def test_silent_failures_and_false_alarms_by_hand():
+    base = {"rmse_m": 0.03, "heading_median_deg": 4.0, "correct_share": 0.97}
+    fine = dict(base, track_failure=False, verdict="tracked")
+    silent = dict(base, track_failure=True, verdict="tracked")
+    declared = dict(base, track_failure=True, verdict="lost")
+    alarm = dict(base, track_failure=False, verdict="lost")
+    d = eval_suite.distribution([fine, silent, declared, alarm, alarm])
+    assert d["track_failure"]["n"] == 2 and d["track_failure"]["silent"] == 1
+    assert d["declared"] == {"tracked": 2, "lost": 3, "failed_to_start": 0, "false_alarms": 2}
+    assert "2 on scenes without a track failure" in eval_suite.distribution_table(d)
+    t = {x["target"]: x["pass"] for x in eval_suite.check_targets([fine, declared, alarm])}
+    assert t["no track failure silent (each declared lost or failed to start by the tool)"]
+    t = {x["target"]: x["pass"] for x in eval_suite.check_targets([fine, silent])}
+    assert not t["no track failure silent (each declared lost or failed to start by the tool)"]
+
+
 def test_eval_suite_on_two_tiny_scenes(tmp_path, capsys):
     args = ["--n", "2", "--seed", "3", "--frames", "6", "--size", "128x96", "--cache", str(tmp_path / "cache"),
             "--quiet", "--threads", "1", "--dump-yaml", str(tmp_path / "yaml")]
@@ -145,6 +161,7 @@ def test_eval_suite_on_two_tiny_scenes(tmp_path, capsys):
                     "track_failure", "failure_frame", "seed", "hash"):
             assert key in e
         assert e["size"] == [128, 96] and e["scene_frames"] == 6 and e["render_seconds"] > 0
+        assert len(e["positions_m"]) == len(e["errors_m"]) == len(e["flags"]) and len(e["positions_m"][0]) == 3
     assert {t["target"] for t in a["targets"]} == {t[0] for t in eval_suite.TARGETS}
     assert len(list((tmp_path / "cache").glob("*.npz"))) == 2
     assert len(list((tmp_path / "yaml").glob("*.yaml"))) == 2

@@ -1,4 +1,4 @@
-"""The per-frame step (SPEC 10) on short synthetic clips: accuracy, batch invariance, bad frames.
+"""The per-frame step (docs/method.md section 2) on short synthetic clips: accuracy, batch invariance, bad frames.
 
 The long scenario runs of the paper's experiments are in ``test_scenarios.py`` (slow).
 """
@@ -12,6 +12,7 @@ from torchtrack.camera import Camera
 from torchtrack import ekf
 from torchtrack.config import Config
 from torchtrack.evaluation import heading_error_deg, position_error_m
+from torchtrack.state import free_pose_names
 from torchtrack.synth.scenarios import load_scenario
 from torchtrack.synth.sequence import init_box, iter_frames
 from torchtrack.tracker import (FLAG_INCONSISTENT, FLAG_NO_OBSERVATION, FLAG_OUT_OF_IMAGE, FrameOutput, Tracker,
@@ -291,7 +292,7 @@ def test_unobserved_hypotheses_are_predicted_with_their_own_noise(demo):
     ``ekf.height_return_after`` blind frames on, its ``t_y`` returns towards its mean height
     (``ekf.height_return_unobserved``), which observed frames average and blind ones leave alone."""
     trk = _started(demo, frames=3)
-    names = ekf.free_pose_names(CFG.state.free)
+    names = free_pose_names(CFG.state.free)
     py = names.index("ty")
     iy = len(names) + py   # t_y's rate
     # An observed frame: the mean height is the exponential average of the filtered t_y.
@@ -324,7 +325,7 @@ def test_unobserved_hypotheses_are_predicted_with_their_own_noise(demo):
     trk.update(demo["left"][None, 4], demo["right"][None, 4])
     alive = trk.state.track.alive[0]
     cov1 = trk.state.est.cov[0, alive]
-    # The first blind frame follows an observed one: the SPEC's noise.
+    # The first blind frame follows an observed one: the noise of plain (9)-(10).
     torch.testing.assert_close(cov1, F @ before.cov[0, alive] @ F.T + U)
     assert (trk.state.unobserved[0, alive] == 1).all()
     torch.testing.assert_close(trk.state.height, height)   # not observed: unchanged
@@ -367,32 +368,33 @@ def test_target_leaving_the_image(demo):
 
 def test_inconsistent_occluded_hypothesis_is_not_updated():
     # the whole-update test of ekf.consistency_max: pixel observations (the first 6) whose mean
-    # r^2 / innovation is above the limit stop the update of an occluded hypothesis only
-    from torchtrack import shape
-    from torchtrack.tracker import _inconsistent
+    # r^2 / innovation is above the limit stop the update of an occluded hypothesis that had no
+    # observation on the previous frame (blind) only
+    from torchtrack.occlusion import inconsistent as _inconsistent
     cfg = Config()
     limit = cfg.ekf.consistency_max
     assert limit > 0
-    innov = torch.ones(4, 1, 9)
-    r2 = torch.zeros(4, 1, 9)
-    r2[0, 0, :6] = 2 * limit         # inconsistent, occluded
-    r2[1, 0, :6] = 2 * limit         # inconsistent, not occluded
-    r2[2, 0, :6] = 0.5 * limit       # consistent, occluded
-    r2[3, 0, 6:] = 100.0             # only the shape components (not pixels) are off, occluded
-    valid = torch.ones(4, 1, 9, dtype=torch.bool)
-    reason = torch.tensor([[shape.REASON_OCCLUDED], [shape.REASON_USED], [shape.REASON_OCCLUDED],
-                           [shape.REASON_OCCLUDED]], dtype=torch.int8)
-    got = _inconsistent(r2, innov, valid, reason, 6, cfg)
-    assert got[:, 0].tolist() == [True, False, False, False]
+    innov = torch.ones(5, 1, 9)
+    r2 = torch.zeros(5, 1, 9)
+    r2[0, 0, :6] = 2 * limit         # inconsistent, occluded, blind
+    r2[1, 0, :6] = 2 * limit         # inconsistent, not occluded, blind
+    r2[2, 0, :6] = 0.5 * limit       # consistent, occluded, blind
+    r2[3, 0, 6:] = 100.0             # only the shape components (not pixels) are off, occluded, blind
+    r2[4, 0, :6] = 2 * limit         # inconsistent, occluded, observed on the previous frame
+    valid = torch.ones(5, 1, 9, dtype=torch.bool)
+    reason = torch.tensor([[True], [False], [True], [True], [True]])       # occluded
+    blind = torch.tensor([[True], [True], [True], [True], [False]])
+    got = _inconsistent(r2, innov, valid, reason, blind, 6, cfg)
+    assert got[:, 0].tolist() == [True, False, False, False, False]
     # the mean is over the valid pixel observations only
     valid2 = valid.clone()
     valid2[0, 0, :5] = False
     r2b = r2.clone()
     r2b[0, 0, 5] = 0.1 * limit
-    assert not _inconsistent(r2b, innov, valid2, reason, 6, cfg)[0, 0]
-    assert not _inconsistent(r2, innov, torch.zeros_like(valid), reason, 6, cfg).any()   # nothing observed
+    assert not _inconsistent(r2b, innov, valid2, reason, blind, 6, cfg)[0, 0]
+    assert not _inconsistent(r2, innov, torch.zeros_like(valid), reason, blind, 6, cfg).any()   # nothing observed
     off = cfg.replace(**{"ekf.consistency_max": 0.0})
-    assert not _inconsistent(r2, innov, valid, reason, 6, off).any()
+    assert not _inconsistent(r2, innov, valid, reason, blind, 6, off).any()
     assert describe_flags(torch.tensor([FLAG_INCONSISTENT | FLAG_NO_OBSERVATION])) == ["no_observation|inconsistent"]
 
 
@@ -437,3 +439,21 @@ def test_static_target_without_rectangle_is_an_error(demo):
     trk.update(still_l, still_r)
     with pytest.raises(ValueError, match="shows no motion"):
         trk.update(still_l, still_r)
+
+
+def test_a_standing_person_who_starts_to_walk_is_followed():
+    """Stands for 15 frames, then walks sideways at 1.3 m/s: the still-standing prediction disagrees
+    with every pixel of the person on the first walking frame. The consistency test must not shut
+    the hypothesis out there (it did before it was restricted to hypotheses blind on the previous
+    frame: 1.5 m off by the end, a track failure at frame 10)."""
+    from torchtrack.cli.eval_scenarios import evaluate
+    scene = {"description": "stands, then walks sideways", "seed": 3, "frames": 35, "fps": 25,
+             "props": [{"kind": "box", "position": [-1.6, 6.0], "size": [0.8, 1.0, 0.6],
+                        "texture": {"kind": "stripes", "albedo": 0.55, "contrast": 0.45, "period": 0.15,
+                                    "axis": "x"}}],
+             "people": [{"id": 1, "start": [0.3, 4.0], "heading_deg": 90.0,
+                         "segments": [{"duration": 0.6, "speed": 0.0}, {"duration": 0.8, "speed": 1.3}]}]}
+    e = evaluate([load_scenario(scene, size=(240, 180))], Config(), ablations=False)["custom"]
+    assert not e["track_failure"], e["failure_frame"]
+    assert max(e["errors_m"]) < 0.15, max(e["errors_m"])      # 7.9 cm when measured
+    assert e["rmse_m"] < 0.10

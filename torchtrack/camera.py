@@ -1,4 +1,4 @@
-"""Rectified stereo camera: intrinsics, baseline and camera-to-world pose (SPEC section 0).
+"""Rectified stereo camera: intrinsics, baseline and camera-to-world pose (docs/method.md sections 4.1 and 4.4).
 
 Camera frame c follows OpenCV (x right, y down, z forward); the world frame w has
 the floor as its XZ plane and Y up. Pixel coordinates are ``(u, v)`` with

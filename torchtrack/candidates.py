@@ -1,4 +1,4 @@
-"""Candidates of SPEC section 8, Eqs. (14)-(15): mirrored hypotheses about r_y.
+"""Candidates of docs/method.md section 11, Eqs. (14)-(15): mirrored hypotheses about r_y.
 
 The shoulder width ``W_s(r_y)`` at the predicted translation has local maxima
 near frontal and back views and minima near side views. Near such an extremum
@@ -12,7 +12,7 @@ bool ``alive`` mask ``(B, K)``; states are ``(B, K, n)`` (see :mod:`torchtrack.e
 for the free-state layout). What has to be kept between frames is one
 :class:`CandidateTrack` of tensors. Angles are wrapped to ``(-pi, pi]``.
 
-Per frame, after the EKF update (SPEC section 10), :func:`step_candidates`
+Per frame (docs/method.md section 2), after the EKF update, :func:`step_candidates`
 composes the three rules:
 
 1. :func:`mirror_candidates` -- new candidates by (14);
@@ -46,7 +46,8 @@ import torch
 from torch import Tensor
 
 from torchtrack.config import Config
-from torchtrack.ekf import GaussianState, free_pose_names
+from torchtrack.ekf import GaussianState
+from torchtrack.state import free_pose_names, pose_slot, rate_slot, wrap_angle
 
 __all__ = [
     "Extrema",
@@ -54,7 +55,8 @@ __all__ = [
     "MirrorResult",
     "EliminationResult",
     "CandidateStep",
-    "wrap_angle",
+    "HEADING_STEPS",
+    "heading_grid",
     "extrema_of_width",
     "nearest_extremum",
     "new_track",
@@ -147,23 +149,19 @@ class CandidateStep(NamedTuple):
     source: Tensor
 
 
-def wrap_angle(angle: Tensor) -> Tensor:
-    """Angles wrapped to ``(-pi, pi]``.
+#: Headings on which ``W_s(r_y)`` is evaluated to find its extrema: 72 of them, 5 degrees apart.
+HEADING_STEPS = 72
+
+
+def heading_grid(dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> Tensor:
+    """``(HEADING_STEPS,)`` headings ``-pi, -pi + 5 deg, ..., pi - 5 deg`` (for :func:`extrema_of_width`).
 
     Example:
-        >>> x = torch.tensor([3 * math.pi / 2, -math.pi, math.pi, 0.5], dtype=torch.float64)
-        >>> (wrap_angle(x) / math.pi).tolist()
-        [-0.5, 1.0, 1.0, 0.15915494309189535]
+        >>> g = heading_grid(torch.float64)
+        >>> len(g), round(math.degrees(float(g[1] - g[0])), 6), float(g[0]) == -math.pi
+        (72, 5.0, True)
     """
-    return math.pi - torch.remainder(math.pi - angle, 2 * math.pi)
-
-
-def _ry_indices(cfg: Config) -> tuple[int, int]:
-    names = free_pose_names(cfg.state.free)
-    if "ry" not in names:
-        raise ValueError(f"candidates mirror r_y, which is not in state.free={list(cfg.state.free)}")
-    i = names.index("ry")
-    return i, len(names) + i
+    return torch.linspace(-math.pi, math.pi, HEADING_STEPS + 1, dtype=dtype, device=device)[:-1]
 
 
 def extrema_of_width(width: Tensor, ry_grid: Tensor, max_extrema: int = 8,
@@ -242,7 +240,7 @@ def new_track(alive: Tensor, elim_frames: int = 5, dtype: torch.dtype | None = N
     """A track for the first frame: no history, nothing inside a vicinity.
 
     Args:
-        alive: ``(..., K)`` bool, the initial candidates (SPEC section 9).
+        alive: ``(..., K)`` bool, the initial candidates (docs/method.md section 12).
         elim_frames: ``L``, length of the criterion history (``cfg.candidates.elim_frames``).
         dtype: of the criterion history (default dtype).
     """
@@ -287,7 +285,9 @@ def mirror_candidates(state: GaussianState, alive: Tensor, extrema: Extrema, was
     Returns:
         :class:`MirrorResult`.
     """
-    i_ry, i_rate = _ry_indices(cfg)
+    i_ry, i_rate = pose_slot(cfg.state.free, "ry"), rate_slot(cfg.state.free, "ry")
+    if i_ry is None:
+        raise ValueError(f"candidates mirror r_y, which is not in state.free={list(cfg.state.free)}")
     n = 2 * len(free_pose_names(cfg.state.free))
     mean, cov = state.mean, state.cov
     if mean.shape[-1] != n or cov.shape[-2:] != (n, n) or mean.ndim < 2:
@@ -382,7 +382,7 @@ def update_elimination(track: CandidateTrack, criterion: Tensor, observed: Tenso
 def walking_backwards(state: GaussianState, cfg: Config) -> Tensor:
     """``(..., K)`` bool: the candidate's chest faces away from where it walks.
 
-    **[choice]** (SPEC 8) the model is symmetric front to back, so ``r_y`` and
+    **[choice]** (docs/method.md section 11) the model is symmetric front to back, so ``r_y`` and
     ``r_y + pi`` render alike and no observation of (11) tells them apart; both
     solve ``W_s(r_y) = W_s`` at initialisation. A walking person faces where they
     go: a candidate whose chest direction ``(sin r_y, cos r_y)`` (world X, Z) has a
@@ -501,7 +501,8 @@ def reported_candidate(track: CandidateTrack, implausible: Tensor | None = None,
     without it the criterion's ranking would stand alone there, and the window's mean
     still moves as old entries drop out). A walking person faces where they go (the rule of
     :func:`walking_backwards`, here among mirror candidates a few tens of degrees
-    apart, which (11) cannot tell apart near a side view: see docs/tracking.md).
+    apart, which (11) cannot tell apart near a side view: see
+    docs/notes/2026-12-13-reported-candidate.md).
     """
     alive = track.alive
     if implausible is not None:
@@ -539,7 +540,7 @@ def select_candidate(state: GaussianState, index: Tensor) -> GaussianState:
 def step_candidates(state: GaussianState, track: CandidateTrack, extrema: Extrema,
                     criterion: Tensor, observed: Tensor, cfg: Config,
                     previous: Tensor | None = None) -> CandidateStep:
-    """The candidate rules of one frame, in the order of SPEC section 10.
+    """The candidate rules of one frame, in the order of docs/method.md section 2.
 
     New candidates (14) first, then elimination on this frame's criteria (15) of
     the candidates that existed before (a new one has no criterion yet; its

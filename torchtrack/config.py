@@ -1,11 +1,11 @@
 """One typed, frozen configuration object for the whole pipeline.
 
-Every constant of the method (SPEC sections 1-9) is a field here with its
-default; ``configs/default.yaml`` lists the same keys and values with their
-SPEC references. A configuration is built from the defaults, then YAML files,
-then ``key=value`` overrides, and is validated as a whole: an unknown key, a
-wrong type or an out-of-range value raises :class:`ConfigError` naming the
-dotted key (and the closest valid key for a typo).
+Every constant of the method (docs/method.md sections 4-12) is a field here
+with its default; ``configs/default.yaml`` lists the same keys and values with
+their docs/method.md sections. A configuration is built from the defaults,
+then YAML files, then ``key=value`` overrides, and is validated as a whole: an
+unknown key, a wrong type or an out-of-range value raises :class:`ConfigError`
+naming the dotted key (and the closest valid key for a typo).
 
 Example:
     >>> cfg = load_config(overrides=["ekf.acc_rot=0.02"])
@@ -61,7 +61,7 @@ def _f(default: Any, *, lo: float | None = None, hi: float | None = None,
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """Person model of SPEC section 1 (Fig. 2), metres."""
+    """Person model of docs/method.md section 4.2 (Fig. 2), metres."""
 
     head_w: float = _f(0.16, lo=0, lo_open=True, doc="head box width")
     head_h: float = _f(0.24, lo=0, lo_open=True, doc="head box height")
@@ -78,7 +78,7 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class StateConfig:
-    """State of SPEC section 2: which of the 6 pose components the filter estimates."""
+    """State of docs/method.md section 4.3: which of the 6 pose components the filter estimates."""
 
     free: tuple[str, ...] = _f(("ry", "tx", "ty", "tz"),
                                choices=("rx", "ry", "rz", "tx", "ty", "tz"),
@@ -93,20 +93,20 @@ class EKFConfig:
     acc_trans: float = _f(0.01, lo=0, doc="acceleration std, m/frame^2")
     acc_trans_unobserved: float = _f(0.003, lo=0,
                                      doc="acceleration std of the translation, m/frame^2, for a hypothesis "
-                                         "with no observation on the previous frame (acc_trans: SPEC (9))")
+                                         "with no observation on the previous frame (first = acc_trans, plain (9))")
     acc_rot_unobserved: float = _f(0.005, lo=0,
                                    doc="acceleration std of the rotation, rad/frame^2, for a hypothesis "
-                                       "with no observation on the previous frame (acc_rot: SPEC (9))")
+                                       "with no observation on the previous frame (first = acc_rot, plain (9))")
     vertical_rate_decay: float = _f(1.0, lo=0, hi=1,
                                     doc="the t_y rate is multiplied by this at each prediction (9) "
-                                        "(1: constant velocity, SPEC)")
+                                        "(1: constant velocity, as first written)")
     vertical_rate_decay_unobserved: float = _f(0.65, lo=0, hi=1,
                                                doc="the same for a hypothesis with no observation on the "
-                                                   "previous frame (1: vertical_rate_decay, SPEC (9))")
+                                                   "previous frame (1: vertical_rate_decay, as first written, (9))")
     height_return_unobserved: float = _f(0.5, lo=0, hi=1, lo_open=True,
                                          doc="a hypothesis with no observation on the last "
                                              "height_return_after frames keeps this share of its predicted "
-                                             "t_y's offset from its mean height (1: off, SPEC (9))")
+                                             "t_y's offset from its mean height (1: off, as first written, (9))")
     height_return_after: int = _f(2, lo=1, hi=10_000, doc="frames in a row without observation before the height returns")
     height_mean_weight: float = _f(0.1, lo=0, hi=1, lo_open=True,
                                    doc="weight of the filtered t_y of an observed frame in the mean height "
@@ -123,7 +123,7 @@ class EKFConfig:
 
 @dataclass(frozen=True)
 class MatchingConfig:
-    """SAD flow and disparity of SPEC section 3, (16)-(18)."""
+    """SAD flow and disparity of docs/method.md section 5, (16)-(18)."""
 
     sad_window: int = _f(7, lo=1, hi=127, doc="SAD window W (odd; matching.compile takes at most 45)")
     d_max: int = _f(128, lo=0, hi=2048, doc="largest disparity at reference_width")
@@ -133,8 +133,8 @@ class MatchingConfig:
     subpixel: bool = _f(True, doc="sub-pixel refinement (flow: parabola; disparity: disparity_subpixel)")
     disparity_subpixel: str = _f("equiangular", choices=("parabola", "equiangular"),
                                  doc="sub-pixel fit of the disparity through the two neighbouring costs: a "
-                                     "parabola (SPEC 3) or equiangular lines (less pixel-locking on SAD's "
-                                     "V-shaped costs; docs/tracking.md)")
+                                     "parabola (first choice) or equiangular lines (less pixel-locking on SAD's "
+                                     "V-shaped costs; docs/notes/2026-12-13-rotate-depth-bias.md)")
     c_v: float = _f(2.0, lo=0, doc="(16) flow contrast threshold")
     c_d: float = _f(0.5, lo=0, doc="(17) disparity contrast threshold")
     k_v: float = _f(50.0, lo=0, lo_open=True, doc="(18) flow variance numerator")
@@ -155,7 +155,7 @@ class MatchingConfig:
 
 @dataclass(frozen=True)
 class RegionConfig:
-    """Target region of SPEC section 5, (3)-(8)."""
+    """Target region of docs/method.md section 8, (3)-(8)."""
 
     prior: str = _f("cubature", choices=("cubature", "mc"), doc="prior (6) evaluation")
     cubature_w0: float = _f(0.2, lo=0, hi=1, doc="weight of the mean point")
@@ -168,7 +168,8 @@ class RegionConfig:
     partial: str = _f("prior", choices=("prior", "marginal"),
                       doc="a pixel with some components invalid: keeps its prior, or uses the valid ones")
     prior_max: float = _f(0.9, lo=0, hi=1, lo_open=True,
-                          doc="cap on the prior (6), (1: none, SPEC); below 1 observations can take a pixel out of S_t")
+                          doc="cap on the prior (6), (1: none, as first written); below 1 observations can take "
+                              "a pixel out of S_t")
     obs_var_scale: float = _f(0.05, lo=0, hi=1, lo_open=True,
                               doc="W_i of the likelihood (5) is max(scale x (18), var_min); the EKF keeps (18)")
     window_fill: float = _f(0.6, lo=0, hi=1,
@@ -177,37 +178,29 @@ class RegionConfig:
 
 @dataclass(frozen=True)
 class ShapeConfig:
-    """Shape observations of SPEC section 6."""
+    """Shape observations of docs/method.md section 9."""
 
     n_shoulder_rows: int = _f(5, lo=2, hi=64, doc="N_S rows around the shoulder line")
     gap: int = _f(2, lo=0, hi=64, doc="largest gap bridged in a run, px")
     var_floor: float = _f(4.0, lo=0, lo_open=True, doc="variance floor, px^2 (about the SAD outline fattening)")
     n_top: int = _f(3, lo=1, hi=64, doc="N_t: pixels needed on the vertex row")
-    occl_ratio: float = _f(0.8, lo=0, hi=1, doc="occluded if fewer of the silhouette are in S_t (SPEC 0.5)")
-    occl_front_ratio: float = _f(0.3, lo=0, hi=1, doc="occluded if more see a nearer disparity (SPEC 0.3); "
-                                                         "behind an occluder (shape.update_region)")
+    occl_ratio: float = _f(0.8, lo=0, hi=1, doc="occluded if fewer of the observed silhouette agree with the target (first: "
+                                                  "fewer in S_t, 0.5)")
+    occl_front_ratio: float = _f(0.3, lo=0, hi=1, doc="occluded if more see a nearer disparity (first 0.3); "
+                                                         "behind an occluder (occlusion.update_region)")
     occl_sigma: float = _f(3.0, lo=0, doc="sigmas for 'nearer than predicted'")
-    occl_front_var: str = _f("observation", choices=("prediction", "innovation", "observation"),
-                             doc="variance of 'nearer than predicted': H X~ H^T, plus V_d^2, or V_d^2 alone")
-    occl_basis: str = _f("likely", choices=("all", "observed", "likely"),
-                         doc="occlusion shares over all silhouette pixels (SPEC) or the observed ones; "
-                             "'likely': seen = observed and each cue within occl_sigma of the prediction")
-    occl_pixels: str = _f("likely", choices=("region", "observed", "likely"),
-                          doc="pixels of an occluded hypothesis that enter (11): all of S_t (SPEC), the observed "
-                              "ones not in front, or behind an occluder of those the ones whose every cue is "
-                              "within occl_sigma of the prediction (shape.update_region)")
     occl_predict_ratio: float = _f(0.2, lo=0, hi=1,
                                    doc="occluded, not behind an occluder, and more of the silhouette in front: "
                                        "prediction only (1: never)")
     occl_min_seen: float = _f(0.2, lo=0, hi=1,
-                              doc="occluded (behind an occluder with occl_pixels = likely) and less of the "
+                              doc="occluded (behind an occluder) and less of the "
                                   "observed silhouette seen as the target: prediction only (0: never)")
     merge_ratio: float = _f(1.3, lo=1, doc="merged if W_s exceeds this x predicted")
 
 
 @dataclass(frozen=True)
 class CandidateConfig:
-    """Candidates of SPEC section 8, (14)-(15)."""
+    """Candidates of docs/method.md section 11, (14)-(15)."""
 
     vicinity_deg: float = _f(10.0, lo=0, hi=90, doc="vicinity of an extremum of W_s(r_y)")
     elim_frames: int = _f(5, lo=1, hi=1000, doc="frames over the ratio before elimination")
@@ -231,7 +224,7 @@ class CandidateConfig:
 
 @dataclass(frozen=True)
 class InitConfig:
-    """Initialisation of SPEC section 9."""
+    """Initialisation of docs/method.md section 12."""
 
     init_flow: float = _f(1.0, lo=0, doc="moving if |flow| exceeds this, px/frame")
     init_disp: float = _f(3.0, lo=0, doc="|d - Z_m| below this joins S_0, px")
@@ -255,7 +248,7 @@ class InitConfig:
 
 @dataclass(frozen=True)
 class Config:
-    """The whole configuration; sections as in SPEC.md."""
+    """The whole configuration; sections as in docs/method.md."""
 
     device: str = _f("cpu", choices=("cpu", "cuda", "auto"), doc="where tensors are made")
     model: ModelConfig = field(default_factory=ModelConfig)

@@ -10,7 +10,7 @@ The layout (documented in ``docs/dataset.md``)::
       init.yaml                  optional: targets: [{id: 1, box: [x0, y0, x1, y1]}]
       meta.yaml                  optional: free mapping (scenario, seed, target, renderer)
       gt/                        optional ground truth
-        states.csv               frame, person, the 12-D state of SPEC section 2
+        states.csv               frame, person, the 12-D state of docs/method.md section 4.3
         mask/000000.png          16-bit (or 8-bit) person id, 0 = background
         depth/000000.npy         float32 metres, inf where no surface
         disparity/000000.npy     float32 px, 0 = unknown (or KITTI 16-bit .png)
@@ -19,7 +19,7 @@ The layout (documented in ``docs/dataset.md``)::
 :func:`write_dataset` writes a folder atomically, :func:`read_dataset` validates
 one and returns a lazy :class:`Sequence`, :func:`find_datasets` expands folder
 trees, and :class:`BatchReader` yields ``(B, H, W)`` float32 image batches over
-sequences of different lengths with a validity mask (SPEC section 0).
+sequences of different lengths with a validity mask (docs/method.md section 3).
 
 Every problem with a folder raises :class:`DatasetError` whose message names the
 file and what is wrong with it.
@@ -155,7 +155,7 @@ class Calibration:
         cx, cy: principal point of the left (reference) camera in pixels.
         baseline: stereo baseline in metres (the right camera at ``+baseline`` along x).
         Q_cw: ``(4, 4)`` float64 camera-to-world transform of the left camera
-            (world Y up, floor the XZ plane; SPEC section 0).
+            (world Y up, floor the XZ plane; docs/method.md section 4.1).
 
     Raises:
         DatasetError: for a non-positive or non-finite ``f`` or ``baseline``, a
@@ -283,7 +283,7 @@ class FrameTruth:
     """Ground truth of one frame (``gt/``).
 
     Attributes:
-        states: person id -> ``(12,)`` float64 state (SPEC section 2), persons in view.
+        states: person id -> ``(12,)`` float64 state (docs/method.md section 4.3), persons in view.
         mask: ``(H, W)`` uint16 person id per pixel, 0 = background.
         depth: ``(H, W)`` float32 metres (left camera Z), ``inf`` where no surface.
         disparity: ``(H, W)`` float32 pixels, 0 where unknown.

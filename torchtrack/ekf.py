@@ -1,4 +1,4 @@
-"""Extended Kalman filter of SPEC sections 2 and 7, Eqs. (9)-(13) and (15).
+"""Extended Kalman filter of docs/method.md sections 6 and 10, Eqs. (9)-(13) and (15).
 
 The filter runs on the free state ``x = [q_free, q_dot_free]`` (``n = 2 n_free``):
 the free pose components of ``cfg.state.free`` in the canonical order
@@ -40,17 +40,17 @@ Example:
 """
 from __future__ import annotations
 
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
 
 from torchtrack.config import Config
+from torchtrack.state import free_pose_names
 
 __all__ = [
     "GaussianState",
     "UpdateResult",
-    "free_pose_names",
     "innovation",
     "mean_ratio",
     "motion_model",
@@ -58,13 +58,9 @@ __all__ = [
     "return_to_level",
     "update_level",
     "update_information",
-    "gate",
     "within_gate",
-    "observation_stride_mask",
+    "stride_mask",
 ]
-
-_POSE_ORDER = ("rx", "ry", "rz", "tx", "ty", "tz")
-
 
 class GaussianState(NamedTuple):
     """A batch of Gaussian states: ``mean (..., n)``, ``cov (..., n, n)``.
@@ -121,19 +117,6 @@ class UpdateResult(NamedTuple):
     state: GaussianState
     criterion: Tensor
     n_obs: Tensor
-
-
-def free_pose_names(free: Sequence[str]) -> tuple[str, ...]:
-    """Free pose components in the order of the state vector (canonical order).
-
-    Example:
-        >>> free_pose_names(("tz", "ry", "tx", "ty"))
-        ('ry', 'tx', 'ty', 'tz')
-    """
-    unknown = [c for c in free if c not in _POSE_ORDER]
-    if unknown:
-        raise ValueError(f"unknown state components {unknown}; valid: {list(_POSE_ORDER)}")
-    return tuple(c for c in _POSE_ORDER if c in free)
 
 
 def motion_model(cfg: Config, n_free: int | None = None, dtype: torch.dtype | None = None,
@@ -222,7 +205,7 @@ def return_to_level(state: GaussianState, index: int, level: Tensor, keep: float
                     where: Tensor) -> GaussianState:
     """Mean reversion of one component of a prediction: ``x[index] <- level + keep (x[index] - level)``.
 
-    **[choice]** beyond SPEC (9)-(10), whose constant-velocity prediction it follows. Applied
+    **[choice]** beyond Eqs. (9)-(10), whose constant-velocity prediction it follows. Applied
     where ``where`` holds; the covariance is left as predicted (wider than the linear map's
     ``keep^2``, so the prediction is not made surer than (10) made it). The tracker uses it
     for a hidden walker's height, which bobs about a mean instead of trending
@@ -292,7 +275,7 @@ def _redo_in_float64(state: GaussianState, Hm: Tensor, w_inv: Tensor, rm: Tensor
                      mean_post: Tensor, cov_post: Tensor) -> tuple[Tensor, Tensor]:
     """The elements ``bad`` of the update again, in float64 and through an eigen-decomposition.
 
-    **[choice]** (SPEC 7) ``I + L^T J L`` is never below the identity, but a hypothesis that
+    **[choice]** (docs/method.md section 10) ``I + L^T J L`` is never below the identity, but a hypothesis that
     has drifted somewhere degenerate (tens of centimetres in front of the camera, where the
     Jacobians reach thousands of pixels per metre) gives it a condition number beyond 1e8;
     in float32 round-off then makes it indefinite, so that the factorisation fails and would
@@ -434,38 +417,23 @@ def update_restricted(state: GaussianState, H: Tensor, W: Tensor, residual: Tens
     return GaussianState(torch.where(keep, mean, state.mean), torch.where(keep.unsqueeze(-1), new_cov, cov))
 
 
-def gate(state: GaussianState, H: Tensor, W_diag: Tensor, residual: Tensor, valid: Tensor,
-         sigma: float) -> Tensor:
-    """Validation gate: keep scalar observations whose residual is within ``sigma`` innovation stds.
+def within_gate(r2: Tensor, innov: Tensor, valid: Tensor, sigma: float) -> Tensor:
+    """Validation gate: ``valid`` without the observations beyond ``sigma`` innovation stds.
 
-    **[choice]** (SPEC 7) the pixels of ``S_t`` are not all the target's, and SAD
+    **[choice]** (docs/method.md section 10) the pixels of ``S_t`` are not all the target's, and SAD
     matching has gross errors (a wrong disparity of a few pixels is metres of
     depth); a Gaussian update lets a few of them drag the state. Observation
     ``i`` is kept where ``r_i^2 <= sigma^2 (H_i X~ H_i^T + W_i)``, its own
-    innovation variance, so the gate widens with the prediction's uncertainty.
-    ``sigma <= 0`` keeps everything.
-
-    Args:
-        state: prediction ``(..., n)``, ``(..., n, n)``.
-        H, W_diag, residual, valid: as in :func:`update_information`.
-        sigma: gate width in standard deviations.
-
-    Returns:
-        ``(..., M)`` bool, ``valid`` with the outliers removed.
+    innovation variance (``r2`` and ``innov`` of :func:`innovation`), so the gate widens
+    with the prediction's uncertainty. ``sigma <= 0`` keeps everything.
 
     Example:
         >>> s = GaussianState(torch.zeros(1), torch.eye(1))
-        >>> H = torch.ones(2, 1); W = torch.ones(2)
-        >>> gate(s, H, W, torch.tensor([1.0, 9.0]), torch.tensor([True, True]), 3.0).tolist()
+        >>> valid = torch.tensor([True, True])
+        >>> r2, v = innovation(s, torch.ones(2, 1), torch.ones(2), torch.tensor([1.0, 9.0]), valid)
+        >>> within_gate(r2, v, valid, 3.0).tolist()
         [True, False]
     """
-    if sigma <= 0:
-        return valid
-    return within_gate(*innovation(state, H, W_diag, residual, valid), valid, sigma)
-
-
-def within_gate(r2: Tensor, innov: Tensor, valid: Tensor, sigma: float) -> Tensor:
-    """:func:`gate` from the innovations of :func:`innovation` (``sigma <= 0``: ``valid``)."""
     return valid & (r2 <= sigma * sigma * innov) if sigma > 0 else valid
 
 
@@ -473,7 +441,7 @@ def innovation(state: GaussianState, H: Tensor, W_diag: Tensor, residual: Tensor
                valid: Tensor) -> tuple[Tensor, Tensor]:
     """``(r_i^2, H_i X~ H_i^T + W_i)`` per scalar observation (``r_i^2 = 0`` where not ``valid``).
 
-    The squared residual and its innovation variance: :func:`gate` keeps the observations
+    The squared residual and its innovation variance: :func:`within_gate` keeps the observations
     with ``r_i^2 <= sigma^2`` times the variance, :func:`mean_ratio` averages their ratio.
 
     Example:
@@ -497,19 +465,19 @@ def mean_ratio(r2: Tensor, innov: Tensor, valid: Tensor) -> Tensor:
     return ratio.sum(-1) / n.clamp(min=1).to(r2.dtype)
 
 
-def observation_stride_mask(height: int, width: int, stride: int,
-                            device: torch.device | str | None = None) -> Tensor:
-    """Pixels used as observations, ``(height, width)`` bool: every ``stride``-th in x and y.
+def stride_mask(u: Tensor, v: Tensor, stride: int) -> Tensor:
+    """Pixels used as observations: those at image columns ``u`` and rows ``v`` (integer tensors of one
+    shape) on every ``stride``-th column and row of the image.
 
     **[choice]** SAD windows overlap, so neighbouring pixel observations are not
-    independent; ``cfg.ekf.obs_stride`` (default 2) thins them (SPEC section 7).
+    independent; ``cfg.ekf.obs_stride`` (default 2) thins them (docs/method.md section 10). The grid
+    is the image's, so the choice of pixels does not depend on where a window sits.
 
     Example:
-        >>> observation_stride_mask(3, 4, 2).int().tolist()
+        >>> v, u = torch.meshgrid(torch.arange(3), torch.arange(4), indexing="ij")
+        >>> stride_mask(u, v, 2).int().tolist()
         [[1, 0, 1, 0], [0, 0, 0, 0], [1, 0, 1, 0]]
     """
     if stride < 1:
         raise ValueError(f"stride must be >= 1, got {stride}")
-    rows = torch.arange(height, device=device) % stride == 0
-    cols = torch.arange(width, device=device) % stride == 0
-    return rows[:, None] & cols[None, :]
+    return (u % stride == 0) & (v % stride == 0)

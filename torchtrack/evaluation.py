@@ -54,18 +54,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["wrap_angle", "heading_error_deg", "position_error_m", "correct_candidate", "candidate_choice",
+from torchtrack.state import wrap_angle
+
+__all__ = ["heading_error_deg", "position_error_m", "correct_candidate", "candidate_choice",
            "candidate_is_correct", "correct_frames", "lost_frames", "failure_frame", "track_metrics",
            "pool_metrics", "LOST_M", "SAME_DEG", "RECOVER_FRAMES"]
 
 LOST_M = 0.30
 SAME_DEG = 10.0
 RECOVER_FRAMES = 10
-
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Angles wrapped into ``(-pi, pi]``."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2 * np.pi)
 
 
 def heading_error_deg(ry_est: np.ndarray, ry_gt: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Initialisation of SPEC section 9: the first states of every target from the first frame pair.
+"""Initialisation of docs/method.md section 12: the first states of every target from the first frame pair.
 
 The camera is static in the first frame pair, so the moving pixels belong to
 persons. Per target ``b``:
@@ -17,11 +17,11 @@ persons. Per target ``b``:
    **[choice]** (``depth_estimate``) ``mode``: the ``Z_m`` gathering the most
    pixels of ``S_v`` within ``init_disp`` (the mean of those pixels), robust to
    the background that a rectangle or the SAD windows bring in; ``mean``: the
-   SPEC's plain mean over ``S_v``.
+   plain mean over ``S_v`` (first choice).
 3. ``l_0`` = the uppermost row of ``S_0`` with more than ``N_t`` pixels. With the
    visible-surface depth ``Z_s = f b / Z_m``, the shoulder line lies
    ``f (head_h + neck + shoulder_dy) / Z_s`` rows lower; ``W_s`` and ``p_s`` are
-   measured there as in SPEC 6 (:func:`torchtrack.shape.measure_shoulder`, run
+   measured there as in docs/method.md section 9 (:func:`torchtrack.shape.measure_shoulder`, run
    centred on the head's mean column), the vertex ``L_t`` in the head band
    ``p_s.x +- f head_w / (2 Z_s)`` and ``p_B = (p_s.x, L_t + d_tc)`` with
    ``d_tc = f (head_h + neck + torso_h / 2) / Z_s``. A second pass takes these
@@ -82,11 +82,11 @@ import torch
 from torch import Tensor
 
 from torchtrack.camera import Camera, back_project, check_camera, project, scale_world, transform_points
-from torchtrack.candidates import extrema_of_width, wrap_angle
+from torchtrack.candidates import extrema_of_width
 from torchtrack.config import Config, ModelConfig
-from torchtrack.ekf import GaussianState, free_pose_names
+from torchtrack.ekf import GaussianState
 from torchtrack.person import cast_person, shoulder, shoulder_width_curve, vertex_image
-from torchtrack.rigid import to_free
+from torchtrack.state import free_pose_names, to_free, wrap_angle
 from torchtrack.shape import measure_shoulder, measure_vertex
 from torchtrack.window import image_boxes
 
@@ -240,7 +240,7 @@ def _first_row(mask: Tensor, n_top: int) -> tuple[Tensor, Tensor]:
 
 def heading_solutions(cam: Camera, q: Tensor, width: Tensor, model: ModelConfig,
                       samples: int = 360) -> tuple[Tensor, Tensor]:
-    """Every ``r_y`` in ``(-pi, pi]`` with ``W_s(r_y) = width`` at the poses ``q`` (SPEC 9, (A.4)).
+    """Every ``r_y`` in ``(-pi, pi]`` with ``W_s(r_y) = width`` at the poses ``q`` (docs/method.md section 12, (A.4)).
 
     Args:
         cam: ``(B,)`` cameras.
@@ -354,7 +354,7 @@ def _surface_offset(cam: Camera, q: Tensor, rays: Tensor, model: ModelConfig) ->
 def initialise(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp_valid: Tensor,
                cfg: Config, boxes: Tensor | None = None, model: ModelConfig | None = None, *,
                has_box: Tensor | None = None) -> Initialisation:
-    """Initial candidate states of ``B`` targets from their first frame pair (SPEC 9).
+    """Initial candidate states of ``B`` targets from their first frame pair (docs/method.md section 12).
 
     Args:
         cam: ``(B,)`` cameras, one per target.

@@ -1,4 +1,4 @@
-"""SAD optical flow and stereo disparity with validity and variances (SPEC section 3).
+"""SAD optical flow and stereo disparity with validity and variances (docs/method.md section 5).
 
 The first stage of the pipeline: for ``B`` sequences at once, the disparity
 between the left and right images and the optical flow from frame ``t-1`` to
@@ -117,7 +117,7 @@ class FlowResult(NamedTuple):
 
 
 class MatchResult(NamedTuple):
-    """Both observations of one frame (SPEC section 3, "Output per frame")."""
+    """Both observations of one frame (docs/method.md section 5, "Output per frame")."""
 
     flow: torch.Tensor
     flow_valid: torch.Tensor
@@ -259,7 +259,7 @@ def _clip(f_x: torch.Tensor, cap: float) -> torch.Tensor:
 def corner_strength(image: torch.Tensor, window: int, window_max=None) -> torch.Tensor:
     """Largest Shi-Tomasi response (kornia ``gftt_response``) within the window around each pixel.
 
-    The corner test of SPEC section 3: flow is invalid where this is below ``c_corner``.
+    The corner test of docs/method.md section 5: flow is invalid where this is below ``c_corner``.
 
     Args:
         image: ``(B, H, W)`` float32 in [0, 255].
@@ -656,7 +656,7 @@ def _parabola(lo: torch.Tensor, mid: torch.Tensor, hi: torch.Tensor) -> torch.Te
 def _equiangular(lo: torch.Tensor, mid: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
     """Vertex offset of the two lines of opposite slopes through ``(-1, lo), (0, mid), (1, hi)``.
 
-    SPEC 3's sub-pixel refinement, **[choice]** for the disparity
+    The sub-pixel refinement of docs/method.md section 5, **[choice]** for the disparity
     (``matching.disparity_subpixel``). The equiangular (V) fit of Shimizu and
     Okutomi: a SAD cost is V-shaped near its minimum, and a parabola through it
     pulls the vertex towards the integer disparity (pixel-locking: a true offset of 0.3 px comes out as 0.21). The

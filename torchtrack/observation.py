@@ -1,13 +1,13 @@
-"""Predicted observations of SPEC section 4 (the paper's Appendix, (A.1)-(A.5)) and their Jacobians.
+"""Predicted observations of docs/method.md section 7 (the paper's Appendix, (A.1)-(A.5)) and their Jacobians.
 
 Per pixel ``i`` of a hypothesis' window, at the free state ``x`` (pose ``q`` and
-rates ``q_dot``, mapped to 12-D by :func:`torchtrack.rigid.to_full`):
+rates ``q_dot``, mapped to 12-D by :func:`torchtrack.state.to_full`):
 
 - (A.2) the ray through the pixel is cast at the model posed by ``q``
   (:func:`torchtrack.person.cast_person`): ``P_ic = (x_i Z_ic / f, y_i Z_ic / f, Z_ic)``
   and ``P_ib = Q_bw^{-1} Q_cw P_ic``. A ray that misses the model takes its
   crossing with the vertical plane through ``O_b`` facing the camera
-  (SPEC section 4 **[choice]**), so that everything below is defined on the
+  (docs/method.md section 7 **[choice]**), so that everything below is defined on the
   whole window.
 - (A.1) the point's velocity ``P'_ic = Q_cw^{-1} Q'_bw P_ib`` (``Q'_bw`` from
   ``q_dot``, :func:`torchtrack.rigid.pose_matrix_rate`) gives the flow from
@@ -36,7 +36,7 @@ precision):
   distance per pixel by the quotient rule.
 - ``jacobian="autodiff"``: forward-mode autodiff (``torch.func.jvp`` over the
   ``n`` basis tangents, vmapped) through the whole composition, ray casting
-  included, as SPEC section 4 describes.
+  included, as docs/method.md section 7 describes.
 
 Everything is batched over ``(B, K)`` and the window's pixels: the ``B * K``
 hypotheses are flattened into the camera batch (each hypothesis has its own
@@ -70,13 +70,12 @@ from torch import Tensor
 from torch.func import jvp, vmap
 
 from torchtrack.camera import Camera, rigid_inverse
-from torchtrack.candidates import wrap_angle
 from torchtrack.config import Config, ModelConfig
-from torchtrack.ekf import free_pose_names
 from torchtrack.person import (_EPS as _PLANE_EPS, PART_HEAD, PART_LEFT, PART_RIGHT, PART_TORSO, _fallback_plane,
                                body_origin_image, body_to_camera, cast_person, head_corners, shoulder,
                                shoulder_width_curve, vertex_image)
-from torchtrack.rigid import free_indices, rotation_matrix, rotation_matrix_rate, to_full
+from torchtrack.rigid import rotation_matrix, rotation_matrix_rate
+from torchtrack.state import free_indices, free_pose_names, to_full, wrap_angle
 from torchtrack.window import Window
 
 __all__ = ["PixelPrediction", "ShapePrediction", "predict_pixels", "predict_shape", "ry_width_curve",
@@ -86,7 +85,7 @@ _TINY = 1e-12
 
 
 class PixelPrediction(NamedTuple):
-    """Predicted per-pixel observations of every hypothesis (SPEC section 4).
+    """Predicted per-pixel observations of every hypothesis (docs/method.md section 7).
 
     Attributes:
         h: ``(B, K, Hc, Wc, 3)`` predicted ``(u, v, d)``: flow from ``t-1`` to ``t``
@@ -369,10 +368,10 @@ def _shape_h(cam: Camera, q: Tensor, model: ModelConfig) -> Tensor:
 def predict_shape(cam: Camera, mean: Tensor, cfg: Config) -> ShapePrediction:
     """Predicted shoulder width (A.4) and body origin (A.5) with their Jacobians, and the image guides.
 
-    ``W_s`` is the exact tangent form **[choice]** (SPEC (A.4); the paper's
+    ``W_s`` is the exact tangent form **[choice]** (Eq. (A.4); the paper's
     small-angle form is :attr:`torchtrack.person.Shoulder.width_small_angle`).
     ``shoulder_row``/``shoulder_centre``, ``head_band`` and ``d_tc`` tell the shape
-    stage (SPEC section 6) where to look.
+    stage (docs/method.md section 9) where to look.
 
     Args:
         cam: ``(B,)`` cameras.
@@ -479,7 +478,7 @@ def ry_width_curve(cam: Camera, mean: Tensor, cfg: Config, grid: Tensor) -> Tens
 
     The other pose components are those of ``mean``; ``grid`` is ``(G,)`` or
     ``(B, K, G)`` values of ``r_y`` in radians. Used by the candidates stage
-    (SPEC section 8) for the extrema of ``W_s(r_y)``.
+    (docs/method.md section 11) for the extrema of ``W_s(r_y)``.
 
     Example:
         >>> import math, torch

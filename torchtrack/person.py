@@ -1,7 +1,7 @@
-"""The person model of SPEC section 1 (Fig. 2), rendered by exact ray casting.
+"""The person model of docs/method.md section 4.2 (Fig. 2), rendered by exact ray casting.
 
 The body frame b has its origin ``O_b`` at the torso centre, ``Y_b`` up, ``X_b``
-along the shoulder axis and ``Z_b`` out of the chest (SPEC section 0). In it:
+along the shoulder axis and ``Z_b`` out of the chest (docs/method.md section 4.1). In it:
 
 - torso box: ``|x| <= torso_w/2, |y| <= torso_h/2, |z| <= r``;
 - left / right cylinders: radius ``r``, vertical axes at ``x = -torso_w/2`` /
@@ -20,7 +20,7 @@ Everything is batched: cameras ``(B,)``, poses ``(B, K, 6)``, rays
 hypotheses or pixels, on the inputs' device. The functions are built from
 ``torch.where``/``min`` and elementwise maths only, so they are differentiable in
 ``q`` under ``torch.func.jacfwd`` and ``vmap`` (needed for the Jacobians of the
-predicted observations, SPEC section 4).
+predicted observations, docs/method.md section 7).
 
 Example:
     >>> import torch
@@ -95,7 +95,7 @@ class PersonHit(NamedTuple):
 
     Where ``hit`` is False, ``depth``, ``point_c`` and ``point_b`` are those of the
     ray's crossing with the vertical plane through ``O_b`` facing the camera
-    (SPEC section 4 **[choice]**), so that (A.1)-(A.3) are defined everywhere; a
+    (docs/method.md section 7 **[choice]**), so that (A.1)-(A.3) are defined everywhere; a
     ray that does not cross that plane in front of the camera takes the point at
     the distance of ``O_b``. All values are finite.
     """
@@ -138,7 +138,7 @@ class Vertex(NamedTuple):
         depth: ``Z_c`` of the vertex point.
         d_tc: image vertical distance ``v_B - v`` from that row down to the
             projected ``O_b`` (positive for an upright person), so that
-            ``p_B.y = L_t + d_tc`` (SPEC section 6).
+            ``p_B.y = L_t + d_tc`` (docs/method.md section 9).
     """
 
     uv: Tensor
@@ -290,7 +290,7 @@ def _plane_crossing(normal_c: Tensor, o_c: Tensor, rays: Tensor) -> Tensor:
 
 
 def cast_person(cam: Camera, q: Tensor, rays: Tensor, model: ModelConfig) -> PersonHit:
-    """Cast camera-frame rays at the person model posed by ``q`` (SPEC section 1, (A.2)).
+    """Cast camera-frame rays at the person model posed by ``q`` (docs/method.md section 4.2, (A.2)).
 
     A ray ``s d`` (``s > 0``, from the camera centre) is moved into the body frame
     by ``Q_cb = Q_bw^{-1} Q_cw`` and intersected exactly with the head box, the
@@ -455,7 +455,7 @@ def render_person(cam: Camera, q: Tensor, model: ModelConfig, height: int, width
 
     Returns:
         :class:`PersonHit` with fields ``(B, K, H, W[, 3])``; ``hit`` is the
-        silhouette ``R(x)`` (SPEC section 1).
+        silhouette ``R(x)`` (docs/method.md section 4.2).
 
     Example:
         >>> import torch
@@ -573,8 +573,8 @@ def shoulder_width_curve(cam: Camera, q: Tensor, model: ModelConfig, ry_grid: Te
                          *, small_angle: bool = False) -> Tensor:
     """``W_s(r_y)`` at each pose's translation and other rotations: ``(B, K, G)`` pixels.
 
-    Used to find the extrema ``M_t`` of SPEC section 8 (maxima near frontal and back
-    views, minima near side views) and the initial ``r_y`` of section 9. Near a
+    Used to find the extrema ``M_t`` of docs/method.md section 11 (maxima near frontal and back
+    views, minima near side views) and the initial ``r_y`` of section 12. Near a
     side view the exact form is flat over ``~2 r / Z`` rad, where one circle hides
     the other (constant to ~1e-3 px, with a tiny maximum at the exact side view
     of a centred body): a grid finer than that can report three extrema there,
@@ -629,7 +629,7 @@ def body_origin_image(cam: Camera, q: Tensor) -> tuple[Tensor, Tensor]:
 
 
 def vertex_image(cam: Camera, q: Tensor, model: ModelConfig) -> Vertex:
-    """The projected vertex (top of the head) and ``d_tc`` (SPEC section 1).
+    """The projected vertex (top of the head) and ``d_tc`` (docs/method.md section 4.2).
 
     Args:
         cam: ``(B,)`` cameras.

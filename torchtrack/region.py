@@ -1,4 +1,4 @@
-"""The target region of SPEC section 5: prior (6), likelihood (4)-(5), posterior (3), (7)-(8).
+"""The target region of docs/method.md section 8: prior (6), likelihood (4)-(5), posterior (3), (7)-(8).
 
 For each hypothesis and each pixel ``p_i`` of its window:
 
@@ -39,7 +39,7 @@ from torch import Tensor
 from torchtrack.camera import Camera, back_project
 from torchtrack.config import Config
 from torchtrack.person import silhouette
-from torchtrack.rigid import to_full
+from torchtrack.state import to_full
 from torchtrack.window import Window, cubature_points
 
 __all__ = ["prior", "window_rays", "posterior", "likelihood_variance", "cue_mask", "uniform_ranges",
@@ -120,7 +120,8 @@ def likelihood_variance(obs_var: Tensor, cfg: Config) -> Tensor:
 
     The matcher's variance (18), ``k / s``, is kept for the EKF update (11), where the
     pixels' errors are correlated over the SAD window; the target/background test of a
-    single pixel uses it scaled by ``cfg.region.obs_var_scale`` (evidence in docs/tracking.md).
+    single pixel uses it scaled by ``cfg.region.obs_var_scale`` (evidence in
+    docs/notes/2026-12-13-region-obs-var-scale.md).
     """
     scale = cfg.region.obs_var_scale
     return obs_var if scale == 1.0 else (obs_var * scale).clamp_min(cfg.matching.var_min)
@@ -142,8 +143,9 @@ def posterior(prior: Tensor, obs: Tensor, obs_valid: Tensor, obs_var: Tensor, h:
         flow_range, disp_range: ``a`` and ``b`` of the uniform (8).
         cues: ``both``, ``flow`` or ``disparity``.
         partial: a pixel with some of the cues' components invalid: ``marginal`` uses the
-            valid ones (SPEC 5), ``prior`` keeps its prior (**[choice]**, the default of
-            ``cfg.region.partial``: see docs/tracking.md for the evidence).
+            valid ones (first choice), ``prior`` keeps its prior (**[choice]**, the default of
+            ``cfg.region.partial``: evidence in docs/method.md section 16.4; ``marginal`` with the
+            prior cap: docs/notes/2026-12-13-prior-cap.md).
 
     Returns:
         ``(B, K, Hc, Wc)`` posterior in ``[0, 1]``.

@@ -1,4 +1,4 @@
-"""Rigid transforms of the state, SPEC Eqs. (1)-(2).
+"""Rigid transforms of the state, Eqs. (1)-(2) (docs/method.md sections 4.1 and 4.3).
 
 The 12-D state is ``x = [q, q_dot]`` with ``q = (r_x, r_y, r_z, t_x, t_y, t_z)``:
 rotation of the body about its origin ``O_b`` and translation of ``O_b`` in the
@@ -8,8 +8,7 @@ looking along world +Z, ``r_y = 0`` shows the person's back and ``r_y = pi``
 their chest (``Z_b`` points out of the chest).
 
 The filter runs on the free components only (``cfg.state.free``; default
-``ry, tx, ty, tz`` and their rates, n = 8): :func:`to_full` and :func:`to_free`
-map between the two layouts.
+``ry, tx, ty, tz`` and their rates, n = 8): the layout is :mod:`torchtrack.state`.
 
 Example:
     >>> import torch
@@ -17,9 +16,6 @@ Example:
     >>> Q = pose_matrix(q)
     >>> Q[:3, 3].tolist()
     [1.0, 0.5, 4.0]
-    >>> idx = free_indices(("ry", "tx", "ty", "tz"))
-    >>> idx
-    [1, 3, 4, 5, 7, 9, 10, 11]
 """
 from __future__ import annotations
 
@@ -28,51 +24,15 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
+from torchtrack.state import STATE_NAMES, free_indices
+
 __all__ = [
-    "POSE_NAMES",
-    "STATE_NAMES",
-    "free_indices",
-    "to_full",
-    "to_free",
     "scale_translation",
     "rotation_matrix",
     "rotation_matrix_rate",
     "pose_matrix",
     "pose_matrix_rate",
 ]
-
-POSE_NAMES = ("rx", "ry", "rz", "tx", "ty", "tz")
-STATE_NAMES = POSE_NAMES + tuple(n + "_dot" for n in POSE_NAMES)
-
-
-def free_indices(free: Sequence[str]) -> list[int]:
-    """Indices into the 12-D state of the free pose components followed by their rates."""
-    unknown = [c for c in free if c not in POSE_NAMES]
-    if unknown:
-        raise ValueError(f"unknown state components {unknown}; valid: {list(POSE_NAMES)}")
-    pose = sorted(POSE_NAMES.index(c) for c in free)
-    return pose + [i + 6 for i in pose]
-
-
-def to_full(x: Tensor, free: Sequence[str], fill: Tensor | None = None) -> Tensor:
-    """12-D states ``(..., 12)`` from free states ``(..., n)``; others taken from ``fill`` (zeros)."""
-    idx = free_indices(free)
-    if x.shape[-1] != len(idx):
-        raise ValueError(f"free state has {x.shape[-1]} components, expected {len(idx)} for {list(free)}")
-    # Out of place (a selection matrix), so that torch.func.vmap/jacfwd can trace through it.
-    select = torch.zeros(len(idx), 12, dtype=x.dtype, device=x.device)
-    select[torch.arange(len(idx)), torch.tensor(idx)] = 1.0
-    full = x @ select
-    if fill is not None:
-        keep = 1.0 - select.sum(0)
-        full = full + fill.to(dtype=x.dtype, device=x.device) * keep
-    return full
-
-
-def to_free(x12: Tensor, free: Sequence[str]) -> Tensor:
-    """Free components ``(..., n)`` of 12-D states ``(..., 12)``."""
-    return x12[..., free_indices(free)]
-
 
 def scale_translation(x12: Tensor, cov: Tensor, free: Sequence[str], scale: Tensor) -> tuple[Tensor, Tensor]:
     """Full states ``(B, K, 12)`` and free covariances ``(B, K, n, n)`` with the translation and its rate times

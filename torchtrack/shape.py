@@ -1,4 +1,4 @@
-"""Shape observations of SPEC section 6: shoulder width, shoulder centre, vertex and ``p_B``.
+"""Shape observations of docs/method.md section 9: shoulder width, shoulder centre, vertex and ``p_B``.
 
 From the target region ``S_t`` of each hypothesis (in its window) this stage
 measures the three shape components of the observation vector (11),
@@ -34,10 +34,9 @@ No shape observation (``used = False``) when, in this order of precedence
 (``reason``):
 
 2. occluded **[choice]**: fewer than ``occl_ratio`` of the predicted
-   silhouette's pixels are in ``S_t``, or more than ``occl_front_ratio`` of
-   them see a valid disparity above ``d~ + occl_sigma sqrt(var)`` (something
-   is in front; ``var`` by ``occl_front_var``, by default the observed
-   disparity's ``V_d^2``: :func:`front_variance`);
+   silhouette's observed pixels agree with the target, or more than
+   ``occl_front_ratio`` of those with a valid disparity see one above
+   ``d~ + occl_sigma sqrt(V_d^2)`` (something is in front): :mod:`torchtrack.occlusion`;
 1. the region failed: fewer than 2 shoulder rows with a run, or no band row
    with more than ``N_t`` pixels;
 3. merged persons: ``W_s > merge_ratio x`` the predicted ``W_s``.
@@ -70,6 +69,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from torchtrack import occlusion
 from torchtrack.config import Config
 from torchtrack.window import Window
 
@@ -85,12 +85,6 @@ __all__ = [
     "shoulder_rows",
     "measure_shoulder",
     "measure_vertex",
-    "in_front",
-    "front_variance",
-    "occlusion_shares",
-    "occlusion",
-    "agrees_with_target",
-    "update_region",
     "observe_shape",
 ]
 
@@ -110,8 +104,9 @@ class ShapeObservation(NamedTuple):
         used: ``(B, K)`` bool, the shape is observed this frame.
         reason: ``(B, K)`` int8, 0 used, 1 region failed, 2 occluded, 3 merged persons.
         front: ``(B, K, Hc, Wc)`` bool, pixels that see something nearer than the target.
-        front_share: ``(B, K)`` share of the silhouette in front (see :func:`occlusion_shares`).
-        seen: ``(B, K)`` share of the silhouette seen as the target (see :func:`occlusion_shares`).
+        front_share: ``(B, K)`` share of the silhouette in front
+            (:func:`torchtrack.occlusion.occlusion_shares`).
+        seen: ``(B, K)`` share of the silhouette seen as the target (the same).
     """
 
     y: Tensor
@@ -205,7 +200,7 @@ def shoulder_rows(shoulder_row: Tensor, n_rows: int) -> Tensor:
 
 def measure_shoulder(region: Tensor, y0: Tensor, x0: Tensor, shoulder_row: Tensor,
                      shoulder_centre: Tensor, cfg: Config) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-    """Shoulder width and centre on the ``N_S`` rows (SPEC 6).
+    """Shoulder width and centre on the ``N_S`` rows (docs/method.md section 9).
 
     Args:
         region: ``(..., Hc, Wc)`` bool ``S_t`` in window coords (False outside the window's ``inside``).
@@ -236,7 +231,7 @@ def measure_shoulder(region: Tensor, y0: Tensor, x0: Tensor, shoulder_row: Tenso
 
 def measure_vertex(region: Tensor, y0: Tensor, x0: Tensor, head_band: Tensor,
                    cfg: Config) -> tuple[Tensor, Tensor, Tensor]:
-    """Vertex row ``L_t`` (image row) and its variance ``V_y^2`` (SPEC 6).
+    """Vertex row ``L_t`` (image row) and its variance ``V_y^2`` (docs/method.md section 9).
 
     Args:
         region: ``(..., Hc, Wc)`` bool.
@@ -266,168 +261,11 @@ def measure_vertex(region: Tensor, y0: Tensor, x0: Tensor, head_band: Tensor,
     return L, var, ok
 
 
-def in_front(disp_obs: Tensor, disp_valid: Tensor, disp_pred: Tensor, disp_var: Tensor, cfg: Config) -> Tensor:
-    """``(...)`` bool: a valid disparity above ``d~ + occl_sigma sqrt(var)``: something nearer than the target."""
-    return disp_valid & (disp_obs > disp_pred + cfg.shape.occl_sigma * disp_var.clamp_min(0).sqrt())
-
-
-def front_variance(spread: Tensor, disp_var_obs: Tensor, disp_valid: Tensor, cfg: Config) -> Tensor:
-    """The variance of "nearer than predicted" (``cfg.shape.occl_front_var``, **[choice]**).
-
-    ``prediction``: the predicted disparity's spread ``H_d X~ H_d^T`` alone; ``innovation``: that
-    plus the observation's ``V_d^2``; ``observation`` (default): ``V_d^2`` alone, so that the test
-    does not loosen while the prediction's covariance grows through a long occlusion.
-    """
-    mode = cfg.shape.occl_front_var
-    obs_var = torch.where(disp_valid, disp_var_obs, torch.zeros_like(disp_var_obs))
-    if mode == "prediction":
-        return spread
-    if mode == "innovation":
-        return spread + obs_var
-    return obs_var
-
-
-def occlusion_shares(region: Tensor, silhouette: Tensor, front: Tensor, disp_valid: Tensor,
-                     observed: Tensor | None, cfg: Config,
-                     likely: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
-    """``(seen, front_share, n)``: the shares of the predicted silhouette seen and in front, and its size.
-
-    ``cfg.shape.occl_basis = "all"`` (SPEC 6): both shares are of all ``n`` silhouette pixels, and
-    ``seen`` counts those in ``S_t``. ``"observed"`` (**[choice]**): ``seen`` is over the silhouette
-    pixels with every cue observed (``observed``), ``front_share`` over those with a valid
-    disparity: a pixel that keeps its prior (``region.partial = prior``) says nothing about what is
-    seen there. ``"likely"`` (**[choice]**, the default): as ``observed``, but ``seen`` counts the pixels
-    that agree with the target by their observation alone (``likely``, :func:`agrees_with_target`) instead
-    of those in ``S_t``: where the prior (6) is 1 a pixel is in ``S_t`` whatever it observes, so an
-    occluder or a wall covering the predicted silhouette still counts as "in ``S_t``". Without
-    ``likely`` it acts as ``observed``.
-    """
-    dt = front.dtype if front.is_floating_point() else torch.get_default_dtype()
-    n = silhouette.sum((-2, -1))
-    n_front = (silhouette & front).sum((-2, -1)).to(dt)
-    if cfg.shape.occl_basis in ("observed", "likely") and observed is not None:
-        base = silhouette & observed
-        hit = likely if cfg.shape.occl_basis == "likely" and likely is not None else region
-        seen = (base & hit).sum((-2, -1)).to(dt) / base.sum((-2, -1)).to(dt).clamp_min(1)
-        front_share = n_front / (silhouette & disp_valid).sum((-2, -1)).to(dt).clamp_min(1)
-    else:
-        nf = n.to(dt).clamp_min(1)
-        seen = (silhouette & region).sum((-2, -1)).to(dt) / nf
-        front_share = n_front / nf
-    return seen, front_share, n
-
-
-def occlusion(region: Tensor, silhouette: Tensor, disp_obs: Tensor, disp_valid: Tensor,
-              disp_pred: Tensor, disp_var_pred: Tensor, cfg: Config, observed: Tensor | None = None,
-              likely: Tensor | None = None) -> Tensor:
-    """``(...)`` bool: the hypothesis is occluded (SPEC 6 **[choice]**).
-
-    With the shares of :func:`occlusion_shares`: occluded when ``seen < occl_ratio`` or
-    ``front_share > occl_front_ratio``, where a pixel is in front when its valid disparity is
-    above ``d~ + occl_sigma sqrt(disp_var_pred)`` (:func:`in_front`; the variance is chosen by
-    :func:`front_variance`). An empty silhouette counts as occluded.
-    """
-    front = in_front(disp_obs, disp_valid, disp_pred, disp_var_pred, cfg)
-    return _occluded(*occlusion_shares(region, silhouette, front, disp_valid, observed, cfg, likely), cfg)
-
-
-def _occluded(seen: Tensor, front_share: Tensor, n: Tensor, cfg: Config) -> Tensor:
-    """The occlusion rule on the shares of :func:`occlusion_shares`."""
-    sc = cfg.shape
-    return (n == 0) | (seen < sc.occl_ratio) | (front_share > sc.occl_front_ratio)
-
-
-def agrees_with_target(obs: Tensor, obs_valid: Tensor, pred: Tensor, var: Tensor, observed: Tensor,
-                       cfg: Config) -> Tensor:
-    """``(...)`` bool: every cue observed and each within ``occl_sigma`` of its prediction (**[choice]**).
-
-    The test of a single pixel that it sees the target, whatever its prior: every component of
-    ``obs (..., 3)`` used by the cues (``observed``) satisfies ``|o_c - h_c| <= occl_sigma sqrt(var_c)``,
-    where ``var`` is the innovation variance of the region's likelihood (5),
-    ``H_c X~ H_c^T + max(obs_var_scale x (18), var_min)``. The occluder in front and the static
-    background behind it fail it in disparity or in flow; the uniform (8) is no alternative
-    here: over the full flow and disparity ranges it is so flat that a pixel 4 standard
-    deviations off still favours the Gaussian.
-
-    Example:
-        >>> o = torch.tensor([[1.0, 0.0, 10.0], [1.0, 0.0, 16.0]])
-        >>> h = torch.tensor([[1.2, 0.1, 10.5], [1.2, 0.1, 10.5]])
-        >>> agrees_with_target(o, torch.ones(2, 3, dtype=torch.bool), h, torch.ones(2, 3),
-        ...                    torch.ones(2, dtype=torch.bool), Config()).tolist()
-        [True, False]
-    """
-    k = cfg.shape.occl_sigma
-    r = torch.where(obs_valid, obs - pred, torch.zeros_like(obs))
-    ok = ~obs_valid | (r * r <= k * k * var.clamp_min(0))
-    return observed & ok.all(-1)
-
-
-def update_region(region: Tensor, observed: Tensor, front: Tensor, occluded: Tensor, front_share: Tensor,
-                  cfg: Config, likely: Tensor | None = None, seen: Tensor | None = None) -> Tensor:
-    """The pixels of ``S_t`` whose observations enter (11) (**[choice]**, ``cfg.shape.occl_pixels``).
-
-    ``region`` (SPEC 6): all of ``S_t`` whatever the occlusion test says. ``observed``: for an
-    occluded hypothesis only the pixels of ``S_t`` with every cue observed and not in front (a
-    pixel that kept its prior, or sees the occluder, is not evidence of the target); it is
-    prediction only when more than ``occl_predict_ratio`` of the silhouette's disparities are in
-    front (1: never) or less than ``occl_min_seen`` of it is seen (``seen``,
-    :func:`occlusion_shares`; 0: never).
-
-    ``likely`` (default) tells two kinds of occluded hypothesis apart. *Behind an occluder* (more
-    than ``occl_front_ratio`` of the silhouette in front): only the observed pixels not in front
-    that also agree with the target by their observation alone (``likely``,
-    :func:`agrees_with_target`) -- where the prior is 1 the posterior is 1 whatever is observed, so
-    ``S_t`` holds the occluder and the background behind it, and only the observation can tell
-    the target's visible part from them; prediction only when less than ``occl_min_seen`` of the
-    silhouette is seen (a sliver at the occluder's edge, where a few pixels would turn the state).
-    *Otherwise* (the silhouette is poorly seen with less in front, e.g. a prediction that is
-    off, or an occluder's edge only entering): the observed pixels not in front, prediction only
-    when more than ``occl_predict_ratio`` is in front. Without ``likely`` the mode acts as
-    ``observed``.
-
-    Args:
-        region: ``(..., Hc, Wc)`` bool ``S_t``.
-        observed: ``(..., Hc, Wc)`` bool, every cue observed.
-        front: ``(..., Hc, Wc)`` bool, a disparity nearer than the target's (:func:`in_front`).
-        occluded: ``(...)`` bool, the occlusion test of :func:`observe_shape`.
-        front_share: ``(...)`` share of the silhouette in front.
-        cfg: configuration (``cfg.shape``).
-        likely: optional ``(..., Hc, Wc)`` bool, the observation agrees with the target.
-        seen: optional ``(...)`` share of the silhouette seen (:func:`occlusion_shares`).
-
-    Example:
-        >>> reg = torch.ones(1, 1, 1, 3, dtype=torch.bool)
-        >>> obs = torch.tensor([[[[True, True, False]]]])
-        >>> lik = torch.tensor([[[[True, False, True]]]])
-        >>> occ = torch.tensor([[True]])
-        >>> cfg = Config().replace(**{"shape.occl_pixels": "likely"})
-        >>> update_region(reg, obs, ~reg, occ, torch.full((1, 1), 0.5), cfg, lik).int().tolist()  # behind
-        [[[[1, 0, 0]]]]
-        >>> update_region(reg, obs, ~reg, occ, torch.zeros(1, 1), cfg, lik).int().tolist()  # nothing in front
-        [[[[1, 1, 0]]]]
-    """
-    mode = cfg.shape.occl_pixels
-    if mode == "region":
-        return region
-    sc = cfg.shape
-    keep = region & observed & ~front
-    few_seen = torch.zeros_like(occluded) if seen is None else occluded & (seen < sc.occl_min_seen)
-    by_front = occluded & (front_share > sc.occl_predict_ratio)
-    if mode == "likely" and likely is not None:
-        behind = occluded & (front_share > sc.occl_front_ratio)
-        keep = keep & (likely | ~behind[..., None, None])
-        hidden = torch.where(behind, few_seen, by_front)
-    else:
-        hidden = by_front | few_seen
-    out = torch.where(occluded[..., None, None], keep, region)
-    return out & ~hidden[..., None, None]
-
-
 def observe_shape(region: Tensor, window: Window, shoulder_row: Tensor, shoulder_centre: Tensor,
                   shoulder_width_pred: Tensor, head_band: Tensor, d_tc: Tensor, silhouette: Tensor,
                   disp_obs: Tensor, disp_valid: Tensor, disp_pred: Tensor, disp_var_pred: Tensor,
                   cfg: Config, observed: Tensor | None = None, likely: Tensor | None = None) -> ShapeObservation:
-    """Shape observation ``[W_s, p_B]`` of every hypothesis (SPEC 6); see the module docstring.
+    """Shape observation ``[W_s, p_B]`` of every hypothesis (docs/method.md section 9); see the module docstring.
 
     Args:
         region: ``(B, K, Hc, Wc)`` bool ``S_t`` in window coords.
@@ -440,12 +278,11 @@ def observe_shape(region: Tensor, window: Window, shoulder_row: Tensor, shoulder
         silhouette: ``(B, K, Hc, Wc)`` bool model silhouette at the predicted mean.
         disp_obs, disp_valid: ``(B, K, Hc, Wc)`` observed disparity and its validity.
         disp_pred, disp_var_pred: ``(B, K, Hc, Wc)`` predicted disparity and the variance of the
-            "in front" test (:func:`front_variance`).
+            "in front" test (:func:`torchtrack.occlusion.front_variance`).
         cfg: configuration (``cfg.shape``).
-        observed: optional ``(B, K, Hc, Wc)`` bool, pixels with every cue observed (the basis of the
-            occlusion shares with ``occl_basis = "observed"`` or ``"likely"``).
-        likely: optional ``(B, K, Hc, Wc)`` bool, pixels that agree with the target (what
-            counts as seen with ``occl_basis = "likely"``).
+        observed: optional ``(B, K, Hc, Wc)`` bool, pixels with every cue observed, and
+        likely: optional ``(B, K, Hc, Wc)`` bool, pixels that agree with the target: the bases of
+            the occlusion shares (:func:`torchtrack.occlusion.occlusion_shares`).
 
     Returns:
         :class:`ShapeObservation`.
@@ -463,11 +300,11 @@ def observe_shape(region: Tensor, window: Window, shoulder_row: Tensor, shoulder
     y = torch.where(failed.unsqueeze(-1), torch.zeros_like(y), y)
     var = torch.where(failed.unsqueeze(-1), torch.full_like(var, cfg.shape.var_floor), var)
     observed = None if observed is None else observed & inside
-    front = in_front(disp_obs, disp_valid & inside, disp_pred, disp_var_pred, cfg)
+    front = occlusion.in_front(disp_obs, disp_valid & inside, disp_pred, disp_var_pred, cfg)
     likely = None if likely is None else likely & inside
-    seen, front_share, n_sil = occlusion_shares(region, silhouette, front, disp_valid & inside, observed, cfg,
-                                                likely)
-    occluded = _occluded(seen, front_share, n_sil, cfg)
+    seen, front_share, n_sil = occlusion.occlusion_shares(region, silhouette, front, disp_valid & inside,
+                                                          observed, likely)
+    occluded = occlusion.occluded(seen, front_share, n_sil, cfg)
     merged = ~failed & (w > cfg.shape.merge_ratio * shoulder_width_pred)
     reason = torch.full_like(failed, REASON_USED, dtype=torch.int8)
     reason = torch.where(merged, torch.full_like(reason, REASON_MERGED), reason)

@@ -1,10 +1,10 @@
-"""The per-frame step of SPEC section 10: it composes the stages and nothing else.
+"""The per-frame step of docs/method.md section 2: it composes the stages and nothing else.
 
 For ``B`` targets x ``K`` candidate slots at once, frame ``t``:
 
 matching (flow ``t-1 -> t``, disparity ``t``, once per sequence) -> predict (10)
 -> window and prior (6), predicted observations (A.1)-(A.5) -> posterior (3),
-region ``S_t`` -> shape observations (section 6) -> EKF update (11)-(13) ->
+region ``S_t`` -> shape observations (docs/method.md section 9) -> EKF update (11)-(13) ->
 criterion (15), new candidates (14), elimination -> outputs.
 
 Targets belong to sequences through ``seq (B,)``: the matching of a frame is
@@ -27,12 +27,13 @@ import torch
 from torch import Tensor
 
 from torchtrack import candidates as cand
-from torchtrack import ekf, observation, region, shape
+from torchtrack import ekf, observation, occlusion, region, shape
 from torchtrack.camera import Camera, check_camera, scale_world
 from torchtrack.config import Config
 from torchtrack.initialisation import initialise
 from torchtrack.matching import MatchResult, match
-from torchtrack.rigid import POSE_NAMES, free_indices, scale_translation, to_full
+from torchtrack.rigid import scale_translation
+from torchtrack.state import pose_slot, rate_slot, to_full, wrap_angle
 from torchtrack.window import Window, gather_windows, hypothesis_window, size_groups
 
 __all__ = [
@@ -44,6 +45,7 @@ __all__ = [
     "describe_flags",
     "TrackerState",
     "FrameOutput",
+    "Motion",
     "start",
     "step",
     "sequence_roi",
@@ -99,7 +101,7 @@ class FrameOutput(NamedTuple):
     """Per-frame results for every target and candidate.
 
     Attributes:
-        state: ``(B, K, 12)`` full states (SPEC 2 layout).
+        state: ``(B, K, 12)`` full states (the layout of docs/method.md section 4.3).
         cov: ``(B, K, n, n)`` covariances of the free states.
         criterion: ``(B, K)`` Eq. (15) (0 where nothing was observed).
         alive: ``(B, K)`` bool.
@@ -164,7 +166,7 @@ StageTimer = Callable[[str], ContextManager]
 
 The names are ``matching``, ``prior`` (window and prior (6)), ``observation``
 (predicted ``h_i``, ``H_i``), ``region`` (posterior (3) and ``S_t``), ``features``
-(shape observations, section 6) and ``ekf`` (gate, update (11)-(13), candidates (14)-(15)).
+(shape observations, section 9) and ``ekf`` (gate, update (11)-(13), candidates (14)-(15)).
 """
 
 _NO_TIMER = contextlib.nullcontext()
@@ -191,20 +193,6 @@ def _stages(compiled: bool) -> tuple[Callable, Callable]:
         _COMPILED_STAGES["prior"] = torch.compile(region.prior, dynamic=True)
         _COMPILED_STAGES["posterior"] = torch.compile(region.posterior, dynamic=True)
     return _COMPILED_STAGES["prior"], _COMPILED_STAGES["posterior"]
-
-
-def _pose_slot(cfg: Config, component: str) -> int | None:
-    """Index of a pose component (``"ry"``, ``"ty"``, ...) in the free state, or ``None`` when it is not free."""
-    idx = free_indices(cfg.state.free)
-    i = POSE_NAMES.index(component)
-    return idx.index(i) if i in idx else None
-
-
-def _stride_mask(window: Window, stride: int) -> Tensor:
-    """Pixels on the global ``obs_stride`` grid (so the choice does not depend on the window)."""
-    u = window.uv[..., 0].long()
-    v = window.uv[..., 1].long()
-    return (u % stride == 0) & (v % stride == 0)
 
 
 def _window_observations(m: MatchResult, seq: Tensor, window: Window):
@@ -240,11 +228,22 @@ def sequence_roi(window: Window, alive: Tensor, seq: Tensor, num_sequences: int)
     return torch.where(empty[:, None], unit, roi).long()
 
 
+class Motion(NamedTuple):
+    """The motion model (9) of :func:`torchtrack.ekf.motion_model`: ``F``, ``U`` ``(n, n)``, and the
+    ``F``, ``U`` of a hypothesis that had no observation on the previous frame (``unobserved=True``;
+    ``None``: the same as observed)."""
+
+    F: Tensor
+    U: Tensor
+    F_unobserved: Tensor | None = None
+    U_unobserved: Tensor | None = None
+
+
 def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], MatchResult],
-         image_size: tuple[int, int], seq: Tensor, cfg: Config, motion: tuple[Tensor, Tensor],
+         image_size: tuple[int, int], seq: Tensor, cfg: Config, motion: Motion,
          active: Tensor | None = None, num_sequences: int | None = None,
          timer: StageTimer | None = None, compiled: bool = False) -> tuple[TrackerState, FrameOutput]:
-    """One frame of SPEC section 10 for all targets and candidates.
+    """One frame of docs/method.md section 2 for all targets and candidates.
 
     Args:
         state: the previous frame's :class:`TrackerState`.
@@ -255,9 +254,8 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         image_size: ``(H, W)``.
         seq: ``(B,)`` long, the sequence of each target.
         cfg: configuration.
-        motion: ``(F, U)`` of Eq. (9) (:func:`torchtrack.ekf.motion_model`), or
-            ``(F, U, F_unobserved, U_unobserved)``: slots not observed on the previous frame
-            (``state.unobserved``) are predicted with ``F_unobserved`` and ``U_unobserved``.
+        motion: :class:`Motion`; slots not observed on the previous frame (``state.unobserved``) are
+            predicted with its ``F_unobserved`` and ``U_unobserved``.
         active: ``(B,)`` bool, targets whose sequence has this frame (others are frozen).
         num_sequences: ``S`` (default ``seq.max() + 1``).
         timer: optional :data:`StageTimer` around each stage (``None``: no cost).
@@ -266,103 +264,122 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
     Returns:
         the next :class:`TrackerState` and this frame's :class:`FrameOutput`.
     """
-    H, W = image_size
-    F, U = motion[:2]
     B, K, n = state.est.mean.shape
-    # (10) prediction; a hypothesis unobserved on the previous frame with its own model, and
-    # after a few such frames with its height returning towards its mean.
-    if len(motion) == 4 and state.unobserved is not None:
-        seen = (state.unobserved == 0)[..., None, None]
-        F, U = torch.where(seen, F, motion[2]), torch.where(seen, U, motion[3])
-    pred = ekf.predict(state.est, F, U)
-    iy = _pose_slot(cfg, "ty")
-    if state.height is not None and state.unobserved is not None and iy is not None:
-        pred = ekf.return_to_level(pred, iy, state.height, cfg.ekf.height_return_unobserved,
-                                   state.unobserved >= cfg.ekf.height_return_after)
+    pred = _predict(state, motion, cfg)
     # Only alive candidates of running sequences are observed: gather them into a batch of
     # N hypotheses (one host sync per frame), then scatter the results back into the K slots.
     work = state.track.alive if active is None else state.track.alive & active[:, None]
     idx = work.flatten().nonzero().squeeze(1)
     S = int(seq.max()) + 1 if num_sequences is None else num_sequences
-    mean = pred.mean.reshape(B * K, n).clone()
-    cov = pred.cov.reshape(B * K, n, n).clone()
-    criterion = torch.zeros(B * K, dtype=mean.dtype, device=mean.device)
-    n_obs = torch.zeros(B * K, dtype=torch.long, device=mean.device)
-    reason = torch.zeros(B * K, dtype=torch.int8, device=mean.device)
-    shape_obs = torch.zeros(B * K, 3, dtype=mean.dtype, device=mean.device)
-    shape_used = torch.zeros(B * K, dtype=torch.bool, device=mean.device)
-    inconsistent = torch.zeros(B * K, dtype=torch.bool, device=mean.device)
-    in_image = torch.zeros(B * K, dtype=torch.bool, device=mean.device)
-    x0 = torch.zeros(B * K, dtype=torch.long, device=mean.device)
-    y0 = torch.zeros_like(x0)
-    region_out = torch.zeros(B * K, 1, 1, dtype=torch.bool, device=mean.device)
-    posterior = torch.full((B * K, 1, 1), math.nan, dtype=mean.dtype, device=mean.device)
+    got = None
     if idx.numel():
         b_of = idx // K
+        blind = (torch.zeros(idx.shape, dtype=torch.bool, device=idx.device) if state.unobserved is None
+                 else state.unobserved.reshape(B * K)[idx] > 0)
         got = _observe_and_update(
-            ekf.GaussianState(mean[idx, None], cov[idx, None]), cam.index(b_of), seq[b_of], matcher,
-            (H, W), S, cfg, timer, compiled)
-        mean[idx], cov[idx] = got.est.mean[:, 0], got.est.cov[:, 0]
-        criterion[idx], n_obs[idx] = got.criterion[:, 0], got.n_obs[:, 0]
-        reason[idx], shape_obs[idx], shape_used[idx] = got.reason[:, 0], got.shape_obs[:, 0], got.shape_used[:, 0]
-        inconsistent[idx] = got.inconsistent[:, 0]
-        in_image[idx], x0[idx], y0[idx] = got.in_image[:, 0], got.x0[:, 0], got.y0[:, 0]
-        region_out = torch.zeros((B * K,) + got.region.shape[2:], dtype=torch.bool, device=mean.device)
-        region_out[idx] = got.region[:, 0]
-        posterior = torch.full((B * K,) + got.region.shape[2:], math.nan, dtype=mean.dtype, device=mean.device)
-        posterior[idx] = got.posterior[:, 0]
-    est = ekf.GaussianState(mean.reshape(B, K, n), cov.reshape(B, K, n, n))
-    criterion, n_obs = criterion.reshape(B, K), n_obs.reshape(B, K)
-    shape_used, in_image = shape_used.reshape(B, K), in_image.reshape(B, K)
-    ry = _pose_slot(cfg, "ry")
-    # (14), (15): candidates.
-    observed = n_obs > 0
+            ekf.GaussianState(pred.mean.reshape(B * K, n)[idx, None], pred.cov.reshape(B * K, n, n)[idx, None]),
+            blind[:, None], cam.index(b_of), seq[b_of], matcher, image_size, S, cfg, timer, compiled)
+    obs = _scatter(got, idx, pred, B, K)
     with _stage(timer, "ekf"):
-        if ry is not None:
-            grid = torch.linspace(-math.pi, math.pi, 73, dtype=est.mean.dtype, device=est.mean.device)[:-1]
-            extrema = cand.extrema_of_width(observation.ry_width_curve(cam, est.mean, cfg, grid), grid)
-            cs = cand.step_candidates(est, state.track, extrema, criterion, observed, cfg, state.reported)
-            est, track, reported = cs.state, cs.track, cs.reported
-            seen = cand.inherit(observed, cs.added, cs.source)
-            before = [None if t is None else cand.inherit(t, cs.added, cs.source)
-                      for t in (state.unobserved, state.height)]
-        else:
-            track = cand.update_elimination(state.track, criterion, observed & state.track.alive, cfg).track
-            reported = cand.reported_candidate(track)[0]
-            seen = observed
-            before = [state.unobserved, state.height]
-        seen = seen & track.alive
-        unobserved, height = before
-        if unobserved is not None:
-            unobserved = torch.where(seen, 0, unobserved + 1)
-        if height is not None and iy is not None:
-            height = ekf.update_level(height, est.mean[..., iy], cfg.ekf.height_mean_weight, seen)
-    # Targets whose sequence has ended keep their last state.
+        nxt = _candidates(state, obs, cam, cfg)
     if active is not None:
-        keep = ~active
-        est = ekf.GaussianState(torch.where(keep[:, None, None], state.est.mean, est.mean),
-                                torch.where(keep[:, None, None, None], state.est.cov, est.cov))
-        track = cand.CandidateTrack(*(torch.where(keep.view((-1,) + (1,) * (new.dim() - 1)), old, new)
-                                      for old, new in zip(state.track, track)))
-        reported = torch.where(keep, state.reported, reported)
-        if unobserved is not None:
-            unobserved = torch.where(keep[:, None], state.unobserved, unobserved)
-        if height is not None:
-            height = torch.where(keep[:, None], state.height, height)
-    b_idx = torch.arange(B, device=reported.device)
-    flags = torch.where(n_obs[b_idx, reported] == 0, FLAG_NO_OBSERVATION, 0)
-    flags = flags | torch.where(~in_image[b_idx, reported], FLAG_OUT_OF_IMAGE, 0)
-    flags = flags | torch.where(~shape_used[b_idx, reported], FLAG_NO_SHAPE, 0)
-    flags = flags | torch.where(inconsistent.reshape(B, K)[b_idx, reported], FLAG_INCONSISTENT, 0)
+        nxt = _keep_ended(state, nxt, ~active)
+    out = FrameOutput(
+        state=to_full(nxt.est.mean, cfg.state.free), cov=nxt.est.cov, criterion=obs.criterion,
+        alive=nxt.track.alive, reported=nxt.reported, flags=_flags(obs, nxt.reported, active),
+        shape_reason=obs.reason, n_obs=obs.n_obs, region=obs.region, window_x0=obs.x0, window_y0=obs.y0,
+        shape_obs=obs.shape_obs, posterior=obs.posterior)
+    return nxt, out
+
+
+def _predict(state: TrackerState, motion: Motion, cfg: Config) -> ekf.GaussianState:
+    """(10) prediction; a hypothesis unobserved on the previous frame with its own model, and
+    after a few such frames with its height returning towards its mean."""
+    F, U = motion.F, motion.U
+    if motion.F_unobserved is not None and state.unobserved is not None:
+        seen = (state.unobserved == 0)[..., None, None]
+        F, U = torch.where(seen, F, motion.F_unobserved), torch.where(seen, U, motion.U_unobserved)
+    pred = ekf.predict(state.est, F, U)
+    iy = pose_slot(cfg.state.free, "ty")
+    if state.height is not None and state.unobserved is not None and iy is not None:
+        pred = ekf.return_to_level(pred, iy, state.height, cfg.ekf.height_return_unobserved,
+                                   state.unobserved >= cfg.ekf.height_return_after)
+    return pred
+
+
+# The value of a field of _Observed for a hypothesis that was not observed (dead slot, ended
+# sequence): (fill, dtype (None: the state's), trailing shape when nothing at all was observed).
+_UNOBSERVED = {"criterion": (0, None, ()), "n_obs": (0, torch.long, ()), "reason": (0, torch.int8, ()),
+               "shape_obs": (0, None, (3,)), "shape_used": (False, torch.bool, ()),
+               "inconsistent": (False, torch.bool, ()), "in_image": (False, torch.bool, ()),
+               "x0": (0, torch.long, ()), "y0": (0, torch.long, ()), "region": (False, torch.bool, (1, 1)),
+               "posterior": (math.nan, None, (1, 1))}
+
+
+def _scatter(got: "_Observed | None", idx: Tensor, pred: ekf.GaussianState, B: int, K: int) -> "_Observed":
+    """The ``(B, K, ...)`` results of every slot: the observed hypotheses' (``got``, at the flat slots
+    ``idx``), the prediction and the values of :data:`_UNOBSERVED` for the others."""
+    n = pred.mean.shape[-1]
+    mean, cov = pred.mean.reshape(B * K, n).clone(), pred.cov.reshape(B * K, n, n).clone()
+    if got is not None:
+        mean[idx], cov[idx] = got.est.mean[:, 0], got.est.cov[:, 0]
+    fields = {}
+    for name, (fill, dtype, rest) in _UNOBSERVED.items():
+        src = None if got is None else getattr(got, name)[:, 0]
+        rest = rest if src is None else tuple(src.shape[1:])
+        out = torch.full((B * K,) + rest, fill, dtype=dtype or mean.dtype, device=mean.device)
+        if src is not None:
+            out[idx] = src
+        fields[name] = out.reshape((B, K) + rest)
+    return _Observed(ekf.GaussianState(mean.reshape(B, K, n), cov.reshape(B, K, n, n)), **fields)
+
+
+def _candidates(state: TrackerState, obs: "_Observed", cam: Camera, cfg: Config) -> TrackerState:
+    """(14), (15): new candidates, elimination and the reported one; the slots' counts of frames
+    without observation and their mean heights follow."""
+    est, observed = obs.est, obs.n_obs > 0
+    if pose_slot(cfg.state.free, "ry") is not None:
+        grid = cand.heading_grid(est.mean.dtype, est.mean.device)
+        extrema = cand.extrema_of_width(observation.ry_width_curve(cam, est.mean, cfg, grid), grid)
+        cs = cand.step_candidates(est, state.track, extrema, obs.criterion, observed, cfg, state.reported)
+        est, track, reported = cs.state, cs.track, cs.reported
+        seen = cand.inherit(observed, cs.added, cs.source)
+        unobserved, height = [None if t is None else cand.inherit(t, cs.added, cs.source)
+                              for t in (state.unobserved, state.height)]
+    else:
+        track = cand.update_elimination(state.track, obs.criterion, observed & state.track.alive, cfg).track
+        reported = cand.reported_candidate(track)[0]
+        seen, unobserved, height = observed, state.unobserved, state.height
+    seen = seen & track.alive
+    if unobserved is not None:
+        unobserved = torch.where(seen, 0, unobserved + 1)
+    iy = pose_slot(cfg.state.free, "ty")
+    if height is not None and iy is not None:
+        height = ekf.update_level(height, est.mean[..., iy], cfg.ekf.height_mean_weight, seen)
+    return TrackerState(est, track, reported, unobserved, height)
+
+
+def _keep_ended(old: TrackerState, new: TrackerState, keep: Tensor) -> TrackerState:
+    """Targets whose sequence has ended (``keep (B,)``) keep their last state."""
+    def pick(a: Tensor | None, b: Tensor | None) -> Tensor | None:
+        return None if b is None else torch.where(keep.view((-1,) + (1,) * (b.dim() - 1)), a, b)
+
+    est = ekf.GaussianState(pick(old.est.mean, new.est.mean), pick(old.est.cov, new.est.cov))
+    track = cand.CandidateTrack(*(pick(a, b) for a, b in zip(old.track, new.track)))
+    return TrackerState(est, track, pick(old.reported, new.reported), pick(old.unobserved, new.unobserved),
+                        pick(old.height, new.height))
+
+
+def _flags(obs: "_Observed", reported: Tensor, active: Tensor | None) -> Tensor:
+    """``(B,)`` the ``FLAG_*`` bits of each target's reported candidate."""
+    b = torch.arange(reported.shape[0], device=reported.device)
+    flags = torch.where(obs.n_obs[b, reported] == 0, FLAG_NO_OBSERVATION, 0)
+    flags = flags | torch.where(~obs.in_image[b, reported], FLAG_OUT_OF_IMAGE, 0)
+    flags = flags | torch.where(~obs.shape_used[b, reported], FLAG_NO_SHAPE, 0)
+    flags = flags | torch.where(obs.inconsistent[b, reported], FLAG_INCONSISTENT, 0)
     if active is not None:
         flags = flags | torch.where(~active, FLAG_ENDED, 0)
-    out = FrameOutput(
-        state=to_full(est.mean, cfg.state.free), cov=est.cov, criterion=criterion,
-        alive=track.alive, reported=reported, flags=flags, shape_reason=reason.reshape(B, K),
-        n_obs=n_obs, region=region_out.reshape((B, K) + region_out.shape[1:]),
-        window_x0=x0.reshape(B, K), window_y0=y0.reshape(B, K), shape_obs=shape_obs.reshape(B, K, 3),
-        posterior=posterior.reshape((B, K) + posterior.shape[1:]))
-    return TrackerState(est, track, reported, unobserved, height), out
+    return flags
 
 
 class _Observed(NamedTuple):
@@ -382,7 +399,7 @@ class _Observed(NamedTuple):
     inconsistent: Tensor | None = None
 
 
-def _observe_and_update(pred: ekf.GaussianState, cam: Camera, seq: Tensor,
+def _observe_and_update(pred: ekf.GaussianState, blind: Tensor, cam: Camera, seq: Tensor,
                         matcher: Callable[[Tensor | None], MatchResult], image_size: tuple[int, int],
                         num_sequences: int, cfg: Config, timer: StageTimer | None = None,
                         compiled: bool = False) -> _Observed:
@@ -390,7 +407,9 @@ def _observe_and_update(pred: ekf.GaussianState, cam: Camera, seq: Tensor,
 
     The matching runs once for all; the per-pixel stages run per group of hypotheses of
     similar window size (:func:`torchtrack.window.size_groups`), each group in a window of
-    its own size, and the results are put back in the hypotheses' order.
+    its own size, and the results are put back in the hypotheses' order. ``blind`` ``(N, K)``
+    bool marks the hypotheses that had no observation on the previous frame
+    (:func:`torchtrack.occlusion.inconsistent`).
     """
     H, W = image_size
     # Windows; the matching (once per sequence) only where some prior can be > 0.
@@ -401,14 +420,14 @@ def _observe_and_update(pred: ekf.GaussianState, cam: Camera, seq: Tensor,
         m = matcher(sequence_roi(win, everyone, seq, num_sequences))
     groups = size_groups(win, cfg.region.window_fill)
     if len(groups) == 1:
-        return _observe_window(pred, cam, seq, m, win, W, cfg, timer, compiled)
+        return _observe_window(pred, blind, cam, seq, m, win, W, cfg, timer, compiled)
     parts = []
     for g in groups:
         pg = ekf.GaussianState(pred.mean[g], pred.cov[g])
         cg = cam.index(g)
         with _stage(timer, "prior"):
             wg = hypothesis_window(cg, pg.mean, pg.cov, cfg, (H, W))
-        parts.append(_observe_window(pg, cg, seq[g], m, wg, W, cfg, timer, compiled))
+        parts.append(_observe_window(pg, blind[g], cg, seq[g], m, wg, W, cfg, timer, compiled))
     return _merge_groups(parts, groups)
 
 
@@ -433,7 +452,7 @@ def _merge_groups(parts: list[_Observed], groups: list[Tensor]) -> _Observed:
     return _Observed(est=est, region=region_, posterior=posterior, **fields)
 
 
-def _observe_window(pred: ekf.GaussianState, cam: Camera, seq: Tensor, m: MatchResult, win: Window,
+def _observe_window(pred: ekf.GaussianState, blind: Tensor, cam: Camera, seq: Tensor, m: MatchResult, win: Window,
                     W: int, cfg: Config, timer: StageTimer | None, compiled: bool) -> _Observed:
     """Prior, predicted observations, region, shape and EKF update of hypotheses in their windows.
 
@@ -456,30 +475,28 @@ def _observe_window(pred: ekf.GaussianState, cam: Camera, seq: Tensor, m: MatchR
                                 prior_max=cfg.region.prior_max)
         reg = (post > cfg.region.t_T) & win.inside
         observed = region.fully_observed(obs_valid, cfg.region.cues)
-    # Section 6: shape observations.
+    # Shape observations (docs/method.md section 9).
     with _stage(timer, "features"):
         sp = observation.predict_shape(cam, pred.mean, cfg)
-        # H_i X~ H_i^T per pixel and cue (the diagonal of the O_i of (5)), once for both tests.
+        # H_i X~ H_i^T per pixel and cue (the diagonal of the O_i of (5)): "agrees with the target".
         spread = torch.einsum("bkhwcn,bknm,bkhwcm->bkhwc", pix.jac, pred.cov, pix.jac)
-        front_var = shape.front_variance(spread[..., 2], obs_var[..., 2], obs_valid[..., 2], cfg)
-        likely = None
-        if cfg.shape.occl_basis == "likely" or cfg.shape.occl_pixels == "likely":
-            likely = shape.agrees_with_target(obs, obs_valid, pix.h, spread + lik_var, observed, cfg)
+        front_var = occlusion.front_variance(obs_var[..., 2], obs_valid[..., 2])
+        likely = occlusion.agrees_with_target(obs, obs_valid, pix.h, spread + lik_var, observed, cfg)
         so = shape.observe_shape(reg, win, sp.shoulder_row, sp.shoulder_centre, sp.h[..., 0], sp.head_band,
                                  sp.d_tc, pix.on_model & win.inside, obs[..., 2], obs_valid[..., 2],
                                  pix.h[..., 2], front_var, cfg, observed, likely)
-        reg = shape.update_region(reg, observed, so.front, so.reason == shape.REASON_OCCLUDED, so.front_share,
-                                  cfg, likely, so.seen)
+        reg = occlusion.update_region(reg, observed, so.front, so.reason == shape.REASON_OCCLUDED, so.front_share,
+                                      cfg, likely, so.seen)
     # (11): pixel observations on the stride grid inside S_t, then [W_s, p_B].
     with _stage(timer, "ekf"):
-        got = _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg)
+        got = _update(pred, blind, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg)
     return got._replace(posterior=torch.where(win.inside, post, torch.full_like(post, math.nan)))
 
 
-def _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) -> _Observed:
+def _update(pred, blind, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) -> _Observed:
     """Gate and information update (11)-(13) of the hypotheses from their pixel and shape observations."""
     N, K, n = pred.mean.shape
-    use_pix = reg & _stride_mask(win, cfg.ekf.obs_stride)
+    use_pix = reg & ekf.stride_mask(win.uv[..., 0].long(), win.uv[..., 1].long(), cfg.ekf.obs_stride)
     pix_valid = (obs_valid & use_pix.unsqueeze(-1)).reshape(N, K, -1)
     # A region nothing was observed in is the prior's own silhouette: its shape says nothing.
     seen = (obs_valid.any(-1) & reg).flatten(2).any(-1)
@@ -488,10 +505,11 @@ def _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) -> _Obser
     r_all = torch.cat([(obs - pix.h).reshape(N, K, -1), so.y - sp.h], -1)
     W_all = torch.cat([obs_var.reshape(N, K, -1), so.var], -1)
     v_all = torch.cat([pix_valid, shape_used.unsqueeze(-1).expand(N, K, 3)], -1)
-    # ekf.gate, its innovations shared with the consistency test
+    # the validation gate, its innovations shared with the consistency test
     r2, innov = ekf.innovation(pred, H_all, W_all, r_all, v_all)
     v_all = ekf.within_gate(r2, innov, v_all, cfg.ekf.gate_sigma)
-    inconsistent = _inconsistent(r2, innov, v_all, so.reason, pix_valid.shape[-1], cfg)
+    inconsistent = occlusion.inconsistent(r2, innov, v_all, so.reason == shape.REASON_OCCLUDED, blind,
+                                          pix_valid.shape[-1], cfg)
     v_all = v_all & ~inconsistent.unsqueeze(-1)
     upd = ekf.update_information(pred, H_all, W_all, r_all, v_all)
     # The walking direction observes r_y, after (11) and outside criterion (15).
@@ -499,10 +517,10 @@ def _update(pred, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) -> _Obser
     fo = observation.observe_facing(upd.state.mean, upd.state.cov, cfg)
     est = ekf.update_restricted(upd.state, fo.jac, fo.var, fo.residual, fo.valid & (upd.n_obs > 0),
                                 _rotation_components(cfg, upd.state.mean))
-    ry = _pose_slot(cfg, "ry")
+    ry = pose_slot(cfg.state.free, "ry")
     if ry is not None:
         wrapped = est.mean.clone()
-        wrapped[..., ry] = cand.wrap_angle(wrapped[..., ry])
+        wrapped[..., ry] = wrap_angle(wrapped[..., ry])
         est = ekf.GaussianState(wrapped, est.cov)
     return _Observed(est, upd.criterion, upd.n_obs, reg, win.x0, win.y0, so.reason, so.y, shape_used,
                      win.inside.flatten(2).any(-1), inconsistent=inconsistent)
@@ -512,37 +530,15 @@ def _rotation_components(cfg: Config, like: Tensor) -> Tensor:
     """``(n,)`` bool: ``r_y`` and its rate in the free state ``like (..., n)``."""
     n = like.shape[-1]
     out = torch.zeros(n, dtype=torch.bool, device=like.device)
-    iry = _pose_slot(cfg, "ry")
+    iry, irate = pose_slot(cfg.state.free, "ry"), rate_slot(cfg.state.free, "ry")
     if iry is not None:
-        out[iry] = out[n // 2 + iry] = True
+        out[iry] = out[irate] = True
     return out
-
-
-def _inconsistent(r2: Tensor, innov: Tensor, valid: Tensor, reason: Tensor, n_pixel: int, cfg: Config) -> Tensor:
-    """``(N, K)`` bool: an occluded hypothesis whose pixel observations contradict it as a whole.
-
-    **[choice]** (SPEC 7) The gate tests each observation alone. Behind an occluder, after the
-    blind frames that widen the prediction, the occluder's own pixels can pass it one by one
-    (each at 2-3 innovation stds, with the large variances (18) of poorly textured windows)
-    and together pull the state onto the occluder. With the conservative variances (18) the
-    mean of ``r^2 / (H X~ H^T + W)`` over an update's pixel observations has medians of
-    0.09-0.16 on the synthetic scenarios and is at most 0.67 there (at most 0.45 on the
-    hypotheses the occlusion test calls occluded, re-acquisitions included), against 1.1-1.5
-    where an occluder took the state (docs/tracking.md): a hypothesis that the occlusion test
-    of SPEC 6 calls occluded and whose mean is above ``ekf.consistency_max`` is not updated
-    this frame (prediction only, flagged :data:`FLAG_INCONSISTENT`). 0 turns it off.
-    """
-    limit = cfg.ekf.consistency_max
-    if limit <= 0:
-        return torch.zeros(reason.shape, dtype=torch.bool, device=reason.device)
-    pix = valid[..., :n_pixel]
-    mean = ekf.mean_ratio(r2[..., :n_pixel], innov[..., :n_pixel], pix)
-    return (reason == shape.REASON_OCCLUDED) & pix.any(-1) & (mean > limit)
 
 
 def start(cam: Camera, m: MatchResult, seq: Tensor, cfg: Config,
           boxes: Tensor | None = None) -> tuple[TrackerState, FrameOutput, Tensor]:
-    """Initial state from the first frame pair (SPEC section 9), one per target.
+    """Initial state from the first frame pair (docs/method.md section 12), one per target.
 
     Returns the state, the output and ``scale (B,)``, each person's size over the
     model's: the state and the output are in the world of
@@ -577,7 +573,7 @@ def start(cam: Camera, m: MatchResult, seq: Tensor, cfg: Config,
         n_obs=izeros, region=region0, window_x0=izeros, window_y0=izeros,
         shape_obs=torch.zeros(B, K, 3, dtype=est.mean.dtype, device=est.mean.device),
         posterior=torch.full(region0.shape, math.nan, dtype=est.mean.dtype, device=est.mean.device))
-    iy = _pose_slot(cfg, "ty")
+    iy = pose_slot(cfg.state.free, "ty")
     height = None if iy is None else est.mean[..., iy].clone()
     unobserved = torch.zeros(B, K, dtype=torch.long, device=est.mean.device)
     return TrackerState(est, track, reported, unobserved, height), out, init.scale
@@ -624,8 +620,8 @@ class Tracker:
         self.scale = torch.ones_like(self.cam.f)
         self.boxes = boxes
         dtype = cameras.f.dtype
-        self.motion = (ekf.motion_model(cfg, dtype=dtype, device=cameras.f.device)
-                       + ekf.motion_model(cfg, dtype=dtype, device=cameras.f.device, unobserved=True))
+        self.motion = Motion(*ekf.motion_model(cfg, dtype=dtype, device=cameras.f.device),
+                             *ekf.motion_model(cfg, dtype=dtype, device=cameras.f.device, unobserved=True))
         self.state: TrackerState | None = None
         self._prev: Tensor | None = None
         self.frame_index = -1

@@ -6,7 +6,7 @@ their image boxes. Every per-pixel stage works in that window: a fixed size
 ``(Hc, Wc)`` for the whole batch (the largest needed, rounded up to a multiple
 of ``multiple``), placed per hypothesis at ``(x0, y0)``.
 
-**[choice]** (SPEC 5) the spherical cubature rule over the free *pose*
+**[choice]** (docs/method.md section 8) the spherical cubature rule over the free *pose*
 components (the rates do not move the silhouette): ``2 m`` points
 ``mean +- sqrt(m / (1 - w0)) L e_j`` (``L`` the Cholesky factor of the pose
 covariance) of weight ``(1 - w0) / (2 m)`` each, plus the mean of weight
@@ -30,7 +30,8 @@ from torch import Tensor
 
 from torchtrack.camera import Camera, transform_points
 from torchtrack.config import Config, ModelConfig
-from torchtrack.rigid import pose_matrix, to_full
+from torchtrack.rigid import pose_matrix
+from torchtrack.state import to_full
 
 __all__ = [
     "Window",

@@ -1,4 +1,4 @@
-"""NumPy golden of SPEC sections 2, 7 and 8: the EKF in the literal gain form
+"""NumPy golden of docs/method.md sections 6, 10 and 11: the EKF in the literal gain form
 (12)-(13) and the candidate rules (14)-(15), one filter and one target at a time.
 
 Deliberately plain: loops, the equations as written, no batching.

@@ -1,6 +1,6 @@
-"""NumPy golden of SPEC section 9 (initialisation), one target at a time.
+"""NumPy golden of docs/method.md section 12 (initialisation), one target at a time.
 
-Deliberately plain: loops over pixels and rows, the SPEC text written out. The
+Deliberately plain: loops over pixels and rows, the method's text written out. The
 camera is untilted (``Q_cw``: camera centre at height ``h`` on the world Y axis,
 ``y_c`` down = world ``-Y``), so image offsets along the body axis are
 ``f dY / Z`` and (A.4) can be written with the rotation about the vertical only.

@@ -1,4 +1,4 @@
-"""NumPy golden of SPEC section 3: SAD disparity and flow with (16)-(18), one image at a time.
+"""NumPy golden of docs/method.md section 5: SAD disparity and flow with (16)-(18), one image at a time.
 
 Deliberately plain: loops over pixels and displacements, each window sum and
 filter written out, float64. It defines what ``torchtrack.matching`` computes:

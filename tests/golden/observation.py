@@ -1,4 +1,4 @@
-"""NumPy golden of the predicted observations, SPEC section 4 ((A.1)-(A.5)).
+"""NumPy golden of the predicted observations, docs/method.md section 7 ((A.1)-(A.5)).
 
 Plain on purpose: float64, one pixel at a time, the Appendix written out
 literally, Jacobians by central finite differences of these same functions.

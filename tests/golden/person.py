@@ -1,4 +1,4 @@
-"""NumPy golden of the person model (SPEC section 1) and of (A.2)-(A.5).
+"""NumPy golden of the person model (docs/method.md section 4.2) and of (A.2)-(A.5).
 
 Plain on purpose: float64, one pixel at a time, each formula written out.
 The ray/box and ray/cylinder intersections here are independent of

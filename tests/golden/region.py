@@ -1,4 +1,4 @@
-"""NumPy golden of the target region (SPEC section 5, Eqs. (3)-(8)) and the cubature prior (6).
+"""NumPy golden of the target region (docs/method.md section 8, Eqs. (3)-(8)) and the cubature prior (6).
 
 Plain on purpose: float64, one pixel at a time, the formulas written out.
 """

@@ -1,6 +1,6 @@
-"""NumPy golden of SPEC section 6 (shape observations), one hypothesis at a time.
+"""NumPy golden of docs/method.md section 9 (shape observations), one hypothesis at a time.
 
-Deliberately plain: loops over rows and columns, the SPEC text written out.
+Deliberately plain: loops over rows and columns, the method's text written out.
 Coordinates: ``region[v, u]`` in window coords, the window's top-left pixel at
 ``(x0, y0)`` of the image.
 """

@@ -1,7 +1,7 @@
-"""NumPy golden of one tracker frame (SPEC section 10), composed from the per-stage goldens.
+"""NumPy golden of one tracker frame (docs/method.md section 2), composed from the per-stage goldens.
 
 Plain on purpose: one target at a time, one hypothesis at a time, one pixel at a
-time, float64, the stages called in the order of SPEC section 10:
+time, float64, the stages called in the order of docs/method.md section 2:
 
 matching (``golden.matching``) -> prediction (10) (``golden.ekf``) -> window (the
 union of the model's image boxes at the cubature points) -> prior (6)
@@ -144,9 +144,8 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
         sil[v - y0, u - x0] = hit[i]
         d_obs[v - y0, u - x0], d_valid[v - y0, u - x0] = o[2], valid[2]
         d_pred[v - y0, u - x0] = h[i][2]
-        spread, v_obs = jac[i][2] @ cov @ jac[i][2], (var[2] if valid[2] else 0.0)
-        d_var[v - y0, u - x0] = {"prediction": spread, "innovation": spread + v_obs,
-                                 "observation": v_obs}[cfg.shape.occl_front_var]
+        # "in front": against the observed disparity's variance (0 where invalid)
+        d_var[v - y0, u - x0] = var[2] if valid[2] else 0.0
         observed[v - y0, u - x0] = all(valid[c] for c in range(3) if used[c])
         # The pixel agrees with the target: every cue observed, each component within occl_sigma
         # of the innovation std of the likelihood (5).
@@ -154,35 +153,27 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
             (o[c] - h[i][c]) ** 2 <= cfg.shape.occl_sigma ** 2 * (jac[i][c] @ cov @ jac[i][c] + var_like[c])
             for c in range(3) if valid[c])
         obs_at.append((o, valid, var))
-    # Section 6: shape observations.
+    # docs/method.md section 9: shape observations.
     sh, sJ, s_row, s_centre, band, d_tc = gobs.predict_shape(cam.f, cam.cx, cam.cy, cam.Q_cw, mean, free, model)
     sc = cfg.shape
     y_s, var_s, reason, front, front_share = gshape.observe_shape(
         region, x0, y0, s_row, s_centre, sh[0], band, d_tc, sil, d_obs, d_valid, d_pred, d_var,
         n_rows=sc.n_shoulder_rows, gap=sc.gap, var_floor=sc.var_floor, n_top=sc.n_top,
         occl_ratio=sc.occl_ratio, occl_front_ratio=sc.occl_front_ratio, occl_sigma=sc.occl_sigma,
-        merge_ratio=sc.merge_ratio, observed=observed, occl_basis=sc.occl_basis, with_front=True,
+        merge_ratio=sc.merge_ratio, observed=observed, occl_basis="likely", with_front=True,
         likely=likely)
-    # An occluded hypothesis: only observed pixels not in front. Behind an occluder (with
-    # occl_pixels = likely: more than occl_front_ratio in front) only those agreeing with the
-    # target, none when too little of the silhouette is seen; otherwise none when more than
-    # occl_predict_ratio is in front (or, without likely, too little is seen).
+    # An occluded hypothesis: only observed pixels not in front. Behind an occluder (more than
+    # occl_front_ratio in front) only those agreeing with the target, none when too little of the
+    # silhouette is seen; otherwise none when more than occl_predict_ratio is in front.
     behind = blind = False
-    if sc.occl_pixels in ("observed", "likely") and reason == 2:
-        region_st = region
+    if reason == 2:
         region = region & observed & ~front
-        behind = sc.occl_pixels == "likely" and front_share > sc.occl_front_ratio
+        behind = front_share > sc.occl_front_ratio
         if behind:
             region = region & likely
-        if sc.occl_basis in ("observed", "likely"):
-            base = sil & observed
-            seen = (base & (likely if sc.occl_basis == "likely" else region_st)).sum() / max(base.sum(), 1)
-        else:
-            seen = (sil & region_st).sum() / max(sil.sum(), 1)
-        if sc.occl_pixels == "likely":
-            blind = seen < sc.occl_min_seen if behind else front_share > sc.occl_predict_ratio
-        else:
-            blind = front_share > sc.occl_predict_ratio or seen < sc.occl_min_seen
+        base = sil & observed
+        seen = (base & likely).sum() / max(base.sum(), 1)
+        blind = seen < sc.occl_min_seen if behind else front_share > sc.occl_predict_ratio
         if blind:
             region = np.zeros_like(region)
     shape_used = reason == 0 and cfg.ekf.use_shape

@@ -5,7 +5,7 @@
 
 Every scenario of the synthetic set is rendered once at 320x240 (``--size``);
 a batch of ``B`` sequences, one target each, cycles through them. Frames 0 and
-1 initialise (SPEC section 9); the figures are over the tracked frames 2..T-1:
+1 initialise (docs/method.md section 12); the figures are over the tracked frames 2..T-1:
 ``fps = B x frames / seconds`` in aggregate. ``compiled`` runs the matching
 (``matching.compile=true``) and the region stages (prior and posterior,
 ``Tracker(compiled=True)``) through ``torch.compile``; its first pass over the

@@ -9,7 +9,7 @@ survival (share of frames within 30 cm), the correct share (frames after the
 elimination window where the reported candidate is within 10 deg and 30 cm of
 the truth), the candidate choice (the reported candidate is the alive one
 nearest the truth) and any track failure (``torchtrack.evaluation``); then the
-paper's ablations (SPEC section 11): without ``W_s`` and ``p_B`` in (11)
+paper's ablations (docs/evaluation.md): without ``W_s`` and ``p_B`` in (11)
 (``no_shape``), and the region from flow only (``flow_only``) or from disparity
 only (``depth_only``). Scenarios of one image size are tracked as one batch.
 """

@@ -156,6 +156,8 @@ def run_suite(scenes: Sequence[dict], cfg: Config, *, cache: Path | None = DEFAU
             entry.update(score(run, cfg))
             err = np.linalg.norm(run["state"][:, 3:6] - run["truth"][:, 3:6], axis=-1)
             entry["errors_m"] = np.round(err, 4).tolist()
+            entry["positions_m"] = np.round(run["state"][:, 3:6], 4).tolist()   # the reported body origin
+            entry["flags"] = [int(f) for f in run["flags"]]
             results[i] = entry
         del rendered, runs
         if device is not None and getattr(torch.device(device), "type", "cpu") == "cuda":  # pragma: no cover
@@ -181,6 +183,9 @@ def distribution(scenes: list[dict]) -> dict[str, dict[str, float]]:
                             # a failure the tool did not declare (verdict "tracked") is silent
                             "silent": sum(e.get("verdict", "tracked") == "tracked" for e in fails)}
     out["declared"] = {v: sum(e.get("verdict") == v for e in scenes) for v in ("tracked", "lost", "failed_to_start")}
+    # declared lost or failed to start on a scene without a track failure
+    out["declared"]["false_alarms"] = sum(e.get("verdict", "tracked") != "tracked" and not e.get("track_failure")
+                                          for e in scenes)
     return out
 
 
@@ -248,7 +253,8 @@ def distribution_table(dist: dict) -> str:
     if "declared" in dist:
         d = dist["declared"]
         rows.append(f"| declared by the tool | tracked {d['tracked']}, lost {d['lost']}, "
-                    f"failed to start {d['failed_to_start']} | | | |")
+                    f"failed to start {d['failed_to_start']}; {d.get('false_alarms', 0)} on scenes without "
+                    f"a track failure | | | |")
     return "\n".join(rows)
 
 

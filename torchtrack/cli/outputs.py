@@ -34,7 +34,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from torchtrack.rigid import STATE_NAMES, free_indices
+from torchtrack.state import STATE_NAMES, free_indices
 
 __all__ = [
     "TracksError",

@@ -1,6 +1,6 @@
 """Walking people for the synthetic scenes: trajectories, gait and articulated parts.
 
-A person is the tracked model of SPEC section 1 (head box, torso box closed by
+A person is the tracked model of docs/method.md section 4.2 (head box, torso box closed by
 two half-cylinders, dims from :class:`~torchtrack.config.ModelConfig`) plus a
 neck, two arms and two legs (capped cylinders) that swing about the shoulder
 and hip axes with the gait phase ``phi = 2 pi s / stride`` (``s`` the distance
