@@ -20,6 +20,7 @@ import torch
 from torchtrack.cli import batch_track as bt
 from torchtrack.cli.outputs import TracksError, TracksWriter, read_tracks, track_columns
 from torchtrack.config import load_config
+from torchtrack.runner import tracker_boxes
 from torchtrack.state import STATE_NAMES
 from torchtrack.tracker import Tracker
 
@@ -264,16 +265,16 @@ def test_demo_cache_is_reused(cache, demo, monkeypatch):
 
 
 def test_tracker_boxes_are_inclusive():
-    boxes = bt._tracker_boxes([(10.0, 20.0, 30.0, 40.0), None, (1.5, 2.0, 7.5, 9.0)])
+    boxes = tracker_boxes([(10.0, 20.0, 30.0, 40.0), None, (1.5, 2.0, 7.5, 9.0)])
     assert boxes[0].tolist() == [10.0, 20.0, 29.0, 39.0]
     assert torch.isnan(boxes[1]).all()
     assert boxes[2].tolist() == [1.5, 2.0, 7.0, 8.0]
-    assert bt._tracker_boxes([None]) is None
+    assert tracker_boxes([None]) is None
 
 
 def test_output_names_disambiguate():
     paths = [Path("a/x/seq"), Path("a/y/seq"), Path("b/other")]
-    assert bt._output_names(paths) == ["x_seq", "y_seq", "other"]
+    assert bt.output_names(paths) == ["x_seq", "y_seq", "other"]
 
 
 def test_tracks_round_trip(tmp_path):

@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import errno
-import math
 import os
 import platform
 import shutil
@@ -45,6 +44,7 @@ from torchtrack.cli.status import FAILED_TO_START, LOST, TRACKED, LossMonitor, T
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
 from torchtrack.dataset import (BatchReader, DatasetError, Sequence, find_datasets, group_by_size,
                                 read_dataset)
+from torchtrack.runner import Step, Targets, TrackingError, outputs_to_numpy, run
 from torchtrack.tracker import Tracker, describe_flags
 
 __all__ = ["main", "build_parser", "demo_dataset", "default_cache", "lock_output", "EXIT_OK", "EXIT_FAILED",
@@ -308,7 +308,7 @@ def _check_memory(jobs: list["Job"], cfg: Config, device: torch.device, batch_si
                     f"or fewer candidate slots")
 
 
-def _output_names(sequences: Seq[Path]) -> list[str]:
+def output_names(sequences: Seq[Path]) -> list[str]:
     """One output folder name per sequence: its folder name, with parents prepended where two clash."""
     names = [p.name for p in sequences]
     depth = 1
@@ -442,16 +442,6 @@ def _make_job(seq: Sequence, name: str, opts: Options) -> Job:
     else:
         targets, boxes = [MOTION_TARGET], [None]
     return Job(seq, name, opts.out / name, frames, targets, boxes)
-
-
-def _tracker_boxes(boxes: list[tuple | None]) -> torch.Tensor | None:
-    """``init.yaml`` boxes (``x0 <= u < x1``) as the inclusive pixel boxes of the initialisation;
-    NaN rows for targets initialised from motion."""
-    if all(b is None for b in boxes):
-        return None
-    rows = [[math.nan] * 4 if b is None else [b[0], b[1], math.ceil(b[2]) - 1, math.ceil(b[3]) - 1]
-            for b in boxes]
-    return torch.tensor(rows, dtype=torch.float32)
 
 
 def _open(job: Job, opts: Options, cfg: Config) -> None:
@@ -676,16 +666,11 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
     failures: list[dict[str, Any]] = []
     reader = BatchReader([j.seq for j in jobs], device=device, on_error="stop")
     cams = reader.cameras
-    seq_index = [b for b, j in enumerate(jobs) for _ in j.targets]
-    first = [sum(len(j.targets) for j in jobs[:b]) for b in range(len(jobs))]
-    boxes = _tracker_boxes([box for j in jobs for box in j.boxes])
+    targets = Targets.of([len(j.targets) for j in jobs], [box for j in jobs for box in j.boxes])
     timing = {"start": time.perf_counter(), "read_s": 0.0, "track_s": 0.0, "write_s": 0.0}
-    lengths = torch.tensor([j.frames for j in jobs], device=device)
-    H = jobs[0].seq.size[1]
-    W = jobs[0].seq.size[0]
-    overlay = "overlay" in opts.pictures
+    H, W = jobs[0].seq.size[1], jobs[0].seq.size[0]
     scale = None
-    if overlay:
+    if "overlay" in opts.pictures:
         from torchtrack import plots
         scale = plots.overlay_scale((W, H))
 
@@ -702,76 +687,80 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
             fail(j, _write_failure(j, e, None))
     bar = tqdm(total=sum(j.frames for j in jobs), unit="frame", desc="frames", leave=False,
                disable=not opts.progress, dynamic_ncols=True)
-    bar.set_postfix_str(f"{len(jobs)} sequences, {len(seq_index)} targets", refresh=False)
-    q_cw = cams.Q_cw.detach().cpu().numpy()
-    t = -1
+    bar.set_postfix_str(f"{len(jobs)} sequences, {len(targets.seq)} targets", refresh=False)
     try:
-        trk = Tracker(cfg, cams, seq=torch.tensor(seq_index, device=device),
-                      boxes=None if boxes is None else boxes.to(device), compiled=opts.compiled)
-        for t in range(max(j.frames for j in jobs)):
-            if all(j.failed or j.done for j in jobs):
-                break
-            t0 = time.perf_counter()
-            batch = reader.frame(t)
-            timing["read_s"] += time.perf_counter() - t0
+        trk = Tracker(cfg, cams, seq=torch.tensor(targets.seq, device=device),
+                      boxes=None if targets.boxes is None else targets.boxes.to(device), compiled=opts.compiled)
+        steps = run(trk, reader.frame, [j.frames for j in jobs], stop=lambda: all(j.failed or j.done for j in jobs),
+                    progress=bar.update, clock=timing)
+        q_cw = cams.Q_cw.detach().cpu().numpy()
+        for step in steps:
             for b, err in reader.failures.items():
                 if not jobs[b].failed:
-                    fail(jobs[b], _failure(jobs[b], err, t))
-            valid = batch.valid & (t < lengths)
-            t0 = time.perf_counter()
-            try:
-                out = trk.update(batch.left, batch.right, valid)
-            except Exception as e:  # the tracker is at fault, not one sequence's data
-                raise BatchFailed(e, t, [j for j in jobs if not j.done and not j.failed]) from e
-            timing["track_s"] += time.perf_counter() - t0
-            bar.update(int(valid.sum()))
-            if out is None:
+                    fail(jobs[b], _failure(jobs[b], err, step.t))
+            if step.out is None:
                 continue
             t0 = time.perf_counter()
-            arrays = {"state": out.state.detach().cpu().numpy(),
-                      "cov": torch.diagonal(out.cov, dim1=-2, dim2=-1).detach().cpu().numpy(),
-                      "crit": out.criterion.detach().cpu().numpy(), "alive": out.alive.cpu().numpy(),
-                      "rep": out.reported.cpu().numpy(), "n_obs": out.n_obs.cpu().numpy(),
-                      "reason": out.shape_reason.cpu().numpy(), "names": describe_flags(out.flags.cpu())}
-            bits = out.flags.cpu().numpy()
-            regions = out.region_mask((H, W)).cpu().numpy() if overlay else None
-            for b, j in enumerate(jobs):
-                if j.failed or j.done or not bool(valid[b]):
-                    continue
-                sl = slice(first[b], first[b] + len(j.targets))
-                if j.shown is None:
-                    _first_frame(j, arrays["alive"][sl], trk.scale[sl].detach().cpu().numpy())
-                for i, m in enumerate(j.monitors):
-                    g = first[b] + i
-                    rep = int(arrays["rep"][g])
-                    m.update(t, int(bits[g]), bool(arrays["alive"][g].any()), arrays["state"][g, rep, 3:6], q_cw[b])
-                try:
-                    _write_frame(j, t, sl, arrays,
-                                 (out, batch, b, cams, regions, cfg, scale) if overlay else None)
-                    j.out_frames.append(t)
-                except OSError as e:  # e.g. a full disk: this sequence's results are lost, the others go on
-                    fail(j, _write_failure(j, e, t))
+            _write_outputs(jobs, step, trk, targets, (cams, q_cw), (H, W), cfg, scale, fail)
             timing["write_s"] += time.perf_counter() - t0
-            for b, j in enumerate(jobs):
-                if not j.failed and not j.done and t == j.frames - 1:
-                    q = cams.Q_cw[b].cpu()
-                    try:
-                        _finish(j, cfg, device, opts, dict(timing), jobs, (float(q[0, 3]), float(q[2, 3])))
-                    except OSError as e:
-                        fail(j, _write_failure(j, e, t))
-                        continue
-                    except Exception as e:  # e.g. a picture that cannot be drawn
-                        fail(j, {"sequence": j.name, "path": str(j.seq.path), "type": type(e).__name__,
-                                 "error": f"{j.seq.path}: writing the results failed: {type(e).__name__}: {e}",
-                                 "frame": t, "status": "failed"})
-                        continue
-                    report(done=j)
+            _finish_ended(jobs, step.t, cams, cfg, device, opts, timing, fail, report)
+    except TrackingError as e:  # the tracker is at fault, not one sequence's data
+        raise BatchFailed(e.cause, e.frame, [j for j in jobs if not j.done and not j.failed]) from e.cause
     finally:
         bar.close()
         for j in jobs:
             if not j.done:
                 _discard(j)
     return failures
+
+
+def _write_outputs(jobs: list[Job], step: Step, trk: Tracker, targets: Targets, cameras, size: tuple[int, int],
+                   cfg: Config, scale, fail) -> None:
+    """The frame's rows (and overlay) of every running sequence of the batch; its verdicts follow.
+    ``cameras`` is ``(cams, q_cw)``, ``size`` ``(H, W)``, ``scale`` the overlay's (``None``: no overlay)."""
+    cams, q_cw = cameras
+    out, t = step.out, step.t
+    a = outputs_to_numpy(out)
+    arrays = {"state": a["state"], "cov": a["cov"], "crit": a["criterion"], "alive": a["alive"],
+              "rep": a["reported"], "n_obs": a["n_obs"], "reason": a["reason"],
+              "names": describe_flags(out.flags.cpu())}
+    regions = None if scale is None else out.region_mask(size).cpu().numpy()
+    for b, j in enumerate(jobs):
+        if j.failed or j.done or not bool(step.active[b]):
+            continue
+        sl = slice(targets.first[b], targets.first[b] + len(j.targets))
+        if j.shown is None:
+            _first_frame(j, arrays["alive"][sl], trk.scale[sl].detach().cpu().numpy())
+        for i, m in enumerate(j.monitors):
+            g = targets.first[b] + i
+            rep = int(arrays["rep"][g])
+            m.update(t, int(a["flags"][g]), bool(arrays["alive"][g].any()), arrays["state"][g, rep, 3:6], q_cw[b])
+        try:
+            overlay = None if scale is None else (out, step.frame, b, cams, regions, cfg, scale)
+            _write_frame(j, t, sl, arrays, overlay)
+            j.out_frames.append(t)
+        except OSError as e:  # e.g. a full disk: this sequence's results are lost, the others go on
+            fail(j, _write_failure(j, e, t))
+
+
+def _finish_ended(jobs: list[Job], t: int, cams, cfg: Config, device: torch.device, opts: Options,
+                  timing: dict[str, float], fail, report) -> None:
+    """The sequences whose last frame is ``t``: summary, pictures, renamed into place."""
+    for b, j in enumerate(jobs):
+        if j.failed or j.done or t != j.frames - 1:
+            continue
+        q = cams.Q_cw[b].cpu()
+        try:
+            _finish(j, cfg, device, opts, dict(timing), jobs, (float(q[0, 3]), float(q[2, 3])))
+        except OSError as e:
+            fail(j, _write_failure(j, e, t))
+            continue
+        except Exception as e:  # e.g. a picture that cannot be drawn
+            fail(j, {"sequence": j.name, "path": str(j.seq.path), "type": type(e).__name__,
+                     "error": f"{j.seq.path}: writing the results failed: {type(e).__name__}: {e}",
+                     "frame": t, "status": "failed"})
+            continue
+        report(done=j)
 
 
 # ---------------------------------------------------------------- main
@@ -868,7 +857,7 @@ def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Optio
         except Exception as e:  # whatever else a broken folder raises: that sequence fails, not the run
             failed({"sequence": path.name, "path": str(path), "type": type(e).__name__, "frame": None,
                     "status": "failed", "error": f"{path}: cannot be read: {_os_error_text(e)}"})
-    for seq, name in zip(sequences, _output_names([s.path for s in sequences])):
+    for seq, name in zip(sequences, output_names([s.path for s in sequences])):
         job = _make_job(seq, name, opts)
         if job.frames < 2:
             failed({"sequence": name, "path": str(seq.path), "type": "DatasetError", "frame": None,

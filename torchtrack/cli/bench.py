@@ -108,22 +108,25 @@ def _batch(clips: Sequence[Clip], B: int) -> tuple[Camera, list[int], torch.Tens
 def track_batch(cfg: Config, clips: Sequence[Clip], B: int, timer: StageClock | None = None,
                 compiled: bool = False) -> tuple[float, int]:
     """Track ``B`` cycled clips; ``(seconds of the tracked frames, number of tracked frames)``."""
+    from torchtrack.runner import Frame, run
     from torchtrack.tracker import Tracker
 
     cams, pick, boxes = _batch(clips, B)
     trk = Tracker(cfg, cams, boxes=boxes, compiled=compiled)
     T = min(c.left.shape[0] for c in clips)
+    everyone = torch.ones(B, dtype=torch.bool)
+
+    def read(t: int) -> Frame:
+        return Frame(torch.stack([clips[i].left[t] for i in pick]), torch.stack([clips[i].right[t] for i in pick]),
+                     everyone)
+
     seconds, steps = 0.0, 0
-    for t in range(T):
-        left = torch.stack([clips[i].left[t] for i in pick])
-        right = torch.stack([clips[i].right[t] for i in pick])
-        if t >= 2:
-            trk.timer = timer
-        t0 = time.perf_counter()
-        trk.update(left, right)
-        if t >= 2:
-            seconds += time.perf_counter() - t0
+    for step in run(trk, read, [T] * B):
+        if step.t >= 2:
+            seconds += step.seconds
             steps += 1
+        if step.t == 1:
+            trk.timer = timer          # the stages of the tracked frames 2..T-1
     return seconds, steps
 
 

@@ -31,6 +31,7 @@ from torchtrack.camera import Camera
 from torchtrack.cli.status import LossMonitor
 from torchtrack.config import Config, ConfigError, load_config, resolve_device
 from torchtrack.evaluation import track_metrics
+from torchtrack.runner import Frame, outputs_to_numpy, run
 from torchtrack.tracker import Tracker
 
 PAPER_SCENARIOS = ("rotate", "cross", "overlap", "approach", "occlude")
@@ -116,37 +117,35 @@ def track_batch(seqs: Sequence[Rendered], cfg: Config, desc: str = "track",
     """Track the target of every rendered scenario (one batch, one image size); per-frame arrays per scenario
     (``frame``, ``state``, ``cand``, ``alive``, ``reported``, ``flags``, ``truth``, and ``seconds`` of the batch)."""
     cams = Camera.cat([s.camera for s in seqs])
-    boxes = torch.stack([s.box for s in seqs])
-    trk = Tracker(cfg, cams, boxes=boxes)
-    T = max(s.frames for s in seqs)
-    S = len(seqs)
-    H, W = seqs[0].size
-    dev = cams.f.device
+    trk = Tracker(cfg, cams, boxes=torch.stack([s.box for s in seqs]))
+    S, dev = len(seqs), cams.f.device
     rec = [{"state": [], "cand": [], "alive": [], "reported": [], "flags": [], "frame": []} for _ in seqs]
     monitors = [LossMonitor(cfg.candidates.lost_after) for _ in seqs]   # the verdict batch_track would give
     q_cw = cams.Q_cw.cpu().double().numpy()
+    everyone = torch.ones(S, dtype=torch.bool, device=dev)
+
+    def read(t: int) -> Frame:
+        return Frame(torch.stack([s.left[min(t, s.frames - 1)] for s in seqs]),
+                     torch.stack([s.right[min(t, s.frames - 1)] for s in seqs]), everyone)
+
+    bar = tqdm(total=max(s.frames for s in seqs), desc=desc, unit="frame", leave=False, disable=not progress)
     start = time.perf_counter()
-    for t in tqdm(range(T), desc=desc, unit="frame", leave=False, disable=not progress):
-        active = torch.tensor([t < s.frames for s in seqs], device=dev)
-        left = torch.stack([s.left[min(t, s.frames - 1)] for s in seqs])
-        right = torch.stack([s.right[min(t, s.frames - 1)] for s in seqs])
-        out = trk.update(left, right, active=active)
-        if out is None:
+    for step in run(trk, read, [s.frames for s in seqs], progress=lambda n: bar.update(1)):
+        if step.out is None:
             continue
-        b = torch.arange(S, device=dev)
-        rep = out.state[b, out.reported].cpu().numpy()
-        for i, s in enumerate(seqs):
-            if t >= s.frames:
-                continue
+        out, a = step.out, outputs_to_numpy(step.out)
+        rep = a["state"][np.arange(S), a["reported"]]
+        for i in np.flatnonzero(step.active.cpu().numpy()):
             r = rec[i]
-            r["frame"].append(t)
+            r["frame"].append(step.t)
             r["state"].append(rep[i])
-            r["cand"].append(out.state[i].cpu().numpy())
-            r["alive"].append(out.alive[i].cpu().numpy())
-            r["reported"].append(int(out.reported[i]))
-            r["flags"].append(int(out.flags[i]))
-            monitors[i].update(t, int(out.flags[i]), bool(out.alive[i].any()), rep[i][3:6], q_cw[i])
+            r["cand"].append(a["state"][i])
+            r["alive"].append(a["alive"][i])
+            r["reported"].append(int(a["reported"][i]))
+            r["flags"].append(int(a["flags"][i]))
+            monitors[i].update(step.t, int(a["flags"][i]), bool(a["alive"][i].any()), rep[i][3:6], q_cw[i])
     elapsed = time.perf_counter() - start
+    bar.close()
     result = []
     for i, s in enumerate(seqs):
         r = {k: np.asarray(v) for k, v in rec[i].items()}

@@ -32,12 +32,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from torchtrack.cli.batch_track import MOTION_TARGET, SUMMARY, _output_names, _tracker_boxes, source_differs
+from torchtrack.cli.batch_track import MOTION_TARGET, SUMMARY, output_names, source_differs
 from torchtrack.cli.eval_scenarios import VARIANTS
 from torchtrack.cli.outputs import TracksError, atomic_write_json, atomic_write_text, read_json, read_tracks
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
 from torchtrack.dataset import BatchReader, DatasetError, Sequence, find_datasets, group_by_size, read_dataset
 from torchtrack.evaluation import LOST_M, heading_error_deg, pool_metrics, position_error_m, track_metrics
+from torchtrack.runner import Targets, run
 from torchtrack.tracker import FrameOutput, Tracker
 
 __all__ = ["main", "build_parser", "evaluate", "EvaluationError", "TargetRun", "load_results",
@@ -130,7 +131,7 @@ def load_datasets(paths: Seq[Path]) -> dict[str, Sequence]:
     for s in seqs:
         if not s.has_truth:
             raise EvaluationError(f"{s.path}: no gt/ folder, nothing to compare the tracks with")
-    return dict(zip(_output_names([s.path for s in seqs]), seqs))
+    return dict(zip(output_names([s.path for s in seqs]), seqs))
 
 
 def match_sequences(results: dict[str, Result], datasets: dict[str, Sequence],
@@ -324,20 +325,16 @@ def track_sequences(items: Seq[_Item], cfg: Config, device: torch.device, *, bat
 def _track_batch(batch: list[_Item], cfg: Config, device: torch.device, thresholds, counts,
                  progress: bool, desc: str) -> list[TargetRun]:
     reader = BatchReader([it.seq for it in batch], device=device)
-    seq_index = [b for b, it in enumerate(batch) for _ in it.targets]
-    first = [sum(len(it.targets) for it in batch[:b]) for b in range(len(batch))]
-    boxes = _tracker_boxes([it.seq.init.get(tid) for it in batch for tid in it.targets])
-    trk = Tracker(cfg, reader.cameras, seq=torch.tensor(seq_index, device=device),
-                  boxes=None if boxes is None else boxes.to(device))
-    lengths = torch.tensor([it.frames for it in batch], device=device)
+    targets = Targets.of([len(it.targets) for it in batch],
+                         [it.seq.init.get(tid) for it in batch for tid in it.targets])
+    trk = Tracker(cfg, reader.cameras, seq=torch.tensor(targets.seq, device=device),
+                  boxes=None if targets.boxes is None else targets.boxes.to(device))
     W, H = reader.size
     rec = [[{"frame": [], "cand": [], "alive": [], "reported": []} for _ in it.targets] for it in batch]
     initial = True
-    for t in tqdm(range(max(it.frames for it in batch)), desc=desc, unit="frame", leave=False,
-                  disable=not progress):
-        frame = reader.frame(t)
-        valid = frame.valid & (t < lengths)
-        out = trk.update(frame.left, frame.right, valid)
+    bar = tqdm(total=max(it.frames for it in batch), desc=desc, unit="frame", leave=False, disable=not progress)
+    for step in run(trk, reader.frame, [it.frames for it in batch], progress=lambda n: bar.update(1)):
+        t, out = step.t, step.out
         if out is None:
             continue
         cand = out.state.detach().cpu().numpy().astype(np.float64)
@@ -346,11 +343,11 @@ def _track_batch(batch: list[_Item], cfg: Config, device: torch.device, threshol
         if thresholds is not None and not initial:
             post = posterior_image(out, (H, W)).cpu().numpy()
         for b, it in enumerate(batch):
-            if not bool(valid[b]):
+            if not bool(step.active[b]):
                 continue
             mask = it.seq.frame_truth(t).mask if post is not None else None
             for i, person in enumerate(it.persons):
-                j = first[b] + i
+                j = targets.first[b] + i
                 r = rec[b][i]
                 r["frame"].append(t)
                 r["cand"].append(cand[j])
@@ -362,6 +359,7 @@ def _track_batch(batch: list[_Item], cfg: Config, device: torch.device, threshol
                     for k, v in c.items():
                         acc[k] = acc[k] + v
         initial = False
+    bar.close()
     runs = []
     for b, it in enumerate(batch):
         truth = it.seq.truth_states()
