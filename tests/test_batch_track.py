@@ -571,7 +571,7 @@ def test_memory_needs_are_checked_before_tracking(tmp_path, demo, capsys, monkey
 
 def test_target_with_no_valid_observation_fails_to_start(tmp_path, capsys):
     """Flat black frames: the initialisation measures nothing; no track starts and no state is invented."""
-    from torchtrack.dataset import Calibration, Frame, write_dataset
+    from torchtrack.io import Calibration, Frame, write_dataset
 
     w, h = SIZE
     black = np.zeros((h, w), np.uint8)

@@ -14,7 +14,7 @@ import torch
 import yaml
 
 from torchtrack.camera import camera_to_world_from_height_tilt
-from torchtrack.dataset import (
+from torchtrack.io import (
     BatchReader,
     Calibration,
     DatasetError,
@@ -613,7 +613,7 @@ def test_documented_examples_parse():
     calibs = [Calibration.from_dict(b) for b in blocks if "f" in b]
     assert len(calibs) == 2
     np.testing.assert_allclose(calibs[0].Q_cw, calibs[1].Q_cw, atol=1e-4)
-    from torchtrack.dataset import _check_init  # the same check init.yaml goes through
+    from torchtrack.io.folders import _check_init  # the same check init.yaml goes through
     (init,) = [b for b in blocks if "targets" in b]
     boxes = {t["id"]: t["box"] for t in init["targets"]}
     assert _check_init(boxes, (320, 240), "docs")[2] == (10.5, 60.0, 70.0, 235.0)

@@ -6,7 +6,7 @@ import pytest
 
 import torchtrack.cli.status as status
 from torchtrack.cli.status import FAILED_TO_START, LOST, TRACKED, LossMonitor, worst
-from torchtrack.dataset import Calibration
+from torchtrack.io import Calibration
 from torchtrack.tracker import (FLAG_ENDED, FLAG_INCONSISTENT, FLAG_NO_OBSERVATION, FLAG_NO_SHAPE,
                                 FLAG_OUT_OF_IMAGE)
 

@@ -337,7 +337,7 @@ class TestSchemaErrors:
 
 class TestCli:
     def test_writes_a_readable_dataset(self, tmp_path):
-        from torchtrack.dataset import read_dataset
+        from torchtrack.io import read_dataset
         from torchtrack.synth.cli import main
 
         out = tmp_path / "demo"

@@ -42,8 +42,8 @@ import torchtrack
 from torchtrack.cli.outputs import (TracksWriter, atomic_write_json, flag_counts, free_names, read_json)
 from torchtrack.cli.status import FAILED_TO_START, LOST, TRACKED, LossMonitor, TargetStatus, worst
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
-from torchtrack.dataset import (BatchReader, DatasetError, Sequence, find_datasets, group_by_size,
-                                read_dataset)
+from torchtrack.io import BatchReader, DatasetError, Sequence, find_datasets, group_by_size, read_dataset
+from torchtrack.io.atomic import move_into_place, umask
 from torchtrack.runner import Step, Targets, TrackingError, outputs_to_numpy, run
 from torchtrack.tracker import Tracker, describe_flags
 
@@ -234,7 +234,7 @@ def lock_output(out: Path) -> OutputLock:
     path = out / LOCK
     while True:
         try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~umask())
         except OSError as e:
             raise UsageError(f"output folder {out}: cannot create the lock file ({e.strerror or e})") from None
         try:
@@ -384,12 +384,6 @@ def _settings_differ(summary: dict, cfg_dict: dict, frames: int, pictures: froze
     return why
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def _versions() -> dict[str, str]:
     import cv2
     import kornia
@@ -479,18 +473,6 @@ def _write_failure(job: Job, error: BaseException, frame: int | None) -> dict[st
     return {"sequence": job.name, "path": str(job.seq.path), "type": type(error).__name__, "frame": frame,
             "status": "failed",
             "error": f"{job.seq.path}: the results could not be written to {job.out_dir}: {_os_error_text(error)}"}
-
-
-def _move_into_place(tmp: Path, out_dir: Path) -> None:
-    """Rename the finished temporary folder to ``out_dir``, replacing an older result."""
-    old = None
-    if out_dir.exists():
-        old = out_dir.with_name(f".{out_dir.name}.{os.getpid()}.old.partial")
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(out_dir, old)
-    os.replace(tmp, out_dir)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def _pictures(job: Job, cfg: Config, cam_xz: tuple[float, float], opts: Options) -> dict[str, Any]:
@@ -584,8 +566,10 @@ def _finish(job: Job, cfg: Config, device: torch.device, opts: Options, timing: 
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
     atomic_write_json(job.tmp / SUMMARY, summary)
-    os.chmod(job.tmp, 0o777 & ~_umask())  # mkdtemp made it private
-    _move_into_place(job.tmp, job.out_dir)
+    os.chmod(job.tmp, 0o777 & ~umask())  # mkdtemp made it private
+    # Replace an older result; a killed run's .partial folder is removed by _remove_stale.
+    old = job.out_dir.with_name(f".{job.out_dir.name}.{os.getpid()}.old.partial")
+    move_into_place(job.tmp, job.out_dir, old)
     job.tmp = None
     job.done = True
 

@@ -36,8 +36,8 @@ from torchtrack.cli.batch_track import MOTION_TARGET, SUMMARY, output_names, sou
 from torchtrack.cli.eval_scenarios import VARIANTS
 from torchtrack.cli.outputs import TracksError, atomic_write_json, atomic_write_text, read_json, read_tracks
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
-from torchtrack.dataset import BatchReader, DatasetError, Sequence, find_datasets, group_by_size, read_dataset
 from torchtrack.evaluation import LOST_M, heading_error_deg, pool_metrics, position_error_m, track_metrics
+from torchtrack.io import BatchReader, DatasetError, Sequence, find_datasets, group_by_size, read_dataset
 from torchtrack.runner import Targets, run
 from torchtrack.tracker import FrameOutput, Tracker
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from torchtrack.dataset import DatasetError, write_dataset
+from torchtrack.io import DatasetError, write_dataset
 from torchtrack.synth.scenarios import Scenario, ScenarioError, load_scenario, scenario_names
 from torchtrack.synth.sequence import calibration, init_box, iter_frames, to_dataset_frame
 

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 from torchtrack.camera import Camera
-from torchtrack.dataset import Calibration, Frame, FrameTruth
+from torchtrack.io import Calibration, Frame, FrameTruth
 from torchtrack.synth.render import RenderOutput, render
 from torchtrack.synth.scenarios import Scenario
 from torchtrack.synth.scene import pack_parts
@@ -104,13 +104,13 @@ def init_box(mask: Tensor, person: int, margin: int = 2) -> tuple[int, int, int,
 
 
 def calibration(scenario: Scenario) -> Calibration:
-    """The scenario's :class:`torchtrack.dataset.Calibration`."""
+    """The scenario's :class:`torchtrack.io.Calibration`."""
     s = scenario.scene
     return Calibration.from_height_tilt(s.f, s.cx, s.cy, s.baseline, s.camera_height, s.tilt)
 
 
 def to_dataset_frame(frame: SynthFrame) -> Frame:
-    """Convert to a :class:`torchtrack.dataset.Frame` (uint8 images, NumPy truth; all persons' states)."""
+    """Convert to a :class:`torchtrack.io.Frame` (uint8 images, NumPy truth; all persons' states)."""
 
     def u8(img: Tensor) -> np.ndarray:
         return img.round().clamp(0, 255).to(torch.uint8).cpu().numpy()
