@@ -6,7 +6,7 @@ See ``python scripts/make_synthetic.py --help`` and docs/synthetic.md.
 """
 import sys
 
-from torchtrack.synth.cli import main
+from torchtrack.cli.make_synthetic import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -255,7 +255,7 @@ def test_demo_without_arguments(tmp_path, cache, demo, monkeypatch, capsys):
 
 
 def test_demo_cache_is_reused(cache, demo, monkeypatch):
-    import torchtrack.synth.cli as synth_cli
+    import torchtrack.cli.make_synthetic as synth_cli
 
     def no_render(*a, **k):
         raise AssertionError("rendered again")

@@ -18,7 +18,7 @@ import torch
 from torchtrack.cli import batch_track as bt
 from torchtrack.cli import evaluate as ev
 from torchtrack.config import load_config
-from torchtrack.evaluation import track_metrics
+from torchtrack.metrics import track_metrics
 from torchtrack.io import read_dataset
 from torchtrack.state import STATE_NAMES
 from torchtrack.tracker import FrameOutput

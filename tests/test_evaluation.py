@@ -1,4 +1,4 @@
-"""The track metrics of torchtrack.evaluation against hand-computed figures."""
+"""The track metrics of torchtrack.metrics against hand-computed figures."""
 from __future__ import annotations
 
 import math
@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from torchtrack.evaluation import (candidate_choice, correct_candidate, correct_frames, failure_frame,
-                                   heading_error_deg, lost_frames, pool_metrics, track_metrics)
+from torchtrack.metrics import (candidate_choice, correct_candidate, correct_frames, failure_frame,
+                                heading_error_deg, lost_frames, pool_metrics, track_metrics)
 from torchtrack.state import wrap_angle
 
 

@@ -338,7 +338,7 @@ class TestSchemaErrors:
 class TestCli:
     def test_writes_a_readable_dataset(self, tmp_path):
         from torchtrack.io import read_dataset
-        from torchtrack.synth.cli import main
+        from torchtrack.cli.make_synthetic import main
 
         out = tmp_path / "demo"
         assert main(["--scenario", "demo", "--out", str(out), "--frames", "3", "--size", "64x48",
@@ -356,7 +356,7 @@ class TestCli:
         (["--scenario", "demo"], "required"),
     ])
     def test_errors(self, argv, message, capsys, tmp_path):
-        from torchtrack.synth.cli import main
+        from torchtrack.cli.make_synthetic import main
 
         with pytest.raises(SystemExit) as exc:
             main(argv)

@@ -11,7 +11,7 @@ import torch
 from torchtrack.camera import Camera
 from torchtrack import ekf
 from torchtrack.config import Config
-from torchtrack.evaluation import heading_error_deg, position_error_m
+from torchtrack.metrics import heading_error_deg, position_error_m
 from torchtrack.state import free_pose_names
 from torchtrack.synth.scenarios import load_scenario
 from torchtrack.synth.sequence import init_box, iter_frames

@@ -159,7 +159,7 @@ def demo_dataset(cache: Path | None = None, *, size: tuple[int, int] | None = No
     ``size`` ``(W, H)`` and ``frames`` (capped at the scenario's length) pick a variant;
     the default one lives in ``cache/demo``, others in ``cache/demo_WxH_Nf``.
     """
-    from torchtrack.synth.cli import write_scenario
+    from torchtrack.cli.make_synthetic import write_scenario
     from torchtrack.synth.scenarios import load_scenario
 
     cache = default_cache() if cache is None else Path(cache)

@@ -8,7 +8,7 @@ For each scenario: position RMSE of the body origin, median heading error,
 survival (share of frames within 30 cm), the correct share (frames after the
 elimination window where the reported candidate is within 10 deg and 30 cm of
 the truth), the candidate choice (the reported candidate is the alive one
-nearest the truth) and any track failure (``torchtrack.evaluation``); then the
+nearest the truth) and any track failure (``torchtrack.metrics``); then the
 paper's ablations (docs/evaluation.md): without ``W_s`` and ``p_B`` in (11)
 (``no_shape``), and the region from flow only (``flow_only``) or from disparity
 only (``depth_only``). Scenarios of one image size are tracked as one batch.
@@ -30,7 +30,7 @@ from tqdm import tqdm
 from torchtrack.camera import Camera
 from torchtrack.cli.status import LossMonitor
 from torchtrack.config import Config, ConfigError, load_config, resolve_device
-from torchtrack.evaluation import track_metrics
+from torchtrack.metrics import track_metrics
 from torchtrack.runner import Frame, outputs_to_numpy, run
 from torchtrack.tracker import Tracker
 

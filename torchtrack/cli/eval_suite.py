@@ -8,7 +8,7 @@ Scene ``S`` is :func:`torchtrack.synth.random_scenes.random_scenario` of seed
 ``S``; seeds ``S..S+N-1`` are rendered (cached in ``--cache`` by seed and a
 hash of the scenario mapping, so that a change of the generator renders anew),
 tracked in batches of one image size and scored with
-:mod:`torchtrack.evaluation`. Printed: the distribution of each figure over
+:mod:`torchtrack.metrics`. Printed: the distribution of each figure over
 the scenes (median, 10th and 90th percentiles), the targets of the suite as
 pass/fail lines and the worst scenes, each with the commands that replay it.
 Exit code 0 whether or not the targets pass (they are figures, not a test);

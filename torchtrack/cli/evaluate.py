@@ -7,8 +7,8 @@ For every sequence of RESULTS (``OUT/<sequence>/tracks.csv`` and ``summary.json`
 of ``batch_track``) and its dataset folder of the same name (``gt/`` required):
 position RMSE of the body origin, median heading error, survival, the correct
 share, the candidate choice, the lost share and the track failure
-(:func:`torchtrack.evaluation.track_metrics`), per sequence and pooled over all. ``--sweep`` tracks the sequences once more with
-the results' config, keeps the posterior (3) of the reported candidate and
+(:func:`torchtrack.metrics.track_metrics`), per sequence and pooled over all. ``--sweep`` tracks the sequences
+once more with the results' config, keeps the posterior (3) of the reported candidate and
 thresholds it at every ``t_T`` to give the paper's Fig. 4 (``E_n``, ``E_p``
 against ``t_T``, against the ``gt/`` mask of the target). ``--ablations``
 tracks them with each override of :data:`ABLATIONS` and tabulates the same
@@ -36,7 +36,7 @@ from torchtrack.cli.batch_track import MOTION_TARGET, SUMMARY, output_names, sou
 from torchtrack.cli.eval_scenarios import VARIANTS
 from torchtrack.cli.outputs import TracksError, atomic_write_json, atomic_write_text, read_json, read_tracks
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
-from torchtrack.evaluation import LOST_M, heading_error_deg, pool_metrics, position_error_m, track_metrics
+from torchtrack.metrics import LOST_M, heading_error_deg, pool_metrics, position_error_m, track_metrics
 from torchtrack.io import BatchReader, DatasetError, Sequence, find_datasets, group_by_size, read_dataset
 from torchtrack.runner import Targets, run
 from torchtrack.tracker import FrameOutput, Tracker
@@ -211,7 +211,7 @@ def pooled_metrics(runs: Seq[TargetRun], skip: int) -> dict[str, Any]:
 
     The shares (correct share, candidate choice, lost share) leave out the first ``skip`` frames of
     each target (the elimination window) and pool the rest; ``track_failures`` counts the targets
-    with a track failure, ``failure_frame`` is the earliest (:func:`torchtrack.evaluation.pool_metrics`).
+    with a track failure, ``failure_frame`` is the earliest (:func:`torchtrack.metrics.pool_metrics`).
     """
     out = track_metrics(np.concatenate([r.state for r in runs]), np.concatenate([r.truth for r in runs]))
     parts = []
