@@ -39,6 +39,7 @@ import torch
 from tqdm import tqdm
 
 import torchtrack
+from torchtrack.cli import run_tool
 from torchtrack.cli.outputs import (TracksWriter, atomic_write_json, flag_counts, free_names, read_json)
 from torchtrack.cli.status import FAILED_TO_START, LOST, TRACKED, LossMonitor, TargetStatus, worst
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
@@ -807,30 +808,8 @@ def _target_entries(job: Job, statuses: list[dict], previous: bool) -> list[dict
     return out
 
 
-def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Options) -> int:
-    """Read, track and write every sequence of ``paths`` into the (locked) output folder."""
-    failures: list[dict[str, Any]] = []
-    finished: list[Job] = []
-    skipped: list[Job] = []
-
-    def report(failure: dict | None = None, done: Job | None = None) -> None:
-        if failure is not None:
-            tqdm.write(f"FAILED {failure['sequence']}: {failure['error']}", file=sys.stderr)
-            seq_bar.update(1)
-        if done is not None:
-            finished.append(done)
-            for tid, st in zip(done.targets, done.statuses):
-                if st.status != TRACKED:
-                    tqdm.write(f"{'LOST' if st.status == LOST else 'FAILED TO START'} {done.name} target {tid}: "
-                               f"{st.describe()}", file=sys.stderr)
-            seq_bar.update(1)
-
-    def failed(entry: dict[str, Any]) -> None:
-        failures.append(entry)
-        tqdm.write(f"FAILED {entry['sequence']}: {entry['error']}", file=sys.stderr)
-
-    cfg_dict = config_to_dict(cfg)
-    jobs: list[Job] = []
+def _read_sequences(paths: list[Path], failed) -> list[Sequence]:
+    """The dataset of each of ``paths``; one that cannot be read is handed to ``failed``."""
     sequences: list[Sequence] = []
     for path in paths:
         try:
@@ -841,6 +820,14 @@ def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Optio
         except Exception as e:  # whatever else a broken folder raises: that sequence fails, not the run
             failed({"sequence": path.name, "path": str(path), "type": type(e).__name__, "frame": None,
                     "status": "failed", "error": f"{path}: cannot be read: {_os_error_text(e)}"})
+    return sequences
+
+
+def _plan_jobs(sequences: list[Sequence], cfg: Config, opts: Options, failed) -> tuple[list[Job], list[Job]]:
+    """``(to track, skipped as already finished)``; a sequence too short or in conflict goes to ``failed``."""
+    cfg_dict = config_to_dict(cfg)
+    jobs: list[Job] = []
+    skipped: list[Job] = []
     for seq, name in zip(sequences, output_names([s.path for s in sequences])):
         job = _make_job(seq, name, opts)
         if job.frames < 2:
@@ -867,51 +854,58 @@ def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Optio
                            f"use --force to replace them (or another --out)")
             continue
         jobs.append(job)
-    if skipped and opts.progress:
-        tqdm.write(f"skipped {len(skipped)} sequence(s) already finished in {opts.out} (--force redoes them)")
-    _check_memory(jobs, cfg, device, opts.batch_size)
+    return jobs, skipped
 
-    seq_bar = tqdm(total=len(jobs), unit="seq", desc="sequences", disable=not opts.progress, dynamic_ncols=True)
-    targets: list[dict[str, Any]] = []
-    written = True
-    try:
-        for group in group_by_size([j.seq for j in jobs]):
-            group_jobs = [next(j for j in jobs if j.seq is s) for s in group]
-            for i in range(0, len(group_jobs), opts.batch_size):
-                batch = group_jobs[i:i + opts.batch_size]
-                try:
-                    failures.extend(track_batch(batch, cfg, device, opts, report))
-                except BatchFailed as e:
-                    if len(batch) == 1:
-                        failures.append(_failure(batch[0], e.error, e.frame))
+
+def _run_batches(jobs: list[Job], cfg: Config, device: torch.device, opts: Options, report,
+                 failures: list[dict[str, Any]]) -> None:
+    """Track ``jobs`` in batches of one image size; a failed batch is retried one sequence at a time."""
+    for group in group_by_size([j.seq for j in jobs]):
+        group_jobs = [next(j for j in jobs if j.seq is s) for s in group]
+        for i in range(0, len(group_jobs), opts.batch_size):
+            batch = group_jobs[i:i + opts.batch_size]
+            try:
+                failures.extend(track_batch(batch, cfg, device, opts, report))
+            except BatchFailed as e:
+                if len(batch) == 1:
+                    failures.append(_failure(batch[0], e.error, e.frame))
+                    report(failures[-1])
+                    continue
+                for j in e.unfinished:  # again one by one, so that only the sequence at fault fails
+                    single = _make_job(j.seq, j.name, opts)
+                    try:
+                        failures.extend(track_batch([single], cfg, device, opts, report))
+                    except BatchFailed as e1:
+                        failures.append(_failure(single, e1.error, e1.frame))
                         report(failures[-1])
-                        continue
-                    for j in e.unfinished:  # again one by one, so that only the sequence at fault fails
-                        single = _make_job(j.seq, j.name, opts)
-                        try:
-                            failures.extend(track_batch([single], cfg, device, opts, report))
-                        except BatchFailed as e1:
-                            failures.append(_failure(single, e1.error, e1.frame))
-                            report(failures[-1])
-    finally:
-        seq_bar.close()
-        for j in finished:
-            targets += _target_entries(j, [{"id": tid, **st.to_dict()} for tid, st in zip(j.targets, j.statuses)],
-                                       previous=False)
-        for j in skipped:
-            targets += _target_entries(j, (read_json(j.out_dir / SUMMARY) or {}).get("targets", []), previous=True)
-        counts = {"sequences_failed": len(failures),
-                  "targets_lost": sum(t["status"] == LOST for t in targets),
-                  "targets_failed_to_start": sum(t["status"] == FAILED_TO_START for t in targets)}
-        try:
-            atomic_write_json(opts.out / FAILURES, {
-                "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-                "command": opts.command, "counts": counts, "failures": failures, "targets": targets})
-        except OSError as e:
-            written = False
-            print(f"torchtrack: error: {opts.out / FAILURES} could not be written: {_os_error_text(e)}",
-                  file=sys.stderr)
 
+
+def _write_failures(opts: Options, failures: list[dict[str, Any]], finished: list[Job],
+                    skipped: list[Job]) -> tuple[list[dict[str, Any]], bool]:
+    """Write ``failures.json``: ``(the entries of the targets not tracked, whether it was written)``."""
+    targets: list[dict[str, Any]] = []
+    for j in finished:
+        targets += _target_entries(j, [{"id": tid, **st.to_dict()} for tid, st in zip(j.targets, j.statuses)],
+                                   previous=False)
+    for j in skipped:
+        targets += _target_entries(j, (read_json(j.out_dir / SUMMARY) or {}).get("targets", []), previous=True)
+    counts = {"sequences_failed": len(failures),
+              "targets_lost": sum(t["status"] == LOST for t in targets),
+              "targets_failed_to_start": sum(t["status"] == FAILED_TO_START for t in targets)}
+    try:
+        atomic_write_json(opts.out / FAILURES, {
+            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "command": opts.command, "counts": counts, "failures": failures, "targets": targets})
+    except OSError as e:
+        print(f"torchtrack: error: {opts.out / FAILURES} could not be written: {_os_error_text(e)}",
+              file=sys.stderr)
+        return targets, False
+    return targets, True
+
+
+def _print_results(finished: list[Job], skipped: list[Job], failures: list[dict[str, Any]],
+                   targets: list[dict[str, Any]], opts: Options) -> None:
+    """The closing lines: counts, then per sequence its tracks, pictures, warnings and targets not tracked."""
     lost = [t for t in targets if t["status"] == LOST]
     not_started = [t for t in targets if t["status"] == FAILED_TO_START]
     print(f"{len(finished)} sequence(s) tracked, {len(skipped)} skipped, {len(failures)} failed; "
@@ -932,33 +926,73 @@ def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Optio
             if st.get("status") in (LOST, FAILED_TO_START):
                 verdict = TargetStatus(st["status"], st.get("frame"), st.get("since"), st.get("reason", ""))
                 print(f"  target {st.get('id')}: {verdict.describe()}")
+
+
+def _exit_code(failures: list[dict[str, Any]], targets: list[dict[str, Any]], written: bool, opts: Options) -> int:
+    """The run's exit code (see the module docstring), with its closing line on stderr."""
     if failures or not written:
         if written:
             print(f"failures are listed in {opts.out / FAILURES}", file=sys.stderr)
         return EXIT_FAILED
+    lost = any(t["status"] == LOST for t in targets)
+    not_started = any(t["status"] == FAILED_TO_START for t in targets)
     if not_started or lost:
         print(f"targets not tracked are listed in {opts.out / FAILURES}", file=sys.stderr)
         return EXIT_NOT_STARTED if not_started else EXIT_LOST
     return EXIT_OK
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command-line entry point; returns the exit code (see the module docstring)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ap = build_parser()
+def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Options) -> int:
+    """Read, track and write every sequence of ``paths`` into the (locked) output folder."""
+    failures: list[dict[str, Any]] = []
+    finished: list[Job] = []
+
+    def report(failure: dict | None = None, done: Job | None = None) -> None:
+        if failure is not None:
+            tqdm.write(f"FAILED {failure['sequence']}: {failure['error']}", file=sys.stderr)
+            seq_bar.update(1)
+        if done is not None:
+            finished.append(done)
+            for tid, st in zip(done.targets, done.statuses):
+                if st.status != TRACKED:
+                    tqdm.write(f"{'LOST' if st.status == LOST else 'FAILED TO START'} {done.name} target {tid}: "
+                               f"{st.describe()}", file=sys.stderr)
+            seq_bar.update(1)
+
+    def failed(entry: dict[str, Any]) -> None:
+        failures.append(entry)
+        tqdm.write(f"FAILED {entry['sequence']}: {entry['error']}", file=sys.stderr)
+
+    jobs, skipped = _plan_jobs(_read_sequences(paths, failed), cfg, opts, failed)
+    if skipped and opts.progress:
+        tqdm.write(f"skipped {len(skipped)} sequence(s) already finished in {opts.out} (--force redoes them)")
+    _check_memory(jobs, cfg, device, opts.batch_size)
+
+    seq_bar = tqdm(total=len(jobs), unit="seq", desc="sequences", disable=not opts.progress, dynamic_ncols=True)
     try:
-        args = ap.parse_args(argv)
-    except SystemExit as e:
-        return int(e.code or 0)
+        _run_batches(jobs, cfg, device, opts, report, failures)
+    finally:
+        seq_bar.close()
+        targets, written = _write_failures(opts, failures, finished, skipped)
+    _print_results(finished, skipped, failures, targets, opts)
+    return _exit_code(failures, targets, written, opts)
+
+
+def _interruptible(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser) -> int:
+    """:func:`_run`, with an interrupt reported and turned into its exit code."""
     try:
         return _run(args, argv, ap)
-    except UsageError as e:
-        print(f"{ap.prog}: error: {e}", file=sys.stderr)
-        return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"{ap.prog}: interrupted; finished sequences are kept, unfinished ones left nothing",
               file=sys.stderr)
         return EXIT_INTERRUPTED
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point; returns the exit code (see the module docstring)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = build_parser()
+    return run_tool(ap, lambda args: _interruptible(args, argv, ap), UsageError, argv, usage_code=EXIT_USAGE)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -206,18 +206,27 @@ def _fmt(x: float | None, nd: int = 2) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+class Timings(NamedTuple):
+    """The figures per batch size ``B``: fps per mode, compile seconds, peak RSS GiB, the best runs' stage seconds."""
+
+    fps: dict[int, dict[str, float]]
+    compile_s: dict[int, float]
+    rss: dict[int, float]
+    stage_seconds: dict[int, dict[str, dict[str, float]]]
+
+
+def _setup(args: argparse.Namespace) -> tuple[Config, list[str], tuple[int, int], list[Clip]] | None:
+    """The config, scenario names, size and rendered clips of ``args``; ``None`` (said on stderr): bad arguments."""
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
         cfg = load_config(args.config, ["candidates.max_candidates=4"] + list(args.set))
     except ConfigError as e:
         print(f"bench: {e}", file=sys.stderr)
-        return 2
+        return None
     if args.frames < 3 or args.golden_frames < 3:
         print("bench: --frames and --golden-frames must be at least 3 (two frames initialise)", file=sys.stderr)
-        return 2
+        return None
     from torchtrack.synth.scenarios import scenario_names
 
     names = args.scenario or scenario_names()
@@ -231,55 +240,78 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"rendered {len(clips)} scenarios x {args.frames} frames at {size[0]}x{size[1]} "
           f"in {time.perf_counter() - t0:.1f} s; torch threads {torch.get_num_threads()}, "
           f"load average {os.getloadavg()[0]:.1f}")
-    modes = ["eager"] if args.no_compile else ["eager", "compiled"]
-    fps: dict[int, dict[str, float]] = {}
-    compile_s: dict[int, float] = {}
-    rss: dict[int, float] = {}
-    shares: dict[str, float] = {}
-    stage_seconds: dict[int, dict[str, float]] = {}
+    return cfg, names, size, clips
+
+
+def _time_modes(cfg: Config, clips: Sequence[Clip], B: int, modes: Sequence[str],
+                repeats: int) -> tuple[dict[str, float], float | None, dict[str, dict[str, float]]]:
+    """Per mode at batch size ``B``: the best run's fps, the compile seconds (compiled) and its stage seconds."""
+    fps: dict[str, float] = {}
+    compile_s = None
+    stages: dict[str, dict[str, float]] = {}
+    for mode in modes:
+        mcfg = cfg.replace(**{"matching.compile": mode == "compiled"})
+        if mode == "compiled":
+            first, steps = track_batch(mcfg, clips, B, compiled=True)  # compiles on first use
+        best = math.inf
+        for _ in range(max(1, repeats)):
+            # The clock costs two perf_counter calls per stage: it stays on.
+            clock = StageClock()
+            sec, steps = track_batch(mcfg, clips, B, clock, compiled=mode == "compiled")
+            if sec < best:
+                best = sec
+                stages[mode] = dict(clock.seconds)
+        fps[mode] = B * steps / best
+        if mode == "compiled":
+            compile_s = max(0.0, first - best)
+    return fps, compile_s, stages
+
+
+def _time_batches(cfg: Config, clips: Sequence[Clip], batches: Sequence[int], modes: Sequence[str],
+                  repeats: int) -> Timings:
+    """Time every batch size in every mode, printing a line per batch size."""
+    t = Timings({}, {}, {}, {})
     track_batch(cfg, clips[:1], 1)  # warm-up: one-time initialisation stays out of the first timing
-    for B in args.batches:
+    for B in batches:
         _reset_peak_rss()
-        fps[B] = {}
-        for mode in modes:
-            mcfg = cfg.replace(**{"matching.compile": mode == "compiled"})
-            if mode == "compiled":
-                first, steps = track_batch(mcfg, clips, B, compiled=True)  # compiles on first use
-            best = math.inf
-            for _ in range(max(1, args.repeats)):
-                # The clock costs two perf_counter calls per stage: it stays on.
-                clock = StageClock()
-                sec, steps = track_batch(mcfg, clips, B, clock, compiled=mode == "compiled")
-                if sec < best:
-                    best = sec
-                    stage_seconds.setdefault(B, {})[mode] = dict(clock.seconds)
-            fps[B][mode] = B * steps / best
-            if mode == "compiled":
-                compile_s[B] = max(0.0, first - best)
-        rss[B] = peak_rss_gib()
-        line = "  ".join(f"{m} {fps[B][m]:7.2f} fps" for m in modes)
-        print(f"B={B:3d}  {line}  peak RSS {rss[B]:.2f} GiB", flush=True)
-    big = max(args.batches)
+        t.fps[B], compile_s, stages = _time_modes(cfg, clips, B, modes, repeats)
+        if stages:
+            t.stage_seconds[B] = stages
+        if compile_s is not None:
+            t.compile_s[B] = compile_s
+        t.rss[B] = peak_rss_gib()
+        line = "  ".join(f"{m} {t.fps[B][m]:7.2f} fps" for m in modes)
+        print(f"B={B:3d}  {line}  peak RSS {t.rss[B]:.2f} GiB", flush=True)
+    return t
+
+
+def _stage_shares(spent_by_mode: dict[str, dict[str, float]], modes: Sequence[str]) -> dict[str, dict[str, float]]:
+    """Each mode's share of the time per stage (of :data:`STAGES`)."""
     shares = {}
     for mode in modes:
-        spent = stage_seconds[big][mode]
+        spent = spent_by_mode[mode]
         shares[mode] = {k: spent.get(k, 0.0) / max(sum(spent.values()), 1e-12) for k in STAGES}
+    return shares
 
-    g_fps = None
-    ref_fps = None
-    if not args.no_golden:
-        gsize = (int(args.golden_size[0]), int(args.golden_size[1]))
-        gclip = render_clips([args.golden_scenario], args.golden_frames, gsize, args.cache)[0]
-        g_fps, _ = golden_fps(cfg, gclip)
-        ref_by_b = {}
-        for B in sorted({1, big}):  # the golden is one sequence at a time; torch also batches copies of it
-            best = math.inf
-            for _ in range(max(1, args.repeats)):
-                best = min(best, track_batch(cfg, [gclip], B)[0])
-            ref_by_b[B] = B * (args.golden_frames - 2) / best
-        ref_fps = ref_by_b[1]
-    ratio = None if g_fps is None else max(ref_by_b.values()) / g_fps
 
+def _golden(cfg: Config, args: argparse.Namespace, big: int) -> tuple[float, dict[int, float], tuple[int, int]]:
+    """``(golden fps, torch eager fps on its clip per batch size 1 and big, the golden clip's size)``."""
+    gsize = (int(args.golden_size[0]), int(args.golden_size[1]))
+    gclip = render_clips([args.golden_scenario], args.golden_frames, gsize, args.cache)[0]
+    g_fps, _ = golden_fps(cfg, gclip)
+    ref_by_b = {}
+    for B in sorted({1, big}):  # the golden is one sequence at a time; torch also batches copies of it
+        best = math.inf
+        for _ in range(max(1, args.repeats)):
+            best = min(best, track_batch(cfg, [gclip], B)[0])
+        ref_by_b[B] = B * (args.golden_frames - 2) / best
+    return g_fps, ref_by_b, gsize
+
+
+def _print_figures(args: argparse.Namespace, cfg: Config, size: tuple[int, int], modes: Sequence[str], t: Timings,
+                   shares: dict[str, dict[str, float]], golden: tuple | None, ratio: float | None) -> None:
+    """The table of fps per batch size, the stage shares, the golden ratio and the batch speed-up."""
+    big = max(args.batches)
     print()
     print(f"frames/s in aggregate (B x frames / s), {size[0]}x{size[1]}, "
           f"{cfg.candidates.max_candidates} candidate slots, {args.frames - 2} tracked frames")
@@ -287,35 +319,58 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     for B in args.batches:
-        cells = [f"{fps[B][m]:.2f}" for m in modes]
+        cells = [f"{t.fps[B][m]:.2f}" for m in modes]
         if "compiled" in modes:
-            cells.append(f"{compile_s[B]:.1f}")
-        print(f"| {B} | " + " | ".join(cells) + f" | {rss[B]:.2f} |")
+            cells.append(f"{t.compile_s[B]:.1f}")
+        print(f"| {B} | " + " | ".join(cells) + f" | {t.rss[B]:.2f} |")
     print()
     for mode in modes:
         print(f"stage shares at B={big} ({mode}): "
               + ", ".join(f"{k} {100 * v:.1f}%" for k, v in shares[mode].items()))
-    if g_fps is not None:
+    if golden is not None:
+        g_fps, ref_by_b, gsize = golden
         print(f"golden {gsize[0]}x{gsize[1]} '{args.golden_scenario}': {g_fps:.3f} fps; torch eager on the same clip: "
               + ", ".join(f"B={B} {f:.2f} fps ({f / g_fps:.0f}x)" for B, f in ref_by_b.items())
               + f"; ratio {ratio:.0f}x")
     if len(args.batches) > 1:
         lo = min(args.batches)
-        print(f"speed-up of B={big} over B={lo} (eager, aggregate): {fps[big]['eager'] / fps[lo]['eager']:.2f}x; "
-              f"peak RSS ratio {rss[big] / rss[lo]:.2f} for a batch ratio {big / lo:.0f}")
+        print(f"speed-up of B={big} over B={lo} (eager, aggregate): {t.fps[big]['eager'] / t.fps[lo]['eager']:.2f}x; "
+              f"peak RSS ratio {t.rss[big] / t.rss[lo]:.2f} for a batch ratio {big / lo:.0f}")
     print(f"load average now {os.getloadavg()[0]:.1f}")
+
+
+def _write_json(args: argparse.Namespace, names: Sequence[str], size: tuple[int, int], t: Timings,
+                shares: dict[str, dict[str, float]], golden: tuple | None, ratio: float | None) -> None:
+    """Write the figures to ``args.json``."""
+    g_fps, ref_by_b = (None, None) if golden is None else golden[:2]
+    out = {"fps": {str(B): t.fps[B] for B in args.batches}, "golden_fps": g_fps, "ratio_golden": ratio,
+           "peak_rss_gib": max(t.rss.values()), "peak_rss_gib_per_batch": {str(B): t.rss[B] for B in args.batches},
+           "compile_s": {str(B): s for B, s in t.compile_s.items()}, "stage_shares": shares["eager"],
+           "stage_shares_by_mode": shares,
+           "stage_seconds": {str(B): s for B, s in t.stage_seconds.items()},
+           "golden_ref_fps": None if ref_by_b is None else ref_by_b[1],
+           "golden_ref_fps_by_batch": None if g_fps is None else {str(B): f for B, f in ref_by_b.items()},
+           "size": list(size), "frames": args.frames,
+           "scenarios": list(names), "threads": torch.get_num_threads(),
+           "load_average": os.getloadavg()[0]}
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {args.json}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point; returns the exit code (2: bad arguments)."""
+    args = build_parser().parse_args(argv)
+    setup = _setup(args)
+    if setup is None:
+        return 2
+    cfg, names, size, clips = setup
+    modes = ["eager"] if args.no_compile else ["eager", "compiled"]
+    timings = _time_batches(cfg, clips, args.batches, modes, args.repeats)
+    shares = _stage_shares(timings.stage_seconds[max(args.batches)], modes)
+    golden = None if args.no_golden else _golden(cfg, args, max(args.batches))
+    ratio = None if golden is None else max(golden[1].values()) / golden[0]
+    _print_figures(args, cfg, size, modes, timings, shares, golden, ratio)
     if args.json:
-        out = {"fps": {str(B): fps[B] for B in args.batches}, "golden_fps": g_fps, "ratio_golden": ratio,
-               "peak_rss_gib": max(rss.values()), "peak_rss_gib_per_batch": {str(B): rss[B] for B in args.batches},
-               "compile_s": {str(B): s for B, s in compile_s.items()}, "stage_shares": shares["eager"],
-               "stage_shares_by_mode": shares,
-               "stage_seconds": {str(B): s for B, s in stage_seconds.items()},
-               "golden_ref_fps": ref_fps,
-               "golden_ref_fps_by_batch": None if g_fps is None else {str(B): f for B, f in ref_by_b.items()},
-               "size": list(size), "frames": args.frames,
-               "scenarios": list(names), "threads": torch.get_num_threads(),
-               "load_average": os.getloadavg()[0]}
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(out, indent=2) + "\n")
-        print(f"wrote {args.json}")
+        _write_json(args, names, size, timings, shares, golden, ratio)
     return 0

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from torchtrack.cli import run_tool
 from torchtrack.cli.batch_track import MOTION_TARGET, SUMMARY, output_names, source_differs
 from torchtrack.cli.eval_scenarios import VARIANTS
 from torchtrack.cli.outputs import TracksError, atomic_write_json, atomic_write_text, read_json, read_tracks
@@ -695,23 +696,25 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry point; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    ap = build_parser()
-    try:
-        args = ap.parse_args(argv)
-    except SystemExit as e:
-        return int(e.code or 0)
-    try:
-        if args.batch_size < 1:
-            raise EvaluationError(f"--batch-size must be >= 1, got {args.batch_size}")
-        if args.json is not None and args.json.is_dir():
-            raise EvaluationError(f"--json {args.json}: is a folder")
-        if args.report is not None and args.report.exists() and not args.report.is_dir():
-            raise EvaluationError(f"--report {args.report}: exists and is not a folder")
-        report, runs = evaluate(args.results, args.data, sweep=args.sweep, ablations=args.ablations,
-                                device=args.device, batch_size=args.batch_size, progress=not args.quiet)
-    except EvaluationError as e:
-        print(f"{ap.prog}: error: {e}", file=sys.stderr)
-        return EXIT_USAGE
+    return run_tool(build_parser(), _checked_evaluate, EvaluationError, argv,
+                    finish=lambda args, result: _print_and_write(args, argv, *result), usage_code=EXIT_USAGE)
+
+
+def _checked_evaluate(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, list[TargetRun]]]:
+    """Check the output arguments and evaluate: ``(report, runs)``, or :class:`EvaluationError`."""
+    if args.batch_size < 1:
+        raise EvaluationError(f"--batch-size must be >= 1, got {args.batch_size}")
+    if args.json is not None and args.json.is_dir():
+        raise EvaluationError(f"--json {args.json}: is a folder")
+    if args.report is not None and args.report.exists() and not args.report.is_dir():
+        raise EvaluationError(f"--report {args.report}: exists and is not a folder")
+    return evaluate(args.results, args.data, sweep=args.sweep, ablations=args.ablations,
+                    device=args.device, batch_size=args.batch_size, progress=not args.quiet)
+
+
+def _print_and_write(args: argparse.Namespace, argv: list[str], report: dict[str, Any],
+                     runs: dict[str, list[TargetRun]]) -> int:
+    """Print the tables and write the JSON and the report asked for; the exit code."""
     report["command"] = ["python", "scripts/evaluate.py", *argv]
     print(metrics_table(report))
     if "sweep" in report:
