@@ -83,7 +83,7 @@ from torch import Tensor
 
 from torchtrack.camera import Camera, back_project, check_camera, project, scale_world, transform_points
 from torchtrack.candidates import extrema_of_width
-from torchtrack.config import Config, ModelConfig
+from torchtrack.config import Config, InitConfig, ModelConfig
 from torchtrack.ekf import GaussianState
 from torchtrack.person import cast_person, shoulder, shoulder_width_curve, vertex_image
 from torchtrack.state import free_pose_names, to_free, wrap_angle
@@ -351,6 +351,105 @@ def _surface_offset(cam: Camera, q: Tensor, rays: Tensor, model: ModelConfig) ->
 # ---------------------------------------------------------------- the stage
 
 
+def _stage_model(cfg: Config, model: ModelConfig | None) -> ModelConfig:
+    """The person model of the stage (``cfg.model`` by default), checked."""
+    model = cfg.model if model is None else model
+    if not isinstance(model, ModelConfig):
+        raise TypeError(f"initialise: model must be a ModelConfig, got {type(model).__name__}")
+    return model
+
+
+def _slot_count(cfg: Config) -> int:
+    """``K = cfg.candidates.max_candidates``, checked to hold the ``r_y`` solutions (``r_y`` free)."""
+    if "ry" not in cfg.state.free:
+        raise ValueError(f"initialise: r_y must be a free component, got state.free={list(cfg.state.free)}")
+    K = cfg.candidates.max_candidates
+    if K < MAX_SOLUTIONS:
+        raise ValueError(f"initialise: candidates.max_candidates={K} must hold the {MAX_SOLUTIONS} r_y solutions")
+    return K
+
+
+def _measure_first_frame(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp_valid: Tensor,
+                         cfg: Config, model: ModelConfig, boxes: Tensor | None,
+                         given: Tensor) -> tuple[FirstFrame, Camera, Tensor]:
+    """:func:`first_frame` (again in the scaled world with ``init.body_size``): measurement, camera, scale."""
+    m = first_frame(cam, flow, flow_valid, disp, disp_valid, cfg, model, boxes, given)
+    scale = torch.ones_like(cam.f)
+    if cfg.init.body_size:   # the model scaled to the person: the same measurement in the shrunk world
+        scale = body_scale(cam, m, model, cfg)
+        cam = scale_world(cam, scale)
+        m = first_frame(cam, flow, flow_valid, disp, disp_valid, cfg, model, boxes, given)
+    bad = m.static & ~given
+    if bool(bad.any()):
+        n = int(bad.nonzero()[0, 0])
+        raise ValueError(f"target {n} shows no motion in the first frame pair; give a rectangle in init.yaml")
+    return m, cam, scale
+
+
+def _first_headings(cam: Camera, q0: Tensor, w_obs: Tensor, model: ModelConfig, ic: InitConfig,
+                    K: int) -> tuple[Tensor, Tensor, int]:
+    """Crossings of ``W_s(r_y) = W_s`` at ``q0``, then (``init.extrema``) the extrema: ``ry, valid (B, C)``, ``C``."""
+    ry, valid = heading_solutions(cam, q0, w_obs[:, None], model, ic.ry_samples)       # (B, 1, 4)
+    ry, valid = ry[:, 0], valid[:, 0]
+    C = MAX_SOLUTIONS
+    if ic.extrema and K > MAX_SOLUTIONS:
+        ext_ry, ext_valid = _extrema_headings(cam, q0, model, ic.ry_samples, min(K, 2 * MAX_SOLUTIONS) - C)
+        ry, valid = torch.cat([ry, ext_ry], -1), torch.cat([valid, ext_valid], -1)
+        C = ry.shape[-1]
+    return ry, valid, C
+
+
+def _candidate_translations(cam: Camera, q0: Tensor, ry: Tensor, p_b: Tensor, z_s: Tensor,
+                            model: ModelConfig, B: int, C: int) -> Tensor:
+    """Poses ``q_c (B, C, 6)`` with ``O_b`` at the per-candidate depth of the model's surface (two steps)."""
+    ray_b = back_project(cam, p_b, torch.ones_like(z_s))                                 # (B, 3), z = 1
+    q_c = _with_ry(q0.expand(B, C, 6), ry)
+    for _ in range(2):   # the solutions and the extrema apart: the solutions do not depend on init.extrema
+        delta = torch.cat([_surface_offset(cam, g, _rays_over_model(cam, g, model), model)
+                           for g in q_c.split(MAX_SOLUTIONS, 1)], 1)                   # (B, C)
+        t_c = _camera_to_world(cam, ray_b[:, None] * (z_s[:, None] + delta)[..., None])   # (B, C, 3)
+        q_c = torch.cat([q_c[..., :3], t_c], -1)
+    return q_c
+
+
+def _resolve_headings(cam: Camera, q_c: Tensor, ry: Tensor, w_obs: Tensor, model: ModelConfig, ic: InitConfig,
+                      B: int) -> tuple[Tensor, Tensor]:
+    """Each solution's ``r_y`` solved again on its own curve (the crossing nearest): ``ry``, ``q_c``."""
+    q_x = q_c[:, :MAX_SOLUTIONS]
+    again, valid_again = heading_solutions(cam, q_x, w_obs[:, None].expand(B, MAX_SOLUTIONS), model,
+                                           ic.ry_samples)                                # (B, 4, 4)
+    gap = wrap_angle(again - ry[:, :MAX_SOLUTIONS, None]).abs()
+    gap = torch.where(valid_again, gap, torch.full_like(gap, math.inf))
+    pick = gap.argmin(-1, keepdim=True)
+    ry_x = torch.where(valid_again.any(-1), again.gather(-1, pick)[..., 0], ry[:, :MAX_SOLUTIONS])
+    ry = torch.cat([ry_x, ry[:, MAX_SOLUTIONS:]], -1)
+    q_c = _with_ry(q_c, ry)
+    return ry, q_c
+
+
+def _drop_same_heading(ry: Tensor, valid: Tensor, C: int, ic: InitConfig, dev: torch.device) -> Tensor:
+    """``valid`` without the hypotheses that settled on an earlier one's heading (crossings before extrema)."""
+    near = torch.where(torch.arange(C, device=dev) < MAX_SOLUTIONS, _SAME_RY, ic.extrema_gap * math.pi / 180)
+    close = wrap_angle(ry[..., :, None] - ry[..., None, :]).abs() < near[:, None]
+    earlier = torch.ones(C, C, dtype=torch.bool, device=dev).tril(-1)
+    valid = valid & ~(close & earlier & valid[..., None, :]).any(-1)
+    return valid
+
+
+def _to_slots(q_c: Tensor, alive_c: Tensor, cfg: Config, K: int, B: int, C: int, dtype: torch.dtype,
+              dev: torch.device) -> tuple[GaussianState, Tensor]:
+    """The ``C`` candidates' free states and covariances in ``K`` slots (dead slots repeat the first alive)."""
+    full = torch.cat([q_c, torch.zeros_like(q_c)], -1)
+    free = to_free(full, cfg.state.free)                                                  # (B, C, n)
+    first = alive_c.to(torch.uint8).argmax(-1)
+    fill = free.gather(1, first[:, None, None].expand(B, 1, free.shape[-1]))
+    free = torch.where(alive_c[..., None], free, fill)
+    mean = torch.cat([free, fill.expand(B, K - C, free.shape[-1])], 1)
+    alive = torch.cat([alive_c, torch.zeros(B, K - C, dtype=torch.bool, device=dev)], 1)
+    cov = initial_covariance(cfg, dtype, dev).expand(B, K, -1, -1).clone()
+    return GaussianState(mean, cov), alive
+
+
 def initialise(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp_valid: Tensor,
                cfg: Config, boxes: Tensor | None = None, model: ModelConfig | None = None, *,
                has_box: Tensor | None = None) -> Initialisation:
@@ -374,63 +473,25 @@ def initialise(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp
             no motion ("target N shows no motion in the first frame pair; give a
             rectangle in init.yaml").
     """
-    model = cfg.model if model is None else model
-    if not isinstance(model, ModelConfig):
-        raise TypeError(f"initialise: model must be a ModelConfig, got {type(model).__name__}")
+    model = _stage_model(cfg, model)
     B, H, W = _check_inputs(cam, flow, flow_valid, disp, disp_valid, boxes, has_box)
-    if "ry" not in cfg.state.free:
-        raise ValueError(f"initialise: r_y must be a free component, got state.free={list(cfg.state.free)}")
-    K = cfg.candidates.max_candidates
-    if K < MAX_SOLUTIONS:
-        raise ValueError(f"initialise: candidates.max_candidates={K} must hold the {MAX_SOLUTIONS} r_y solutions")
+    K = _slot_count(cfg)
     dtype, dev = flow.dtype, flow.device
     cam = cam.to(dtype=dtype)
     given = torch.zeros(B, dtype=torch.bool, device=dev) if boxes is None else (
         has_box.to(dev) if has_box is not None else torch.ones(B, dtype=torch.bool, device=dev))
-    m = first_frame(cam, flow, flow_valid, disp, disp_valid, cfg, model, boxes, given)
-    scale = torch.ones_like(cam.f)
-    if cfg.init.body_size:   # the model scaled to the person: the same measurement in the shrunk world
-        scale = body_scale(cam, m, model, cfg)
-        cam = scale_world(cam, scale)
-        m = first_frame(cam, flow, flow_valid, disp, disp_valid, cfg, model, boxes, given)
-    bad = m.static & ~given
-    if bool(bad.any()):
-        n = int(bad.nonzero()[0, 0])
-        raise ValueError(f"target {n} shows no motion in the first frame pair; give a rectangle in init.yaml")
+    m, cam, scale = _measure_first_frame(cam, flow, flow_valid, disp, disp_valid, cfg, model, boxes, given)
     s_0, ok, w_obs, p_b, z_s, q0 = m.s_0, m.ok, m.width, m.p_b, m.z_s, m.q0
     ic = cfg.init
 
     # Headings at the first translation: the crossings of W_s(r_y) = W_s, then (init.extrema)
     # the extrema of W_s(r_y) as further hypotheses; per-candidate depth of O_b, crossings again.
-    ry, valid = heading_solutions(cam, q0, w_obs[:, None], model, ic.ry_samples)       # (B, 1, 4)
-    ry, valid = ry[:, 0], valid[:, 0]
-    C = MAX_SOLUTIONS
-    if ic.extrema and K > MAX_SOLUTIONS:
-        ext_ry, ext_valid = _extrema_headings(cam, q0, model, ic.ry_samples, min(K, 2 * MAX_SOLUTIONS) - C)
-        ry, valid = torch.cat([ry, ext_ry], -1), torch.cat([valid, ext_valid], -1)
-        C = ry.shape[-1]
-    ray_b = back_project(cam, p_b, torch.ones_like(z_s))                                 # (B, 3), z = 1
-    q_c = _with_ry(q0.expand(B, C, 6), ry)
-    for _ in range(2):   # the solutions and the extrema apart: the solutions do not depend on init.extrema
-        delta = torch.cat([_surface_offset(cam, g, _rays_over_model(cam, g, model), model)
-                           for g in q_c.split(MAX_SOLUTIONS, 1)], 1)                   # (B, C)
-        t_c = _camera_to_world(cam, ray_b[:, None] * (z_s[:, None] + delta)[..., None])   # (B, C, 3)
-        q_c = torch.cat([q_c[..., :3], t_c], -1)
-    q_x = q_c[:, :MAX_SOLUTIONS]
-    again, valid_again = heading_solutions(cam, q_x, w_obs[:, None].expand(B, MAX_SOLUTIONS), model,
-                                           ic.ry_samples)                                # (B, 4, 4)
-    gap = wrap_angle(again - ry[:, :MAX_SOLUTIONS, None]).abs()
-    gap = torch.where(valid_again, gap, torch.full_like(gap, math.inf))
-    pick = gap.argmin(-1, keepdim=True)
-    ry_x = torch.where(valid_again.any(-1), again.gather(-1, pick)[..., 0], ry[:, :MAX_SOLUTIONS])
-    ry = torch.cat([ry_x, ry[:, MAX_SOLUTIONS:]], -1)
-    q_c = _with_ry(q_c, ry)
+    ry, valid, C = _first_headings(cam, q0, w_obs, model, ic, K)
+    q_c = _candidate_translations(cam, q0, ry, p_b, z_s, model, B, C)
+    ry, q_c = _resolve_headings(cam, q_c, ry, w_obs, model, ic, B)
 
     # Two hypotheses may settle on the same heading: keep the first (crossings before extrema).
-    near = torch.where(torch.arange(C, device=dev) < MAX_SOLUTIONS, _SAME_RY, ic.extrema_gap * math.pi / 180)
-    close = wrap_angle(ry[..., :, None] - ry[..., None, :]).abs() < near[:, None]
-    earlier = torch.ones(C, C, dtype=torch.bool, device=dev).tril(-1)
-    valid = valid & ~(close & earlier & valid[..., None, :]).any(-1)
+    valid = _drop_same_heading(ry, valid, C, ic, dev)
 
     # A start whose body origin does not project into the target's rectangle is not a start.
     if boxes is not None:
@@ -439,26 +500,16 @@ def initialise(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp
 
     # States in K slots.
     alive_c = valid & ok[:, None]
-    full = torch.cat([q_c, torch.zeros_like(q_c)], -1)
-    free = to_free(full, cfg.state.free)                                                  # (B, C, n)
-    first = alive_c.to(torch.uint8).argmax(-1)
-    fill = free.gather(1, first[:, None, None].expand(B, 1, free.shape[-1]))
-    free = torch.where(alive_c[..., None], free, fill)
-    mean = torch.cat([free, fill.expand(B, K - C, free.shape[-1])], 1)
-    alive = torch.cat([alive_c, torch.zeros(B, K - C, dtype=torch.bool, device=dev)], 1)
-    cov = initial_covariance(cfg, dtype, dev).expand(B, K, -1, -1).clone()
-    return Initialisation(GaussianState(mean, cov), alive, s_0, ok, scale)
+    state, alive = _to_slots(q_c, alive_c, cfg, K, B, C, dtype, dev)
+    return Initialisation(state, alive, s_0, ok, scale)
 
 
-def first_frame(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp_valid: Tensor,
-                cfg: Config, model: ModelConfig, boxes: Tensor | None, given: Tensor) -> FirstFrame:
-    """Steps 1-4 of the module docstring (regions, ``Z_m``, ``W_s``, ``p_B``, first translation); inputs trusted."""
-    B, H, W = disp.shape
-    ic, dev, dtype = cfg.init, flow.device, flow.dtype
-    f = cam.f
-    fb = cam.f * cam.baseline
-
-    # S_v: moving pixels, or a static target's rectangle.
+def _moving_region(flow: Tensor, flow_valid: Tensor, disp_valid: Tensor, boxes: Tensor | None, given: Tensor,
+                   ic: InitConfig) -> tuple[Tensor, Tensor, Tensor | None, Tensor, Tensor, Tensor, Tensor]:
+    """Step 1, ``S_v``: pixel grids ``v_img, u_img``, the box centres, moving pixels, ``static``, ``rect``, ``s_v``."""
+    B, H, W = disp_valid.shape
+    dev, dtype = flow.device, flow.dtype
+    centre = None
     v_img, u_img = torch.meshgrid(torch.arange(H, dtype=dtype, device=dev),
                                   torch.arange(W, dtype=dtype, device=dev), indexing="ij")
     if boxes is None:
@@ -473,6 +524,48 @@ def first_frame(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, dis
     static = moving.sum((-2, -1)) < ic.min_pixels
     rect = given[:, None, None]
     s_v = torch.where(rect, in_box & disp_valid, moving)
+    return v_img, u_img, centre, moving, static, rect, s_v
+
+
+def _shoulder_passes(cam: Camera, s_0: Tensor, topf: Tensor, head_col: Tensor, z_s: Tensor, cfg: Config,
+                     model: ModelConfig) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Step 3-4's two passes: ``w_s``, ``p_x``, ``L_t``, ``p_b``, ``q0`` and the shoulder and vertex ``ok``."""
+    B = s_0.shape[0]
+    dev, dtype = z_s.device, z_s.dtype
+    f = cam.f
+    region = s_0.unsqueeze(1)                                            # a full-image window, K = 1
+    zero = torch.zeros(B, 1, dtype=torch.long, device=dev)
+    # Pass 0: offsets from the model's proportions; pass 1: from the model at pass 0's pose.
+    shoulder_off = f * (model.head_h + model.neck + model.shoulder_dy) / z_s
+    d_tc = f * (model.head_h + model.neck + model.torso_h / 2) / z_s
+    vertex_row, centre = topf, head_col
+    for _ in range(2):
+        w_s, _, p_x, _, ok_s = measure_shoulder(region, zero, zero, (vertex_row + shoulder_off)[:, None],
+                                                centre[:, None], cfg)
+        half = 0.5 * f * model.head_w / z_s
+        band = torch.stack([p_x[:, 0] - half, p_x[:, 0] + half], -1)[:, None]
+        L_t, _, ok_v = measure_vertex(region, zero, zero, band, cfg)
+        p_b = torch.stack([p_x[:, 0], L_t[:, 0] + d_tc], -1)
+        t0 = _camera_to_world(cam, back_project(cam, p_b, z_s + model.r))   # (B, 3)
+        q0 = torch.cat([torch.zeros(B, 3, dtype=dtype, device=dev), t0], -1)[:, None]  # (B, 1, 6)
+        vtx = vertex_image(cam, q0, model)
+        sh = shoulder(cam, q0, model)
+        shoulder_off = (sh.row - vtx.uv[..., 1])[:, 0]
+        d_tc = vtx.d_tc[:, 0]
+        vertex_row, centre = L_t[:, 0], p_x[:, 0]
+    return w_s, p_x, L_t, p_b, q0, ok_s, ok_v
+
+
+def first_frame(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp_valid: Tensor,
+                cfg: Config, model: ModelConfig, boxes: Tensor | None, given: Tensor) -> FirstFrame:
+    """Steps 1-4 of the module docstring (regions, ``Z_m``, ``W_s``, ``p_B``, first translation); inputs trusted."""
+    B, H, W = disp.shape
+    ic, dev, dtype = cfg.init, flow.device, flow.dtype
+    f = cam.f
+    fb = cam.f * cam.baseline
+
+    # S_v: moving pixels, or a static target's rectangle.
+    v_img, u_img, centre, moving, static, rect, s_v = _moving_region(flow, flow_valid, disp_valid, boxes, given, ic)
 
     # Z_m: with a rectangle, the disparity of its moving pixels and of its central half; S_0.
     with_disp = (s_v & disp_valid).reshape(B, -1)
@@ -494,26 +587,7 @@ def first_frame(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, dis
     wh = in_head.to(dtype)
     head_col = (u_img * wh).sum((-2, -1)) / wh.sum((-2, -1)).clamp_min(1)
 
-    region = s_0.unsqueeze(1)                                            # a full-image window, K = 1
-    zero = torch.zeros(B, 1, dtype=torch.long, device=dev)
-    # Pass 0: offsets from the model's proportions; pass 1: from the model at pass 0's pose.
-    shoulder_off = f * (model.head_h + model.neck + model.shoulder_dy) / z_s
-    d_tc = f * (model.head_h + model.neck + model.torso_h / 2) / z_s
-    vertex_row, centre = topf, head_col
-    for _ in range(2):
-        w_s, _, p_x, _, ok_s = measure_shoulder(region, zero, zero, (vertex_row + shoulder_off)[:, None],
-                                                centre[:, None], cfg)
-        half = 0.5 * f * model.head_w / z_s
-        band = torch.stack([p_x[:, 0] - half, p_x[:, 0] + half], -1)[:, None]
-        L_t, _, ok_v = measure_vertex(region, zero, zero, band, cfg)
-        p_b = torch.stack([p_x[:, 0], L_t[:, 0] + d_tc], -1)
-        t0 = _camera_to_world(cam, back_project(cam, p_b, z_s + model.r))   # (B, 3)
-        q0 = torch.cat([torch.zeros(B, 3, dtype=dtype, device=dev), t0], -1)[:, None]  # (B, 1, 6)
-        vtx = vertex_image(cam, q0, model)
-        sh = shoulder(cam, q0, model)
-        shoulder_off = (sh.row - vtx.uv[..., 1])[:, 0]
-        d_tc = vtx.d_tc[:, 0]
-        vertex_row, centre = L_t[:, 0], p_x[:, 0]
+    w_s, p_x, L_t, p_b, q0, ok_s, ok_v = _shoulder_passes(cam, s_0, topf, head_col, z_s, cfg, model)
     ok = depth_ok & top_ok & ok_s[:, 0] & ok_v[:, 0]
     return FirstFrame(static, s_v, z_m, s_0, w_s[:, 0], p_b, z_s, q0, ok, torch.stack([p_x[:, 0], L_t[:, 0]], -1))
 

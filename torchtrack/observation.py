@@ -234,26 +234,10 @@ def _plane_crossing_jacobian(normal: Tensor, o: Tensor, d_normal: Tensor, d_o: T
     return torch.where(use.unsqueeze(-1), ds_plane, ds_far)
 
 
-def _analytic_jacobian(cam: Camera, x12: Tensor, rays: Tensor, h: Tensor, cast, pose_idx: list[int],
-                       model: ModelConfig) -> Tensor:
-    """``(N, P, 3, n)`` ``dh/dx`` by the chain rule (see the module docstring).
-
-    ``rays (N, P, 3)`` have ``z = 1``, so ``P_ic = s ray`` with ``s = Z_ic`` and
-    (A.1), (A.3) read ``u = f (X' - r_x Z') / s``, ``v = f (Y' - r_y Z') / s``,
-    ``d = f b / s``. A change ``ds`` of the hit and ``dP'`` of the velocity give
-    ``du = (f (dX' - r_x dZ') - u ds) / s`` (likewise ``dv``) and ``dd = -d ds / s``.
-    """
-    dtype, dev = x12.dtype, x12.device
-    N = x12.shape[0]
-    m = len(pose_idx)
-    q, q_dot = x12[:, :6], x12[:, 6:]
-    r, r_dot = q[:, :3], q_dot[:, :3]
-    p_b, s = cast.point_b[:, 0], cast.depth[:, 0]
-    r_wc = rigid_inverse(cam.Q_cw)[:, :3, :3]
-    rot = rotation_matrix(r)
-    # Per hypothesis, for each free pose component j: the camera-frame motion of body
-    # points P_b -> A_j P_b + a_j (A_j = R_wc dR/dq_j, a_j = R_wc dt/dq_j) and the change
-    # of the rotation rate dA_j = R_wc d(dR/dt)/dq_j.
+def _pose_motion_maps(r_wc: Tensor, r: Tensor, r_dot: Tensor, pose_idx: list[int]) -> tuple[Tensor, Tensor, Tensor]:
+    """Per free pose component ``j``: ``A_j (N, m, 3, 3)``, ``a_j (N, m, 3)`` and ``dA_j (N, m, 3, 3)``."""
+    dtype, dev = r.dtype, r.device
+    N = r.shape[0]
     eye3 = torch.eye(3, dtype=dtype, device=dev)
     zeros33 = torch.zeros(N, 3, 3, dtype=dtype, device=dev)
     A, a, dA = [], [], []
@@ -268,6 +252,68 @@ def _analytic_jacobian(cam: Camera, x12: Tensor, rays: Tensor, h: Tensor, cast, 
             a.append(r_wc[..., j - 3])
             dA.append(zeros33)
     A, a, dA = torch.stack(A, 1), torch.stack(a, 1), torch.stack(dA, 1)    # (N, m, 3, 3), (N, m, 3)
+    return A, a, dA
+
+
+def _fallback_plane_slide(cam: Camera, q: Tensor, rays: Tensor, pose_idx: list[int]) -> Tensor:
+    """``ds (N, P, m)`` of the crossing with the fallback plane, which turns with the free pose components."""
+    dtype, dev = q.dtype, q.device
+    m = len(pose_idx)
+    select = torch.zeros(m, 6, dtype=dtype, device=dev)
+    select[torch.arange(m), torch.tensor(pose_idx)] = 1.0
+    q_fixed = q * (1.0 - select.sum(0))
+
+    def plane(qp):
+        qq = (q_fixed + qp @ select)[:, None]
+        normal_c, o_c = _fallback_plane(cam, qq, body_to_camera(cam, qq))
+        return torch.cat([normal_c[:, 0], o_c[:, 0]], -1)                  # (N, 6)
+
+    pl, dpl = plane(q[:, pose_idx]), _forward_jacobian(plane, q[:, pose_idx])  # (N, 6), (N, 6, m)
+    ds_miss = _plane_crossing_jacobian(pl[:, :3], pl[:, 3:], dpl[:, :3], dpl[:, 3:], rays)  # (N, P, m)
+    return ds_miss
+
+
+def _pixel_derivatives(cam: Camera, rays: Tensor, s: Tensor, h: Tensor, omega: Tensor, MP: Tensor, W: Tensor,
+                       ds: Tensor) -> Tensor:
+    """``(N, P, 3, n)`` ``dh/dx`` from the slide ``ds`` and the velocity's changes ``MP``, ``W`` (pose, rates)."""
+    f = cam.f[:, None, None]
+    fb = (cam.f * cam.baseline)[:, None, None]
+    rx, ry = rays[..., 0:1], rays[..., 1:2]
+    inv_s = 1.0 / s.unsqueeze(-1)
+    u, v, d = h[..., 0:1], h[..., 1:2], h[..., 2:3]
+    om_ray = torch.bmm(rays, omega.transpose(-1, -2))                        # (N, P, 3)
+    pu = f * (om_ray[..., 0:1] - rx * om_ray[..., 2:3]) - u                  # per unit ds
+    pv = f * (om_ray[..., 1:2] - ry * om_ray[..., 2:3]) - v
+    du_pose = (f * (MP[..., 0] - rx * MP[..., 2]) + ds * pu) * inv_s
+    dv_pose = (f * (MP[..., 1] - ry * MP[..., 2]) + ds * pv) * inv_s
+    dd_pose = -d * ds * inv_s
+    # The rates move only the velocity, dP'/dq_dot_j = W_j, with the hit fixed.
+    du_rate = f * (W[..., 0] - rx * W[..., 2]) * inv_s
+    dv_rate = f * (W[..., 1] - ry * W[..., 2]) * inv_s
+    return torch.stack([torch.cat([du_pose, du_rate], -1), torch.cat([dv_pose, dv_rate], -1),
+                        torch.cat([dd_pose, torch.zeros_like(dd_pose)], -1)], -2)  # (N, P, 3, n)
+
+
+def _analytic_jacobian(cam: Camera, x12: Tensor, rays: Tensor, h: Tensor, cast, pose_idx: list[int],
+                       model: ModelConfig) -> Tensor:
+    """``(N, P, 3, n)`` ``dh/dx`` by the chain rule (see the module docstring).
+
+    ``rays (N, P, 3)`` have ``z = 1``, so ``P_ic = s ray`` with ``s = Z_ic`` and
+    (A.1), (A.3) read ``u = f (X' - r_x Z') / s``, ``v = f (Y' - r_y Z') / s``,
+    ``d = f b / s``. A change ``ds`` of the hit and ``dP'`` of the velocity give
+    ``du = (f (dX' - r_x dZ') - u ds) / s`` (likewise ``dv``) and ``dd = -d ds / s``.
+    """
+    N = x12.shape[0]
+    m = len(pose_idx)
+    q, q_dot = x12[:, :6], x12[:, 6:]
+    r, r_dot = q[:, :3], q_dot[:, :3]
+    p_b, s = cast.point_b[:, 0], cast.depth[:, 0]
+    r_wc = rigid_inverse(cam.Q_cw)[:, :3, :3]
+    rot = rotation_matrix(r)
+    # Per hypothesis, for each free pose component j: the camera-frame motion of body
+    # points P_b -> A_j P_b + a_j (A_j = R_wc dR/dq_j, a_j = R_wc dt/dq_j) and the change
+    # of the rotation rate dA_j = R_wc d(dR/dt)/dq_j.
+    A, a, dA = _pose_motion_maps(r_wc, r, r_dot, pose_idx)
     # dP'/dq_j = dA_j P_b + Omega dP_b with Omega = R_wc dR/dt R_cb and
     # dP_b = R_cb (ds_j ray - W_j): = M_j P_b + c_j + ds_j Omega ray.
     r_cb = rot.transpose(-1, -2) @ r_wc.transpose(-1, -2)
@@ -289,34 +335,9 @@ def _analytic_jacobian(cam: Camera, x12: Tensor, rays: Tensor, h: Tensor, cast, 
     ds_hit = (W @ n_c.unsqueeze(-1)).squeeze(-1) / n_ray                    # (N, P, m)
     # ... the fallback plane turns with the translation: its normal and O_b per hypothesis
     # by forward mode (a few numbers each), the crossing's derivative per pixel written out.
-    select = torch.zeros(m, 6, dtype=dtype, device=dev)
-    select[torch.arange(m), torch.tensor(pose_idx)] = 1.0
-    q_fixed = q * (1.0 - select.sum(0))
-
-    def plane(qp):
-        qq = (q_fixed + qp @ select)[:, None]
-        normal_c, o_c = _fallback_plane(cam, qq, body_to_camera(cam, qq))
-        return torch.cat([normal_c[:, 0], o_c[:, 0]], -1)                  # (N, 6)
-
-    pl, dpl = plane(q[:, pose_idx]), _forward_jacobian(plane, q[:, pose_idx])  # (N, 6), (N, 6, m)
-    ds_miss = _plane_crossing_jacobian(pl[:, :3], pl[:, 3:], dpl[:, :3], dpl[:, 3:], rays)  # (N, P, m)
+    ds_miss = _fallback_plane_slide(cam, q, rays, pose_idx)
     ds = torch.where(cast.hit[:, 0].unsqueeze(-1), ds_hit, ds_miss)
-    f = cam.f[:, None, None]
-    fb = (cam.f * cam.baseline)[:, None, None]
-    rx, ry = rays[..., 0:1], rays[..., 1:2]
-    inv_s = 1.0 / s.unsqueeze(-1)
-    u, v, d = h[..., 0:1], h[..., 1:2], h[..., 2:3]
-    om_ray = torch.bmm(rays, omega.transpose(-1, -2))                        # (N, P, 3)
-    pu = f * (om_ray[..., 0:1] - rx * om_ray[..., 2:3]) - u                  # per unit ds
-    pv = f * (om_ray[..., 1:2] - ry * om_ray[..., 2:3]) - v
-    du_pose = (f * (MP[..., 0] - rx * MP[..., 2]) + ds * pu) * inv_s
-    dv_pose = (f * (MP[..., 1] - ry * MP[..., 2]) + ds * pv) * inv_s
-    dd_pose = -d * ds * inv_s
-    # The rates move only the velocity, dP'/dq_dot_j = W_j, with the hit fixed.
-    du_rate = f * (W[..., 0] - rx * W[..., 2]) * inv_s
-    dv_rate = f * (W[..., 1] - ry * W[..., 2]) * inv_s
-    return torch.stack([torch.cat([du_pose, du_rate], -1), torch.cat([dv_pose, dv_rate], -1),
-                        torch.cat([dd_pose, torch.zeros_like(dd_pose)], -1)], -2)  # (N, P, 3, n)
+    return _pixel_derivatives(cam, rays, s, h, omega, MP, W, ds)
 
 
 # ---------------------------------------------------------------- public

@@ -378,6 +378,48 @@ def _overlaps_in_image(cam: dict, a: np.ndarray, b: np.ndarray, half_w: float = 
     return False
 
 
+def _draw_camera(rng: np.random.Generator, limits: dict) -> tuple[int, int, float, float, dict]:
+    """Image size, camera height, tilt and the ``camera`` mapping: ``W, H, cam_h, tilt, camera``."""
+    W, H = SIZES[int(rng.choice(len(SIZES), p=SIZE_WEIGHTS))]
+    cam_h = rng.uniform(*limits["camera_height"])
+    aim = rng.uniform(2.5, 5.0)
+    tilt = float(np.clip(math.degrees(math.atan2(cam_h - 1.0, aim)) + rng.uniform(-4, 4), *limits["tilt_deg"]))
+    camera = {"f": _r(rng.uniform(*limits["f"]), 1), "reference_width": 320,
+              "baseline": _r(rng.uniform(*limits["baseline"])), "height": _r(cam_h), "tilt_deg": _r(tilt, 2)}
+    return W, H, cam_h, tilt, camera
+
+
+def _draw_props(rng: np.random.Generator, wall_z: float, tracks: list[np.ndarray]) -> list[dict]:
+    """0-2 props by the back wall, clear of every person's track (10 tries each)."""
+    props = []
+    for j in range(int(rng.integers(0, 3))):
+        for _ in range(10):
+            box = rng.random() < 0.6
+            size = ([_r(rng.uniform(0.5, 1.2)), _r(rng.uniform(0.5, 1.3)), _r(rng.uniform(0.4, 0.8))] if box
+                    else [_r(rng.uniform(0.3, 0.6)), _r(rng.uniform(2.0, 2.8)), 0.0])
+            pos = np.array([rng.uniform(-3.0, 3.0), wall_z - rng.uniform(0.6, 2.0)])
+            radius = 0.5 * (math.hypot(size[0], size[2]) if box else size[0])
+            if all(np.hypot(*(t - pos).T).min() > radius + 0.6 for t in tracks):
+                props.append({"kind": "box" if box else "pillar", "position": [_r(pos[0]), _r(pos[1])],
+                              "size": size, "yaw_deg": _r(rng.uniform(-30, 30)) if box else 0.0,
+                              "texture": _texture(rng, ["noise", "stripes", "checks"], (0.35, 0.65), (0.3, 0.5))})
+                break
+    return props
+
+
+def _draw_render_room(rng: np.random.Generator, wall_z: float) -> tuple[dict, dict]:
+    """The ``render`` (photometry) and ``room`` (wall and floor textures) mappings."""
+    render = {"noise": _r(rng.uniform(0.5, 3.5), 2), "gain_right": _r(rng.uniform(0.92, 1.10)),
+              "offset_right": _r(rng.uniform(-6.0, 6.0), 2), "blur": _r(rng.uniform(0.3, 1.1), 2),
+              "ambient": _r(rng.uniform(0.25, 0.5)), "exposure": _r(rng.uniform(0.8, 1.05)),
+              "light": [_r(rng.uniform(-0.6, 0.6)), _r(rng.uniform(0.6, 1.0)), _r(rng.uniform(-0.8, -0.2))]}
+    room = {"wall_z": wall_z,
+            "wall": _texture(rng, ["noise", "bricks", "stripes"], (0.45, 0.7), (0.2, 0.45),
+                             plain_fraction=_r(rng.uniform(0.0, 0.4)), plain_scale=1.0),
+            "floor": _texture(rng, ["checks", "noise", "bricks"], (0.3, 0.6), (0.15, 0.4))}
+    return render, room
+
+
 def _draw(seed: int, attempt: int, limits: dict, scale_model: bool) -> dict | None:
     rng = np.random.default_rng([seed, attempt, 18])
     kinds = list(PATH_KINDS)
@@ -387,12 +429,7 @@ def _draw(seed: int, attempt: int, limits: dict, scale_model: bool) -> dict | No
     frames = int(rng.integers(lo, hi + 1))
     v_lo, v_hi = limits["speed"]
     speed = rng.uniform(v_lo, min(v_hi, 1.2) if kind == "wander" else v_hi)
-    W, H = SIZES[int(rng.choice(len(SIZES), p=SIZE_WEIGHTS))]
-    cam_h = rng.uniform(*limits["camera_height"])
-    aim = rng.uniform(2.5, 5.0)
-    tilt = float(np.clip(math.degrees(math.atan2(cam_h - 1.0, aim)) + rng.uniform(-4, 4), *limits["tilt_deg"]))
-    camera = {"f": _r(rng.uniform(*limits["f"]), 1), "reference_width": 320,
-              "baseline": _r(rng.uniform(*limits["baseline"])), "height": _r(cam_h), "tilt_deg": _r(tilt, 2)}
+    W, H, cam_h, tilt, camera = _draw_camera(rng, limits)
     spec: dict[str, Any] = {"image": {"width": W, "height": H}, "camera": camera}
     cam = _camera(spec)
     wall_z = _r(rng.uniform(7.6, 10.0))
@@ -416,27 +453,8 @@ def _draw(seed: int, attempt: int, limits: dict, scale_model: bool) -> dict | No
         if got is not None:
             people.append(got[0])
             tracks.append(got[1])
-    props = []
-    for j in range(int(rng.integers(0, 3))):
-        for _ in range(10):
-            box = rng.random() < 0.6
-            size = ([_r(rng.uniform(0.5, 1.2)), _r(rng.uniform(0.5, 1.3)), _r(rng.uniform(0.4, 0.8))] if box
-                    else [_r(rng.uniform(0.3, 0.6)), _r(rng.uniform(2.0, 2.8)), 0.0])
-            pos = np.array([rng.uniform(-3.0, 3.0), wall_z - rng.uniform(0.6, 2.0)])
-            radius = 0.5 * (math.hypot(size[0], size[2]) if box else size[0])
-            if all(np.hypot(*(t - pos).T).min() > radius + 0.6 for t in tracks):
-                props.append({"kind": "box" if box else "pillar", "position": [_r(pos[0]), _r(pos[1])],
-                              "size": size, "yaw_deg": _r(rng.uniform(-30, 30)) if box else 0.0,
-                              "texture": _texture(rng, ["noise", "stripes", "checks"], (0.35, 0.65), (0.3, 0.5))})
-                break
-    render = {"noise": _r(rng.uniform(0.5, 3.5), 2), "gain_right": _r(rng.uniform(0.92, 1.10)),
-              "offset_right": _r(rng.uniform(-6.0, 6.0), 2), "blur": _r(rng.uniform(0.3, 1.1), 2),
-              "ambient": _r(rng.uniform(0.25, 0.5)), "exposure": _r(rng.uniform(0.8, 1.05)),
-              "light": [_r(rng.uniform(-0.6, 0.6)), _r(rng.uniform(0.6, 1.0)), _r(rng.uniform(-0.8, -0.2))]}
-    room = {"wall_z": wall_z,
-            "wall": _texture(rng, ["noise", "bricks", "stripes"], (0.45, 0.7), (0.2, 0.45),
-                             plain_fraction=_r(rng.uniform(0.0, 0.4)), plain_scale=1.0),
-            "floor": _texture(rng, ["checks", "noise", "bricks"], (0.3, 0.6), (0.15, 0.4))}
+    props = _draw_props(rng, wall_z, tracks)
+    render, room = _draw_render_room(rng, wall_z)
     desc = (f"{kind} walk at {speed:.2f} m/s, {height:.2f} m tall, camera {cam_h:.2f} m tilted {tilt:.0f} deg, "
             f"{W}x{H}, {len(people) - 1} passer(s)-by, {frames} frames")
     return {"name": f"suite{seed:04d}-{kind}", "description": desc, "seed": int(seed), "frames": frames,

@@ -146,6 +146,55 @@ def _near_sphere(rel: Tensor, direction: Tensor, radius: Tensor) -> Tensor:
     return (dist2 <= radius * radius) & (along > -radius * torch.sqrt(len2))
 
 
+def _test_part(table: PartTable, k: int, idx: Tensor | None, rel: Tensor, direction: Tensor, flat_dir: Tensor,
+               batch_of: Tensor, best: tuple[Tensor, Tensor, Tensor, Tensor]) -> None:
+    """Intersect part ``k`` with the rays ``idx`` (None: all) and keep the nearer hits in ``best`` (in place)."""
+    B, N, _ = direction.shape
+    best_t, best_part, best_local, best_normal = best
+    if idx is None:
+        rot = table.pose[:, k, None, :3, :3]
+        o_l = _mat_t_vec(rot[:, 0], -rel[:, k]).unsqueeze(1).expand(B, N, 3).reshape(B * N, 3)
+        d_l = _mat_t_vec(rot, direction).reshape(B * N, 3)
+        size = table.size[:, k, None, :].expand(B, N, 3).reshape(B * N, 3)
+        cur_t = best_t
+    else:
+        b = batch_of[idx]
+        rot = table.pose[b, k, :3, :3]
+        o_l = _mat_t_vec(rot, -rel[b, k])
+        d_l = _mat_t_vec(rot, flat_dir[idx])
+        size = table.size[b, k]
+        cur_t = best_t[idx]
+    if k < table.n_box:
+        t, n = ray_box(o_l, d_l, size)
+    else:
+        t, n = ray_capped_cylinder(o_l, d_l, size[:, 0], size[:, 1])
+    closer = t < cur_t
+    sel = torch.nonzero(closer, as_tuple=True)[0] if idx is None else idx[closer]
+    t_c = t[closer]
+    best_t[sel] = t_c
+    best_part[sel] = k
+    best_local[sel] = o_l[closer] + t_c[:, None] * d_l[closer]
+    best_normal[sel] = n[closer]
+
+
+def _near_person(table: PartTable, owner: int, rel: Tensor, radius: Tensor, direction: Tensor) -> Tensor:
+    """``(B * N,)`` rays through one sphere around all of person ``owner``'s parts (per scene)."""
+    dt = direction.dtype
+    # One sphere around all of a person's parts (per scene; radius -1 where absent).
+    mine = (table.owner == owner) & table.active
+    w = mine.to(dt)
+    # The sum over the parts in part order: the slots a scene lacks in a batch (padding,
+    # or other persons' parts) add exact zeros, so the centre is the one of the scene alone.
+    total = torch.zeros_like(rel[:, 0])
+    for j in range(rel.shape[1]):
+        total = total + rel[:, j] * w[:, j, None]
+    centre = total / w.sum(1).clamp_min(1)[:, None]
+    reach = torch.where(mine, _norm(rel - centre[:, None]) + radius,
+                        torch.full_like(radius, -1.0)).amax(1)
+    near = _near_sphere(centre[:, None, :], direction, reach[:, None]).reshape(-1)
+    return near
+
+
 def cast_rays(table: PartTable, origin: Tensor, direction: Tensor) -> Hit:
     """Nearest hit of rays ``origin (B, 3)`` + t ``direction (B, N, 3)`` (world) with every active part.
 
@@ -160,6 +209,7 @@ def cast_rays(table: PartTable, origin: Tensor, direction: Tensor) -> Hit:
     best_part = torch.full((B * N,), -1, dtype=torch.long, device=dev)
     best_local = torch.zeros(B * N, 3, dtype=dt, device=dev)
     best_normal = torch.zeros(B * N, 3, dtype=dt, device=dev)
+    best = (best_t, best_part, best_local, best_normal)
     flat_dir = direction.reshape(B * N, 3)
     batch_of = torch.arange(B, device=dev).repeat_interleave(N)
     radius = torch.where(table.active, _bounding_radius(table), torch.full_like(table.size[..., 0], -1.0))
@@ -167,30 +217,7 @@ def cast_rays(table: PartTable, origin: Tensor, direction: Tensor) -> Hit:
 
     def test(k: int, idx: Tensor | None) -> None:
         """Intersect part ``k`` with the rays ``idx`` (None: all) and keep the nearer hits."""
-        if idx is None:
-            rot = table.pose[:, k, None, :3, :3]
-            o_l = _mat_t_vec(rot[:, 0], -rel[:, k]).unsqueeze(1).expand(B, N, 3).reshape(B * N, 3)
-            d_l = _mat_t_vec(rot, direction).reshape(B * N, 3)
-            size = table.size[:, k, None, :].expand(B, N, 3).reshape(B * N, 3)
-            cur_t = best_t
-        else:
-            b = batch_of[idx]
-            rot = table.pose[b, k, :3, :3]
-            o_l = _mat_t_vec(rot, -rel[b, k])
-            d_l = _mat_t_vec(rot, flat_dir[idx])
-            size = table.size[b, k]
-            cur_t = best_t[idx]
-        if k < table.n_box:
-            t, n = ray_box(o_l, d_l, size)
-        else:
-            t, n = ray_capped_cylinder(o_l, d_l, size[:, 0], size[:, 1])
-        closer = t < cur_t
-        sel = torch.nonzero(closer, as_tuple=True)[0] if idx is None else idx[closer]
-        t_c = t[closer]
-        best_t[sel] = t_c
-        best_part[sel] = k
-        best_local[sel] = o_l[closer] + t_c[:, None] * d_l[closer]
-        best_normal[sel] = n[closer]
+        _test_part(table, k, idx, rel, direction, flat_dir, batch_of, best)
 
     for k in torch.nonzero((table.owner == 0).all(0) & table.active.any(0), as_tuple=True)[0].tolist():
         # Static parts: cull by their own sphere (the floor and wall cover nearly everything).
@@ -201,18 +228,7 @@ def cast_rays(table: PartTable, origin: Tensor, direction: Tensor) -> Hit:
              if not bool((table.owner[:, k] == 0).all()) or not bool(table.active[:, k].any())]
     for owner in owners:
         if owner > 0:
-            # One sphere around all of a person's parts (per scene; radius -1 where absent).
-            mine = (table.owner == owner) & table.active
-            w = mine.to(dt)
-            # The sum over the parts in part order: the slots a scene lacks in a batch (padding,
-            # or other persons' parts) add exact zeros, so the centre is the one of the scene alone.
-            total = torch.zeros_like(rel[:, 0])
-            for j in range(rel.shape[1]):
-                total = total + rel[:, j] * w[:, j, None]
-            centre = total / w.sum(1).clamp_min(1)[:, None]
-            reach = torch.where(mine, _norm(rel - centre[:, None]) + radius,
-                                torch.full_like(radius, -1.0)).amax(1)
-            near = _near_sphere(centre[:, None, :], direction, reach[:, None]).reshape(-1)
+            near = _near_person(table, owner, rel, radius, direction)
         else:
             near = torch.ones(B * N, dtype=torch.bool, device=dev)
         candidates = torch.nonzero(near, as_tuple=True)[0]

@@ -416,7 +416,8 @@ def _texture(d: dict, key: str, spec: dict, base: Path) -> Texture:
         raise ScenarioError(f"scenario key '{key}': {e}") from None
 
 
-def _build(spec: dict, base: Path) -> Scenario:
+def _check_numbers(spec: dict) -> None:
+    """The scenario's positive and non-negative numbers, and ``render.ambient <= 1``."""
     for key in ("frames", "fps", "speed_scale", "texture_scale", "image.width", "image.height",
                 "camera.f", "camera.reference_width", "camera.baseline", "room.wall_z"):
         _positive(spec, key)
@@ -425,11 +426,10 @@ def _build(spec: dict, base: Path) -> Scenario:
         _positive(spec, key, allow_zero=True)
     if spec["render"]["ambient"] > 1:
         raise ScenarioError(f"scenario key 'render.ambient' must be <= 1, got {spec['render']['ambient']!r}")
-    W, H = spec["image"]["width"], spec["image"]["height"]
-    cam = spec["camera"]
-    f = cam["f"] * W / cam["reference_width"]
-    cx = cam["cx"] if cam["cx"] >= 0 else W / 2
-    cy = cam["cy"] if cam["cy"] >= 0 else H / 2
+
+
+def _props(spec: dict, base: Path) -> list[Prop]:
+    """The scenario's props, checked."""
     props = []
     for i, p in enumerate(spec["props"]):
         key = f"props.{i}"
@@ -439,6 +439,47 @@ def _build(spec: dict, base: Path) -> Scenario:
             raise ScenarioError(f"scenario key '{key}.size' must be positive, got {p['size']!r}")
         props.append(Prop(p["kind"], tuple(p["position"]), tuple(p["size"]),
                           _texture(p["texture"], key + ".texture", spec, base), math.radians(p["yaw_deg"])))
+    return props
+
+
+def _person_segments(p: dict, key: str, k: float) -> list[tuple[float, float, float]]:
+    """A person's path segments ``(duration, speed, turn rate)`` with the speed scale ``k``, checked."""
+    if p["segments"]:
+        segs = []
+        for j, s in enumerate(p["segments"]):
+            if s["duration"] <= 0:
+                raise ScenarioError(f"scenario key '{key}.segments.{j}.duration' must be > 0")
+            segs.append((s["duration"] / k, s["speed"] * k, math.radians(s["turn_deg_s"]) * k))
+    else:
+        segs = [(1.0, p["speed"] * k, math.radians(p["turn_deg_s"]) * k)]
+    for j, (_, v, _) in enumerate(segs):
+        if v < 0:
+            raise ScenarioError(f"scenario key '{key}' has a negative speed in segment {j}")
+    return segs
+
+
+def _person(p: dict, key: str, spec: dict, base: Path, k: float) -> Person:
+    """One person of the scenario (its id already checked)."""
+    segs = _person_segments(p, key, k)
+    traj = Trajectory(tuple(p["start"]), math.radians(p["heading_deg"]), tuple(segs),
+                      math.radians(p["face_deg"]), math.radians(p["phase_deg"]))
+    try:
+        model = ModelConfig(**p["model"])
+        shape = BodyShape(**p["body"])
+    except TypeError as e:  # pragma: no cover - keys are validated above
+        raise ScenarioError(f"scenario key '{key}': {e}") from None
+    for name in ("torso_h", "head_w", "head_h", "head_d", "r"):
+        if getattr(model, name) <= 0:
+            raise ScenarioError(f"scenario key '{key}.model.{name}' must be > 0")
+    for name in ("arm_r", "arm_len", "leg_r", "leg_len", "neck_r", "stride"):
+        if getattr(shape, name) <= 0:
+            raise ScenarioError(f"scenario key '{key}.body.{name}' must be > 0")
+    clothes = {piece: _texture(t, f"{key}.clothes.{piece}", spec, base) for piece, t in p["clothes"].items()}
+    return Person(p["id"], traj, clothes, model, shape)
+
+
+def _people(spec: dict, base: Path) -> tuple[list[Person], set]:
+    """The scenario's people, checked (unique ids), and their ids."""
     people, ids = [], set()
     k = spec["speed_scale"]
     for i, p in enumerate(spec["people"]):
@@ -446,32 +487,19 @@ def _build(spec: dict, base: Path) -> Scenario:
         if p["id"] < 1 or p["id"] > 65535 or p["id"] in ids:
             raise ScenarioError(f"scenario key '{key}.id' must be a unique integer in 1..65535, got {p['id']!r}")
         ids.add(p["id"])
-        if p["segments"]:
-            segs = []
-            for j, s in enumerate(p["segments"]):
-                if s["duration"] <= 0:
-                    raise ScenarioError(f"scenario key '{key}.segments.{j}.duration' must be > 0")
-                segs.append((s["duration"] / k, s["speed"] * k, math.radians(s["turn_deg_s"]) * k))
-        else:
-            segs = [(1.0, p["speed"] * k, math.radians(p["turn_deg_s"]) * k)]
-        for j, (_, v, _) in enumerate(segs):
-            if v < 0:
-                raise ScenarioError(f"scenario key '{key}' has a negative speed in segment {j}")
-        traj = Trajectory(tuple(p["start"]), math.radians(p["heading_deg"]), tuple(segs),
-                          math.radians(p["face_deg"]), math.radians(p["phase_deg"]))
-        try:
-            model = ModelConfig(**p["model"])
-            shape = BodyShape(**p["body"])
-        except TypeError as e:  # pragma: no cover - keys are validated above
-            raise ScenarioError(f"scenario key '{key}': {e}") from None
-        for name in ("torso_h", "head_w", "head_h", "head_d", "r"):
-            if getattr(model, name) <= 0:
-                raise ScenarioError(f"scenario key '{key}.model.{name}' must be > 0")
-        for name in ("arm_r", "arm_len", "leg_r", "leg_len", "neck_r", "stride"):
-            if getattr(shape, name) <= 0:
-                raise ScenarioError(f"scenario key '{key}.body.{name}' must be > 0")
-        clothes = {piece: _texture(t, f"{key}.clothes.{piece}", spec, base) for piece, t in p["clothes"].items()}
-        people.append(Person(p["id"], traj, clothes, model, shape))
+        people.append(_person(p, key, spec, base, k))
+    return people, ids
+
+
+def _build(spec: dict, base: Path) -> Scenario:
+    _check_numbers(spec)
+    W, H = spec["image"]["width"], spec["image"]["height"]
+    cam = spec["camera"]
+    f = cam["f"] * W / cam["reference_width"]
+    cx = cam["cx"] if cam["cx"] >= 0 else W / 2
+    cy = cam["cy"] if cam["cy"] >= 0 else H / 2
+    props = _props(spec, base)
+    people, ids = _people(spec, base)
     if spec["target"] not in ids:
         raise ScenarioError(f"scenario key 'target' must be the id of a person ({sorted(ids)}), got {spec['target']!r}")
     room = spec["room"]
