@@ -148,9 +148,10 @@ def update_region(region: Tensor, observed: Tensor, front: Tensor, occluded: Ten
         >>> obs = torch.tensor([[[[True, True, False]]]])
         >>> lik = torch.tensor([[[[True, False, True]]]])
         >>> occ, seen = torch.tensor([[True]]), torch.ones(1, 1)
-        >>> update_region(reg, obs, ~reg, occ, torch.full((1, 1), 0.5), Config(), lik, seen).int().tolist()  # behind
+        >>> behind, clear = torch.full((1, 1), 0.5), torch.zeros(1, 1)      # front shares
+        >>> update_region(reg, obs, ~reg, occ, behind, Config(), lik, seen).int().tolist()
         [[[[1, 0, 0]]]]
-        >>> update_region(reg, obs, ~reg, occ, torch.zeros(1, 1), Config(), lik, seen).int().tolist()  # nothing in front
+        >>> update_region(reg, obs, ~reg, occ, clear, Config(), lik, seen).int().tolist()  # nothing in front
         [[[[1, 1, 0]]]]
     """
     sc = cfg.shape

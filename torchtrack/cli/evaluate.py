@@ -676,7 +676,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="evaluate.py",
         description="Compare batch_track results with the datasets' ground truth: position RMSE, heading "
-                    "error, survival, correct share, candidate choice, lost share, track failure; optionally the Fig. 4 sweep and the ablations.",
+                    "error, survival, correct share, candidate choice, lost share, track failure; "
+                    "optionally the Fig. 4 sweep and the ablations.",
         epilog="Exit codes: 0 done, 2 bad arguments or inputs. Definitions: docs/evaluation.md.")
     ap.add_argument("results", type=Path, metavar="RESULTS_DIR", help="batch_track output folder (--out)")
     ap.add_argument("--data", type=Path, nargs="+", required=True, metavar="DATASET",
