@@ -21,6 +21,7 @@ Formats and flags: ``docs/batch_track.md``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as _dt
 import errno
 import os
@@ -87,6 +88,26 @@ def _positive(text: str) -> int:
     return n
 
 
+def _count(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {n}")
+    return n
+
+
+def _gpus(text: str) -> float:
+    try:
+        g = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not 0 <= g <= 64:
+        raise argparse.ArgumentTypeError(f"must be in 0..64, got {text}")
+    return g
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="torchtrack",
@@ -124,6 +145,23 @@ def build_parser() -> argparse.ArgumentParser:
                          "at batch size 32, after a first batch that compiles (30-60 s); results agree with "
                          "the eager run to float32 rounding")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
+    ray = ap.add_argument_group("engine", "where the batches are tracked (docs/scaling.md)")
+    ray.add_argument("--engine", choices=("local", "ray"), default="local",
+                     help="local: in this process (default); ray: on the workers of a Ray cluster, "
+                          "needs pip install 'torchtrack[ray]'")
+    ray.add_argument("--address", metavar="auto|HOST:PORT",
+                     help="--engine ray: the cluster to join (auto: the one started on this machine with "
+                          "ray start); default: a Ray instance of this run's own, on this machine")
+    ray.add_argument("--workers", type=_positive, metavar="N",
+                     help="--engine ray: tracking processes (default: as many as the cluster's CPUs, or GPUs, hold)")
+    ray.add_argument("--threads-per-worker", type=_positive, metavar="T",
+                     help="--engine ray: torch threads, and CPUs asked of Ray, per worker (default 1)")
+    ray.add_argument("--gpus-per-worker", type=_gpus, metavar="G",
+                     help="--engine ray: GPUs per worker (e.g. 1, or 0.5 for two per GPU); the workers track on "
+                          "CUDA (default 0: on the CPU)")
+    ray.add_argument("--retries", type=_count, metavar="N",
+                     help="--engine ray: times a worker that died is restarted and its batch run again "
+                          "(default 3)")
     return ap
 
 
@@ -295,18 +333,23 @@ def _check_memory(jobs: list["Job"], cfg: Config, device: torch.device, batch_si
     if available is None:
         return
     K = cfg.candidates.max_candidates
-    for group in group_by_size([j.seq for j in jobs]):
-        group_jobs = [j for j in jobs if j.seq in group]
-        for i in range(0, len(group_jobs), batch_size):
-            batch = group_jobs[i:i + batch_size]
-            need = memory_needed(len(batch), sum(len(j.targets) for j in batch), K, batch[0].seq.size)
-            if need > available:
-                w, h = batch[0].seq.size
-                raise UsageError(
-                    f"tracking {sum(len(j.targets) for j in batch)} target(s) of {len(batch)} sequence(s) of "
-                    f"{w}x{h} with candidates.max_candidates={K} needs at least {need / 2**30:.1f} GiB, and "
-                    f"{available / 2**30:.1f} GiB are available on {device}; use a smaller --batch-size "
-                    f"or fewer candidate slots")
+    for batch in plan_batches(jobs, batch_size):
+        need = memory_needed(len(batch), sum(len(j.targets) for j in batch), K, batch[0].seq.size)
+        if need > available:
+            w, h = batch[0].seq.size
+            raise UsageError(
+                f"tracking {sum(len(j.targets) for j in batch)} target(s) of {len(batch)} sequence(s) of "
+                f"{w}x{h} with candidates.max_candidates={K} needs at least {need / 2**30:.1f} GiB, and "
+                f"{available / 2**30:.1f} GiB are available on {device}; use a smaller --batch-size "
+                f"or fewer candidate slots")
+
+
+def plan_batches(jobs: list["Job"], batch_size: int) -> list[list["Job"]]:
+    """The batches ``jobs`` are tracked in: grouped by image size (groups in order of first
+    appearance), then ``batch_size`` at a time in the order given."""
+    job_of = {id(j.seq): j for j in jobs}
+    return [[job_of[id(s)] for s in group[i:i + batch_size]]
+            for group in group_by_size([j.seq for j in jobs]) for i in range(0, len(group), batch_size)]
 
 
 def output_names(sequences: Seq[Path]) -> list[str]:
@@ -641,12 +684,13 @@ def _write_frame(job: Job, t: int, sl: slice, arrays: dict[str, Any], overlay_ar
 
 
 def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Options,
-                report) -> list[dict[str, Any]]:
+                report, frames=None) -> list[dict[str, Any]]:
     """Track one batch of same-size sequences; finished ones are renamed into place as they end.
 
     Returns the failures of sequences whose data is bad (corrupt frames) or whose results
     cannot be written (a full disk, ...); raises :class:`BatchFailed` when the tracker itself
-    raises.
+    raises. ``frames`` is called after each frame with the number of sequences that had it
+    (default: the batch's own progress bar counts them).
     """
     failures: list[dict[str, Any]] = []
     reader = BatchReader([j.seq for j in jobs], device=device, on_error="stop")
@@ -677,7 +721,7 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
         trk = Tracker(cfg, cams, seq=torch.tensor(targets.seq, device=device),
                       boxes=None if targets.boxes is None else targets.boxes.to(device), compiled=opts.compiled)
         steps = run(trk, reader.frame, [j.frames for j in jobs], stop=lambda: all(j.failed or j.done for j in jobs),
-                    progress=bar.update, clock=timing)
+                    progress=frames or bar.update, clock=timing)
         q_cw = cams.Q_cw.detach().cpu().numpy()
         for step in steps:
             for b, err in reader.failures.items():
@@ -763,7 +807,7 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
             cfg = cfg.replace(**{"matching.compile": True})
         if args.device:
             cfg = cfg.replace(device=args.device)
-        device = resolve_device(cfg)
+        engine, cfg, device = _engine(args, cfg)
     except ConfigError as e:
         raise UsageError(str(e)) from None
     pictures = {"overlay"} if args.overlay else set()
@@ -791,7 +835,22 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
             except (OSError, DatasetError) as e:
                 raise UsageError(f"cannot render the demo into the cache folder {default_cache()}: {e} "
                                  f"(set TORCHTRACK_CACHE to a writable folder)") from None
-        return _track_all(paths, cfg, device, opts)
+        return _track_all(paths, cfg, device, opts, engine)
+
+
+ENGINE_FLAGS = ("address", "workers", "threads_per_worker", "gpus_per_worker", "retries")
+
+
+def _engine(args: argparse.Namespace, cfg: Config) -> tuple[Any, Config, torch.device]:
+    """The engine that ``--engine`` names, the config it runs and the device it tracks on."""
+    if args.engine == "ray":
+        from torchtrack.cli.engine_ray import RayEngine
+
+        return RayEngine.of(args, cfg)
+    given = [f"--{name.replace('_', '-')}" for name in ENGINE_FLAGS if getattr(args, name) is not None]
+    if given:
+        raise UsageError(f"{', '.join(given)} only apply with --engine ray")
+    return LocalEngine(), cfg, resolve_device(cfg)
 
 
 def _target_entries(job: Job, statuses: list[dict], previous: bool) -> list[dict[str, Any]]:
@@ -857,27 +916,48 @@ def _plan_jobs(sequences: list[Sequence], cfg: Config, opts: Options, failed) ->
     return jobs, skipped
 
 
-def _run_batches(jobs: list[Job], cfg: Config, device: torch.device, opts: Options, report,
-                 failures: list[dict[str, Any]]) -> None:
-    """Track ``jobs`` in batches of one image size; a failed batch is retried one sequence at a time."""
-    for group in group_by_size([j.seq for j in jobs]):
-        group_jobs = [next(j for j in jobs if j.seq is s) for s in group]
-        for i in range(0, len(group_jobs), opts.batch_size):
-            batch = group_jobs[i:i + opts.batch_size]
+def track_isolating(batch: list[Job], cfg: Config, device: torch.device, opts: Options, report,
+                    failures: list[dict[str, Any]], frames=None) -> None:
+    """Track one batch (:func:`track_batch`), its failures added to ``failures``; when the tracker
+    raises, the batch's unfinished sequences are tracked again one at a time, so that only the
+    one at fault fails. ``frames`` as in :func:`track_batch`."""
+    try:
+        failures.extend(track_batch(batch, cfg, device, opts, report, frames))
+    except BatchFailed as e:
+        if len(batch) == 1:
+            failures.append(_failure(batch[0], e.error, e.frame))
+            report(failures[-1])
+            return
+        for j in e.unfinished:  # again one by one, so that only the sequence at fault fails
+            single = _make_job(j.seq, j.name, opts)
             try:
-                failures.extend(track_batch(batch, cfg, device, opts, report))
-            except BatchFailed as e:
-                if len(batch) == 1:
-                    failures.append(_failure(batch[0], e.error, e.frame))
-                    report(failures[-1])
-                    continue
-                for j in e.unfinished:  # again one by one, so that only the sequence at fault fails
-                    single = _make_job(j.seq, j.name, opts)
-                    try:
-                        failures.extend(track_batch([single], cfg, device, opts, report))
-                    except BatchFailed as e1:
-                        failures.append(_failure(single, e1.error, e1.frame))
-                        report(failures[-1])
+                failures.extend(track_batch([single], cfg, device, opts, report, frames))
+            except BatchFailed as e1:
+                failures.append(_failure(single, e1.error, e1.frame))
+                report(failures[-1])
+
+
+class LocalEngine:
+    """``--engine local``: the batches tracked one after another in this process.
+
+    An engine (``--engine ray``: :class:`torchtrack.cli.engine_ray.RayEngine`) has three parts:
+    ``open(batches, opts)``, a context manager around the run that holds what the engine needs
+    (a :class:`UsageError` there stops the run before anything is written); ``progress(jobs,
+    opts)``, the progress bar, whose ``update(1)`` counts a sequence finished or failed; and
+    ``run(batches, cfg, device, opts, report, failures)``, which tracks the batches, adding each
+    failure to ``failures`` and telling ``report`` of it and of each finished sequence.
+    """
+
+    def open(self, batches: list[list[Job]], opts: Options):
+        return contextlib.nullcontext()
+
+    def progress(self, jobs: list[Job], opts: Options) -> tqdm:
+        return tqdm(total=len(jobs), unit="seq", desc="sequences", disable=not opts.progress, dynamic_ncols=True)
+
+    def run(self, batches: list[list[Job]], cfg: Config, device: torch.device, opts: Options, report,
+            failures: list[dict[str, Any]]) -> None:
+        for batch in batches:
+            track_isolating(batch, cfg, device, opts, report, failures)
 
 
 def _write_failures(opts: Options, failures: list[dict[str, Any]], finished: list[Job],
@@ -942,8 +1022,9 @@ def _exit_code(failures: list[dict[str, Any]], targets: list[dict[str, Any]], wr
     return EXIT_OK
 
 
-def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Options) -> int:
-    """Read, track and write every sequence of ``paths`` into the (locked) output folder."""
+def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Options, engine) -> int:
+    """Read, track (with ``engine``, see :class:`LocalEngine`) and write every sequence of ``paths``
+    into the (locked) output folder."""
     failures: list[dict[str, Any]] = []
     finished: list[Job] = []
 
@@ -967,13 +1048,15 @@ def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Optio
     if skipped and opts.progress:
         tqdm.write(f"skipped {len(skipped)} sequence(s) already finished in {opts.out} (--force redoes them)")
     _check_memory(jobs, cfg, device, opts.batch_size)
+    batches = plan_batches(jobs, opts.batch_size)
 
-    seq_bar = tqdm(total=len(jobs), unit="seq", desc="sequences", disable=not opts.progress, dynamic_ncols=True)
-    try:
-        _run_batches(jobs, cfg, device, opts, report, failures)
-    finally:
-        seq_bar.close()
-        targets, written = _write_failures(opts, failures, finished, skipped)
+    with engine.open(batches, opts):
+        seq_bar = engine.progress(jobs, opts)
+        try:
+            engine.run(batches, cfg, device, opts, report, failures)
+        finally:
+            seq_bar.close()
+            targets, written = _write_failures(opts, failures, finished, skipped)
     _print_results(finished, skipped, failures, targets, opts)
     return _exit_code(failures, targets, written, opts)
 

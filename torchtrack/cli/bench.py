@@ -130,7 +130,8 @@ def track_batch(cfg: Config, clips: Sequence[Clip], B: int, timer: StageClock | 
     return seconds, steps
 
 
-def _reset_peak_rss() -> bool:
+def reset_peak_rss() -> bool:
+    """Start the process's peak resident set size afresh (where the kernel allows it: ``/proc/self/clear_refs``)."""
     try:
         with open("/proc/self/clear_refs", "w") as f:
             f.write("5")
@@ -273,7 +274,7 @@ def _time_batches(cfg: Config, clips: Sequence[Clip], batches: Sequence[int], mo
     t = Timings({}, {}, {}, {})
     track_batch(cfg, clips[:1], 1)  # warm-up: one-time initialisation stays out of the first timing
     for B in batches:
-        _reset_peak_rss()
+        reset_peak_rss()
         t.fps[B], compile_s, stages = _time_modes(cfg, clips, B, modes, repeats)
         if stages:
             t.stage_seconds[B] = stages

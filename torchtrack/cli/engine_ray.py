@@ -1,0 +1,414 @@
+"""``--engine ray``: the batches of ``batch_track`` tracked by the workers of a Ray cluster.
+
+    torchtrack data/ --engine ray                               # a Ray instance of the run's own, here
+    torchtrack data/ --engine ray --address auto --batch-size 32 --compile
+    torchtrack data/ --engine ray --address HEAD:6379 --gpus-per-worker 1
+
+The driver (the process running the command) does what the local engine does around the
+tracking: it finds the sequences, leaves out those already finished in ``--out``, groups the
+others into the same batches (:func:`~torchtrack.cli.batch_track.plan_batches`), holds the
+output folder's lock, shows the one progress bar and writes ``failures.json``. Each batch goes
+to a worker: a Ray actor (:class:`TrackWorker`) that lives for the whole run, so its imports,
+thread pool and ``torch.compile`` graphs are made once, and that tracks batch after batch with
+the local engine's own :func:`~torchtrack.cli.batch_track.track_isolating` (the loop of
+:func:`torchtrack.runner.run`). The worker writes the results into ``--out`` as the local
+engine does, into a hidden folder renamed when complete; ``--out`` and the datasets must be on
+a file system that every node sees, at the same path.
+
+Faults. A worker that dies (killed, out of memory, its node gone) is restarted by Ray and its
+batch run again (``--retries`` times, Ray's ``max_restarts`` and ``max_task_retries``); the
+rerun leaves out the sequences this run has already finished or failed, so none is written
+twice. A batch whose worker died more often than that fails its unfinished sequences, and the
+other batches go on. A sequence that fails on its own is isolated as in the local engine. The
+workers tell the driver what they do through a small actor (:class:`Ledger`): the frames
+tracked, each sequence finished (with its verdicts) or failed.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import logging
+import os
+import platform
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from torchtrack.cli.batch_track import (Job, Options, UsageError, _finished, _remove_debris, track_isolating)
+from torchtrack.cli.bench import peak_rss_gib, reset_peak_rss
+from torchtrack.cli.status import TargetStatus
+from torchtrack.config import Config, resolve_device
+
+__all__ = ["RayEngine", "TrackWorker", "Ledger", "placed_by_this_run", "NO_RAY"]
+
+NO_RAY = ("--engine ray needs Ray, which is not installed: pip install 'torchtrack[ray]' "
+          "(or pip install ray)")
+DEFAULT_RETRIES = 3
+STOP_WAIT_S = 30.0   # how long the driver waits for a killed worker to be gone
+
+
+def _ray():
+    try:
+        import ray
+    except ImportError:
+        raise UsageError(NO_RAY) from None
+    return ray
+
+
+# ---------------------------------------------------------------- the workers' side
+
+
+def folder_id(path: Path) -> int | None:
+    """The inode of the folder ``path`` (``None``: there is none)."""
+    try:
+        return path.stat().st_ino
+    except OSError:
+        return None
+
+
+def placed_by_this_run(job: Job, before: int | None) -> list[TargetStatus] | None:
+    """The verdicts of ``job``'s result when this run has put it in place already, else ``None``.
+
+    ``before`` is :func:`folder_id` of ``OUT/<sequence>`` when the run planned (an older result
+    under ``--force``, or none): a complete result in another folder is this run's own (the run
+    holds the output folder's lock, and a result is renamed into place while the old one still
+    exists, so the two never share an inode).
+    """
+    now = folder_id(job.out_dir)
+    summary = None if now is None or now == before else _finished(job.out_dir)
+    if summary is None:
+        return None
+    return [TargetStatus(t["status"], t.get("frame"), t.get("since"), t.get("reason", ""))
+            for t in summary.get("targets", [])]
+
+
+class Ledger:
+    """What the workers tell the driver, in order: frames tracked, sequences finished or failed.
+
+    Each entry is ``(kind, sequence, value)``: ``("frames", None, n)``, ``("done", name,
+    verdicts)``, ``("failed", name, failures.json entry)``. A sequence is settled once; what a
+    batch run again says of it a second time is dropped.
+    """
+
+    def __init__(self) -> None:
+        self.entries: list[tuple[str, str | None, Any]] = []
+        self.settled: set[str] = set()
+
+    def tell(self, kind: str, name: str | None, value: Any) -> None:
+        if kind != "frames":
+            if name in self.settled:
+                return
+            self.settled.add(name)
+        self.entries.append((kind, name, value))
+
+    def unsettled(self, names: list[str]) -> list[str]:
+        return [n for n in names if n not in self.settled]
+
+    def take(self) -> list[tuple[str, str | None, Any]]:
+        entries, self.entries = self.entries, []
+        return entries
+
+
+class SharedFolderError(RuntimeError):
+    """A worker does not see the output folder that the driver made."""
+
+
+class TrackWorker:
+    """A Ray actor that tracks batch after batch with ``threads`` torch threads.
+
+    Args:
+        threads: torch threads (the CPUs it asked Ray for).
+        cwd: the driver's working folder: the paths of the run are read from there.
+    """
+
+    def __init__(self, threads: int, cwd: str) -> None:
+        torch.set_num_threads(threads)
+        self.cwd = cwd
+        self.ledger = None
+
+    def where(self) -> dict[str, Any]:
+        return {"node": platform.node(), "pid": os.getpid()}
+
+    def _tell(self, kind: str, name: str | None, value: Any) -> None:
+        import ray
+
+        ray.get(self.ledger.tell.remote(kind, name, value))  # before going on: a death loses nothing told
+
+    def track(self, batch: list[Job], before: list[int | None], cfg: Config, opts: Options,
+              ledger) -> dict[str, Any]:
+        """Track ``batch`` (``before``: :func:`folder_id` of each result when the run planned), but
+        the sequences this run has settled, telling the run's :class:`Ledger` actor ``ledger`` as
+        it goes; returns where it ran, its seconds and peak memory."""
+        import ray
+
+        t0 = time.perf_counter()
+        self.ledger = ledger
+        reset_peak_rss()
+        if os.path.isdir(self.cwd):
+            os.chdir(self.cwd)
+        if not opts.out.is_dir():
+            raise SharedFolderError(
+                f"the output folder {opts.out} (from {self.cwd}) is not there on node {platform.node()}: --out and "
+                f"the datasets must be on a file system that every node sees, at the same path")
+        open_names = set(ray.get(self.ledger.unsettled.remote([j.name for j in batch])))
+        todo = []
+        for job, seen in zip(batch, before):
+            if job.name not in open_names:
+                continue
+            verdicts = placed_by_this_run(job, seen)  # finished by an earlier try of this batch
+            if verdicts is None:
+                todo.append(job)
+            else:
+                self._tell("done", job.name, verdicts)
+
+        def report(failure: dict | None = None, done: Job | None = None) -> None:
+            if failure is not None:
+                self._tell("failed", failure["sequence"], failure)
+            if done is not None:
+                self._tell("done", done.name, done.statuses)
+
+        if todo:
+            track_isolating(todo, cfg, resolve_device(cfg), opts, report, [],
+                            frames=lambda n: self._tell("frames", None, n))
+        return {**self.where(), "seconds": time.perf_counter() - t0, "peak_rss_gib": peak_rss_gib()}
+
+
+# ---------------------------------------------------------------- the driver's side
+
+
+class ClusterBar:
+    """The driver's one progress bar: the frames tracked on the whole cluster, with the sequences
+    settled; ``update(1)`` counts a sequence (as the local engine's bar does)."""
+
+    def __init__(self, frames: int, sequences: int, workers: int, opts: Options) -> None:
+        self.bar = tqdm(total=frames, unit="frame", desc="frames", disable=not opts.progress, dynamic_ncols=True)
+        self.sequences, self.settled, self.workers = sequences, 0, workers
+        self._show()
+
+    def frames(self, n: int) -> None:
+        self.bar.update(n)
+
+    def update(self, n: int = 1) -> None:
+        self.settled += n
+        self._show()
+
+    def _show(self) -> None:
+        self.bar.set_postfix_str(f"{self.settled}/{self.sequences} sequences, {self.workers} workers")
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+@dataclass
+class RayEngine:
+    """``--engine ray`` (the engine parts of :class:`~torchtrack.cli.batch_track.LocalEngine`).
+
+    Args:
+        address: the cluster to join (``auto``, ``HOST:PORT``); ``None``: a Ray instance of the
+            run's own on this machine. A Ray session already open in the process is used as it is.
+        workers: tracking processes (``None``: as many as the cluster's CPUs, or GPUs, hold; never
+            more than there are batches).
+        threads: torch threads and CPUs asked of Ray per worker.
+        gpus: GPUs per worker; > 0 tracks on CUDA (Ray gives each worker its own device).
+        retries: times a dead worker is restarted and its batch run again.
+
+    After a run, ``startup_s`` holds the seconds until every worker was ready, ``started`` where
+    each worker ran (``node``, ``pid``) and ``batches`` one record per batch: its ``sequences`` and ``frames``, the worker's
+    ``node`` and ``pid``, ``seconds`` in the worker, ``round_trip_s`` from sending to the result,
+    the worker's ``peak_rss_gib``.
+    """
+
+    address: str | None = None
+    workers: int | None = None
+    threads: int = 1
+    gpus: float = 0.0
+    retries: int = DEFAULT_RETRIES
+    quiet: bool = False
+    startup_s: float | None = None
+    started: list[dict[str, Any]] = field(default_factory=list)
+    batches: list[dict[str, Any]] = field(default_factory=list)
+    _pool: list = field(default_factory=list, repr=False)
+    _ledger: Any = field(default=None, repr=False)
+    _bar: ClusterBar | None = field(default=None, repr=False)
+
+    @classmethod
+    def of(cls, args, cfg: Config) -> tuple["RayEngine", Config, torch.device]:
+        """The engine of the command line ``args``, the config its workers run and their device."""
+        _ray()
+        engine = cls(args.address, args.workers, args.threads_per_worker or 1, args.gpus_per_worker or 0.0,
+                     DEFAULT_RETRIES if args.retries is None else args.retries, quiet=args.quiet)
+        if engine.gpus > 0:
+            if args.device == "cpu":
+                raise UsageError("--device cpu and --gpus-per-worker contradict each other: with GPUs the "
+                                 "workers track on CUDA")
+            return engine, cfg.replace(device="cuda"), torch.device("cuda")
+        if cfg.device == "cuda":
+            raise UsageError("the Ray workers have no GPU unless they ask for one: give --gpus-per-worker "
+                             "with --device cuda (or the config's device: cuda)")
+        return engine, cfg.replace(device="cpu"), torch.device("cpu")
+
+    # -- the engine parts
+
+    @contextlib.contextmanager
+    def open(self, batches: list[list[Job]], opts: Options):
+        """The cluster and its workers for the run (none when nothing is to be tracked)."""
+        if not batches:
+            yield
+            return
+        ray = _ray()
+        started = self._connect(ray)
+        try:
+            self._start(ray, len(batches))
+            yield
+        finally:
+            self._stop(ray, opts.out)
+            if started:
+                ray.shutdown()
+
+    def progress(self, jobs: list[Job], opts: Options) -> ClusterBar:
+        self._bar = ClusterBar(sum(j.frames for j in jobs), len(jobs), len(self._pool), opts)
+        return self._bar
+
+    def run(self, batches: list[list[Job]], cfg: Config, device: torch.device, opts: Options, report,
+            failures: list[dict[str, Any]]) -> None:
+        """Send each batch to an idle worker; settle what the workers tell, until every batch is back."""
+        ray = _ray()
+        jobs = {j.name: j for b in batches for j in b}
+        before = {name: folder_id(j.out_dir) for name, j in jobs.items()}
+        settled: set[str] = set()
+        worker_opts = dataclasses.replace(opts, progress=False)
+
+        def settle(kind: str, name: str, value: Any) -> None:
+            settled.add(name)
+            if kind == "failed":
+                failures.append(value)
+                report(value)
+            else:
+                jobs[name].statuses = value
+                report(done=jobs[name])
+
+        def take() -> None:
+            for kind, name, value in ray.get(self._ledger.take.remote()):
+                if kind == "frames":
+                    self._bar.frames(value)
+                else:
+                    settle(kind, name, value)
+
+        todo, idle, pending = deque(batches), list(self._pool), {}
+        try:
+            while todo or pending:
+                while todo and idle:
+                    worker, batch = idle.pop(), todo.popleft()
+                    ref = worker.track.options(max_task_retries=self.retries).remote(
+                        batch, [before[j.name] for j in batch], cfg, worker_opts, self._ledger)
+                    pending[ref] = (worker, batch, time.perf_counter())
+                if not pending:  # every worker is gone
+                    for batch in todo:
+                        self._give_up(batch, before, settled, settle, "no worker is left (each died more than "
+                                      f"--retries {self.retries} times)")
+                    break
+                ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.25)
+                take()
+                for ref in ready:
+                    worker, batch, t0 = pending.pop(ref)
+                    alive, why = self._result(ray, ref, batch, t0)
+                    if alive:
+                        idle.append(worker)
+                    if why is not None:
+                        self._give_up(batch, before, settled, settle, why)
+        except BaseException:
+            self._stop(ray, opts.out)   # no worker writes on once the driver has stopped
+            raise
+
+    # -- helpers
+
+    def _result(self, ray, ref, batch: list[Job], t0: float) -> tuple[bool, str | None]:
+        """Record a batch that came back: ``(whether its worker lives on, None or why the batch's
+        unsettled sequences failed)``."""
+        try:
+            got = ray.get(ref)
+        except ray.exceptions.RayTaskError as e:  # raised in the worker's own code: the worker lives on
+            cause = e.cause if isinstance(getattr(e, "cause", None), BaseException) else e
+            text = str(cause) if isinstance(cause, SharedFolderError) else f"{type(cause).__name__}: {cause}"
+            return True, f"the worker failed: {text}"
+        except ray.exceptions.RayError as e:  # the worker died (RayActorError), its node, its memory
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+            return False, (f"its worker died and was restarted {self.retries} time(s) without finishing the "
+                           f"batch ({first})")
+        self.batches.append({**got, "sequences": len(batch), "frames": sum(j.frames for j in batch),
+                             "round_trip_s": time.perf_counter() - t0})
+        return True, None
+
+    @staticmethod
+    def _give_up(batch: list[Job], before: dict, settled: set[str], settle, why: str) -> None:
+        """The sequences of ``batch`` nobody settled: finished if their result is in place, else failed."""
+        for j in batch:
+            if j.name in settled:
+                continue
+            verdicts = placed_by_this_run(j, before[j.name])
+            if verdicts is not None:
+                settle("done", j.name, verdicts)
+            else:
+                settle("failed", j.name, {"sequence": j.name, "path": str(j.seq.path), "type": "WorkerFailed",
+                                          "frame": None, "status": "failed", "error": f"{j.seq.path}: {why}"})
+
+    def _connect(self, ray) -> bool:
+        """Join the cluster, or start one here; whether this run started it (and so shuts it down)."""
+        if ray.is_initialized():
+            return False
+        level = logging.WARNING if self.quiet else logging.INFO
+        try:
+            if self.address:
+                ray.init(address=self.address, logging_level=level)
+            else:
+                ray.init(address="local", include_dashboard=False, logging_level=level)
+        except (ConnectionError, RuntimeError, ValueError) as e:
+            where = f"the Ray cluster at {self.address}" if self.address else "a Ray instance on this machine"
+            raise UsageError(f"cannot start or join {where}: {e}") from None
+        return True
+
+    def _start(self, ray, n_batches: int) -> None:
+        """The run's ledger and workers, ready (or :class:`UsageError`: nothing has been written)."""
+        total = ray.cluster_resources()
+        cpus, gpus = total.get("CPU", 0.0), total.get("GPU", 0.0)
+        fit = int(cpus // self.threads)
+        if self.gpus > 0:
+            fit = min(fit, int(gpus // self.gpus))
+        n = self.workers or fit
+        if n < 1 or n > fit:
+            ask = f"{n or 1} worker(s) of {self.threads} thread(s)" + (f" and {self.gpus:g} GPU(s)" if self.gpus else "")
+            raise UsageError(f"the Ray cluster has {cpus:g} CPU(s) and {gpus:g} GPU(s): {ask} do not fit; "
+                             f"give fewer --workers, --threads-per-worker or --gpus-per-worker")
+        t0 = time.perf_counter()
+        self._ledger = ray.remote(Ledger).options(num_cpus=0).remote()
+        actor = ray.remote(TrackWorker).options(num_cpus=self.threads, num_gpus=self.gpus, max_restarts=self.retries)
+        self._pool = [actor.remote(self.threads, os.getcwd()) for _ in range(min(n, n_batches))]
+        try:
+            self.started = ray.get([w.where.remote() for w in self._pool])
+        except ray.exceptions.RayError as e:
+            raise UsageError(f"the Ray workers could not start: {e}") from None
+        self.startup_s = time.perf_counter() - t0
+
+    def _stop(self, ray, out: Path) -> None:
+        """Kill the workers, wait until they are gone, and remove what they left unfinished in ``out``."""
+        pool, self._pool = self._pool, []
+        for w in pool:
+            ray.kill(w, no_restart=True)
+        deadline = time.monotonic() + STOP_WAIT_S
+        for w in pool:
+            while time.monotonic() < deadline:
+                try:
+                    ray.get(w.where.remote(), timeout=max(0.1, deadline - time.monotonic()))
+                except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
+                    break
+                time.sleep(0.05)
+        if pool:
+            _remove_debris(out)
+        if self._ledger is not None:
+            ray.kill(self._ledger)
+            self._ledger = None
