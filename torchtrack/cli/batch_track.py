@@ -160,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="--engine ray: GPUs per worker (e.g. 1, or 0.5 for two per GPU); the workers track on "
                           "CUDA (default 0: on the CPU)")
     ray.add_argument("--retries", type=_count, metavar="N",
-                     help="--engine ray: times a worker that died is restarted and its batch run again "
+                     help="--engine ray: times a batch is run again, on a new worker, after its worker died "
                           "(default 3)")
     return ap
 
@@ -795,7 +795,7 @@ def _finish_ended(jobs: list[Job], t: int, cams, cfg: Config, device: torch.devi
 # ---------------------------------------------------------------- main
 
 
-def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser) -> int:
+def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser, engine=None) -> int:
     demo = not args.inputs
     if args.size is not None and not demo:
         raise UsageError("--size only applies to the demo run (no INPUT folders)")
@@ -807,7 +807,7 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
             cfg = cfg.replace(**{"matching.compile": True})
         if args.device:
             cfg = cfg.replace(device=args.device)
-        engine, cfg, device = _engine(args, cfg)
+        engine, cfg, device = _engine(args, cfg, engine)
     except ConfigError as e:
         raise UsageError(str(e)) from None
     pictures = {"overlay"} if args.overlay else set()
@@ -841,16 +841,18 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
 ENGINE_FLAGS = ("address", "workers", "threads_per_worker", "gpus_per_worker", "retries")
 
 
-def _engine(args: argparse.Namespace, cfg: Config) -> tuple[Any, Config, torch.device]:
-    """The engine that ``--engine`` names, the config it runs and the device it tracks on."""
-    if args.engine == "ray":
+def _engine(args: argparse.Namespace, cfg: Config, engine=None) -> tuple[Any, Config, torch.device]:
+    """The engine (``engine``, else the one ``--engine`` names), the config it runs and the device it tracks on."""
+    if engine is None and args.engine == "ray":
         from torchtrack.cli.engine_ray import RayEngine
 
-        return RayEngine.of(args, cfg)
-    given = [f"--{name.replace('_', '-')}" for name in ENGINE_FLAGS if getattr(args, name) is not None]
-    if given:
-        raise UsageError(f"{', '.join(given)} only apply with --engine ray")
-    return LocalEngine(), cfg, resolve_device(cfg)
+        engine = RayEngine.from_args(args)
+    elif engine is None:
+        given = [f"--{name.replace('_', '-')}" for name in ENGINE_FLAGS if getattr(args, name) is not None]
+        if given:
+            raise UsageError(f"{', '.join(given)} only apply with --engine ray")
+        engine = LocalEngine()
+    return (engine, *engine.place(cfg, args.device))
 
 
 def _target_entries(job: Job, statuses: list[dict], previous: bool) -> list[dict[str, Any]]:
@@ -940,13 +942,17 @@ def track_isolating(batch: list[Job], cfg: Config, device: torch.device, opts: O
 class LocalEngine:
     """``--engine local``: the batches tracked one after another in this process.
 
-    An engine (``--engine ray``: :class:`torchtrack.cli.engine_ray.RayEngine`) has three parts:
-    ``open(batches, opts)``, a context manager around the run that holds what the engine needs
-    (a :class:`UsageError` there stops the run before anything is written); ``progress(jobs,
-    opts)``, the progress bar, whose ``update(1)`` counts a sequence finished or failed; and
-    ``run(batches, cfg, device, opts, report, failures)``, which tracks the batches, adding each
-    failure to ``failures`` and telling ``report`` of it and of each finished sequence.
+    An engine (``--engine ray``: :class:`torchtrack.cli.engine_ray.RayEngine`) has four parts:
+    ``place(cfg, device flag)``, the config it runs and the device it tracks on; ``open(batches,
+    opts)``, a context manager around the run that holds what the engine needs (a
+    :class:`UsageError` there stops the run before anything is written); ``progress(jobs, opts)``,
+    the progress bar, whose ``update(1)`` counts a sequence finished or failed; and ``run(batches,
+    cfg, device, opts, report, failures)``, which tracks the batches, adding each failure to
+    ``failures`` and telling ``report`` of it and of each finished sequence.
     """
+
+    def place(self, cfg: Config, device: str | None) -> tuple[Config, torch.device]:
+        return cfg, resolve_device(cfg)
 
     def open(self, batches: list[list[Job]], opts: Options):
         return contextlib.nullcontext()
@@ -1061,21 +1067,23 @@ def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Optio
     return _exit_code(failures, targets, written, opts)
 
 
-def _interruptible(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser) -> int:
+def _interruptible(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser, engine=None) -> int:
     """:func:`_run`, with an interrupt reported and turned into its exit code."""
     try:
-        return _run(args, argv, ap)
+        return _run(args, argv, ap, engine)
     except KeyboardInterrupt:
         print(f"{ap.prog}: interrupted; finished sequences are kept, unfinished ones left nothing",
               file=sys.stderr)
         return EXIT_INTERRUPTED
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command-line entry point; returns the exit code (see the module docstring)."""
+def main(argv: list[str] | None = None, *, engine=None) -> int:
+    """Command-line entry point; returns the exit code (see the module docstring). ``engine``, an
+    engine object (:class:`LocalEngine`, :class:`~torchtrack.cli.engine_ray.RayEngine`), stands
+    for the one ``--engine`` names (and keeps its figures for the caller)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = build_parser()
-    return run_tool(ap, lambda args: _interruptible(args, argv, ap), UsageError, argv, usage_code=EXIT_USAGE)
+    return run_tool(ap, lambda args: _interruptible(args, argv, ap, engine), UsageError, argv, usage_code=EXIT_USAGE)
 
 
 if __name__ == "__main__":  # pragma: no cover

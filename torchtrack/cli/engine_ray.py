@@ -15,11 +15,13 @@ the local engine's own :func:`~torchtrack.cli.batch_track.track_isolating` (the 
 engine does, into a hidden folder renamed when complete; ``--out`` and the datasets must be on
 a file system that every node sees, at the same path.
 
-Faults. A worker that dies (killed, out of memory, its node gone) is restarted by Ray and its
-batch run again (``--retries`` times, Ray's ``max_restarts`` and ``max_task_retries``); the
+Faults. A worker that dies (killed, out of memory, its node gone) is replaced by a new one, and
+its batch goes again, first, to the next idle worker, up to ``--retries`` times per batch; the
 rerun leaves out the sequences this run has already finished or failed, so none is written
 twice. A batch whose worker died more often than that fails its unfinished sequences, and the
-other batches go on. A sequence that fails on its own is isolated as in the local engine. The
+other batches go on. (The driver re-runs the batch itself rather than through Ray's
+``max_task_retries``: Ray counts a retry each time it finds the actor still restarting, so the
+retries ran out before a worker that imports torch was back.) A sequence that fails on its own is isolated as in the local engine. The
 workers tell the driver what they do through a small actor (:class:`Ledger`): the frames
 tracked, each sequence finished (with its verdicts) or failed.
 """
@@ -49,7 +51,8 @@ __all__ = ["RayEngine", "TrackWorker", "Ledger", "placed_by_this_run", "NO_RAY"]
 NO_RAY = ("--engine ray needs Ray, which is not installed: pip install 'torchtrack[ray]' "
           "(or pip install ray)")
 DEFAULT_RETRIES = 3
-STOP_WAIT_S = 30.0   # how long the driver waits for a killed worker to be gone
+STOP_WAIT_S = 30.0    # how long the driver waits for a killed worker to be gone
+START_WAIT_S = 600.0  # how long a batch waits for a new worker when no other one is left
 
 
 def _ray():
@@ -215,7 +218,8 @@ class RayEngine:
             more than there are batches).
         threads: torch threads and CPUs asked of Ray per worker.
         gpus: GPUs per worker; > 0 tracks on CUDA (Ray gives each worker its own device).
-        retries: times a dead worker is restarted and its batch run again.
+        retries: times a batch is run again after its worker died (a new worker takes the dead
+            one's place each time).
 
     After a run, ``startup_s`` holds the seconds until every worker was ready, ``started`` where
     each worker ran (``node``, ``pid``) and ``batches`` one record per batch: its ``sequences`` and ``frames``, the worker's
@@ -234,23 +238,28 @@ class RayEngine:
     batches: list[dict[str, Any]] = field(default_factory=list)
     _pool: list = field(default_factory=list, repr=False)
     _ledger: Any = field(default=None, repr=False)
+    _actor: Any = field(default=None, repr=False)
     _bar: ClusterBar | None = field(default=None, repr=False)
 
     @classmethod
-    def of(cls, args, cfg: Config) -> tuple["RayEngine", Config, torch.device]:
-        """The engine of the command line ``args``, the config its workers run and their device."""
+    def from_args(cls, args) -> "RayEngine":
+        """The engine of the command line ``args`` (:class:`UsageError` without Ray)."""
         _ray()
-        engine = cls(args.address, args.workers, args.threads_per_worker or 1, args.gpus_per_worker or 0.0,
-                     DEFAULT_RETRIES if args.retries is None else args.retries, quiet=args.quiet)
-        if engine.gpus > 0:
-            if args.device == "cpu":
+        return cls(args.address, args.workers, args.threads_per_worker or 1, args.gpus_per_worker or 0.0,
+                   DEFAULT_RETRIES if args.retries is None else args.retries, quiet=args.quiet)
+
+    def place(self, cfg: Config, device: str | None) -> tuple[Config, torch.device]:
+        """The config the workers run (``device`` cuda with GPUs, else cpu) and their device; ``device``
+        is the ``--device`` flag."""
+        if self.gpus > 0:
+            if device == "cpu":
                 raise UsageError("--device cpu and --gpus-per-worker contradict each other: with GPUs the "
                                  "workers track on CUDA")
-            return engine, cfg.replace(device="cuda"), torch.device("cuda")
+            return cfg.replace(device="cuda"), torch.device("cuda")
         if cfg.device == "cuda":
             raise UsageError("the Ray workers have no GPU unless they ask for one: give --gpus-per-worker "
                              "with --device cuda (or the config's device: cuda)")
-        return engine, cfg.replace(device="cpu"), torch.device("cpu")
+        return cfg.replace(device="cpu"), torch.device("cpu")
 
     # -- the engine parts
 
@@ -276,7 +285,9 @@ class RayEngine:
 
     def run(self, batches: list[list[Job]], cfg: Config, device: torch.device, opts: Options, report,
             failures: list[dict[str, Any]]) -> None:
-        """Send each batch to an idle worker; settle what the workers tell, until every batch is back."""
+        """Send each batch to an idle worker and settle what the workers tell, until every batch is
+        back; a batch whose worker died goes again, first, to the next idle worker (``retries``
+        times), and a new worker takes the dead one's place."""
         ray = _ray()
         jobs = {j.name: j for b in batches for j in b}
         before = {name: folder_id(j.out_dir) for name, j in jobs.items()}
@@ -299,28 +310,54 @@ class RayEngine:
                 else:
                     settle(kind, name, value)
 
-        todo, idle, pending = deque(batches), list(self._pool), {}
+        def give_up(batch: list[Job], why: str) -> None:
+            for j in batch:
+                if j.name in settled:
+                    continue
+                verdicts = placed_by_this_run(j, before[j.name])  # finished just before its worker died
+                if verdicts is not None:
+                    settle("done", j.name, verdicts)
+                else:
+                    settle("failed", j.name, {"sequence": j.name, "path": str(j.seq.path), "type": "WorkerFailed",
+                                              "frame": None, "status": "failed", "error": f"{j.seq.path}: {why}"})
+
+        todo = deque((batch, 0) for batch in batches)   # (batch, times its worker died)
+        idle, pending, starting = list(self._pool), {}, {}
         try:
             while todo or pending:
                 while todo and idle:
-                    worker, batch = idle.pop(), todo.popleft()
-                    ref = worker.track.options(max_task_retries=self.retries).remote(
-                        batch, [before[j.name] for j in batch], cfg, worker_opts, self._ledger)
-                    pending[ref] = (worker, batch, time.perf_counter())
-                if not pending:  # every worker is gone
-                    for batch in todo:
-                        self._give_up(batch, before, settled, settle, "no worker is left (each died more than "
-                                      f"--retries {self.retries} times)")
-                    break
-                ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.25)
+                    worker, (batch, died) = idle.pop(), todo.popleft()
+                    ref = worker.track.remote(batch, [before[j.name] for j in batch], cfg, worker_opts, self._ledger)
+                    pending[ref] = (worker, batch, died, time.perf_counter())
+                if not pending:
+                    for ref in [r for r, (_, t0) in starting.items() if time.monotonic() - t0 > START_WAIT_S]:
+                        del starting[ref]   # a new worker that cannot be placed (its node gone): no more
+                    if not starting:
+                        for batch, _ in todo:
+                            give_up(batch, "no worker is left to track it (each died, or could not start)")
+                        break
+                ready, _ = ray.wait([*pending, *starting], num_returns=1, timeout=0.25)
                 take()
                 for ref in ready:
-                    worker, batch, t0 = pending.pop(ref)
+                    if ref in starting:
+                        worker, _ = starting.pop(ref)
+                        with contextlib.suppress(ray.exceptions.RayError):
+                            ray.get(ref)
+                            idle.append(worker)
+                        continue
+                    worker, batch, died, t0 = pending.pop(ref)
                     alive, why = self._result(ray, ref, batch, t0)
                     if alive:
                         idle.append(worker)
-                    if why is not None:
-                        self._give_up(batch, before, settled, settle, why)
+                        if why is not None:
+                            give_up(batch, why)
+                    elif died < self.retries:
+                        todo.appendleft((batch, died + 1))
+                        new = self._spawn()
+                        starting[new.where.remote()] = (new, time.monotonic())
+                    else:
+                        give_up(batch, f"its worker died {died + 1} time(s) while tracking it ({why}); "
+                                       f"--retries {self.retries}")
         except BaseException:
             self._stop(ray, opts.out)   # no worker writes on once the driver has stopped
             raise
@@ -337,25 +374,10 @@ class RayEngine:
             text = str(cause) if isinstance(cause, SharedFolderError) else f"{type(cause).__name__}: {cause}"
             return True, f"the worker failed: {text}"
         except ray.exceptions.RayError as e:  # the worker died (RayActorError), its node, its memory
-            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
-            return False, (f"its worker died and was restarted {self.retries} time(s) without finishing the "
-                           f"batch ({first})")
+            return False, (str(e).strip().splitlines() or [type(e).__name__])[0]
         self.batches.append({**got, "sequences": len(batch), "frames": sum(j.frames for j in batch),
                              "round_trip_s": time.perf_counter() - t0})
         return True, None
-
-    @staticmethod
-    def _give_up(batch: list[Job], before: dict, settled: set[str], settle, why: str) -> None:
-        """The sequences of ``batch`` nobody settled: finished if their result is in place, else failed."""
-        for j in batch:
-            if j.name in settled:
-                continue
-            verdicts = placed_by_this_run(j, before[j.name])
-            if verdicts is not None:
-                settle("done", j.name, verdicts)
-            else:
-                settle("failed", j.name, {"sequence": j.name, "path": str(j.seq.path), "type": "WorkerFailed",
-                                          "frame": None, "status": "failed", "error": f"{j.seq.path}: {why}"})
 
     def _connect(self, ray) -> bool:
         """Join the cluster, or start one here; whether this run started it (and so shuts it down)."""
@@ -386,13 +408,20 @@ class RayEngine:
                              f"give fewer --workers, --threads-per-worker or --gpus-per-worker")
         t0 = time.perf_counter()
         self._ledger = ray.remote(Ledger).options(num_cpus=0).remote()
-        actor = ray.remote(TrackWorker).options(num_cpus=self.threads, num_gpus=self.gpus, max_restarts=self.retries)
-        self._pool = [actor.remote(self.threads, os.getcwd()) for _ in range(min(n, n_batches))]
+        self._actor = ray.remote(TrackWorker).options(num_cpus=self.threads, num_gpus=self.gpus)
+        for _ in range(min(n, n_batches)):
+            self._spawn()
         try:
             self.started = ray.get([w.where.remote() for w in self._pool])
         except ray.exceptions.RayError as e:
             raise UsageError(f"the Ray workers could not start: {e}") from None
         self.startup_s = time.perf_counter() - t0
+
+    def _spawn(self):
+        """A new worker, in the pool (Ray restarts none: the driver replaces a dead one itself)."""
+        worker = self._actor.remote(self.threads, os.getcwd())
+        self._pool.append(worker)
+        return worker
 
     def _stop(self, ray, out: Path) -> None:
         """Kill the workers, wait until they are gone, and remove what they left unfinished in ``out``."""
