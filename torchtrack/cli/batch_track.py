@@ -49,7 +49,7 @@ from torchtrack.io.atomic import move_into_place, umask
 from torchtrack.runner import Step, Targets, TrackingError, outputs_to_numpy, run
 from torchtrack.tracker import Tracker, describe_flags
 
-__all__ = ["main", "build_parser", "demo_dataset", "default_cache", "lock_output", "EXIT_OK", "EXIT_FAILED",
+__all__ = ["main", "build_parser", "demo_dataset", "scenario_dataset", "default_cache", "lock_output", "EXIT_OK", "EXIT_FAILED",
            "EXIT_USAGE", "EXIT_LOST", "EXIT_NOT_STARTED", "EXIT_INTERRUPTED"]
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_LOST, EXIT_NOT_STARTED, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
@@ -78,24 +78,20 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def _positive(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
-    return n
+def _at_least(least: int):
+    """An argparse type: an integer ``>= least``."""
+    def integer(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if n < least:
+            raise argparse.ArgumentTypeError(f"must be >= {least}, got {n}")
+        return n
+    return integer
 
 
-def _count(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {n}")
-    return n
+_positive, _count = _at_least(1), _at_least(0)
 
 
 def _gpus(text: str) -> float:
@@ -198,15 +194,23 @@ def demo_dataset(cache: Path | None = None, *, size: tuple[int, int] | None = No
     ``size`` ``(W, H)`` and ``frames`` (capped at the scenario's length) pick a variant;
     the default one lives in ``cache/demo``, others in ``cache/demo_WxH_Nf``.
     """
+    return scenario_dataset(DEMO_SCENARIO, cache, size=size, frames=frames, progress=progress)
+
+
+def scenario_dataset(scenario: str, cache: Path | None = None, *, size: tuple[int, int] | None = None,
+                     frames: int | None = None, progress: bool = True) -> Path:
+    """The dataset folder of a synthetic scenario in ``cache`` (default :func:`default_cache`),
+    rendered on first use: ``cache/<scenario>``, or ``cache/<scenario>_WxH_Nf`` for a variant
+    (``size`` ``(W, H)``, ``frames`` capped at the scenario's length)."""
     from torchtrack.cli.make_synthetic import write_scenario
     from torchtrack.synth.scenarios import load_scenario
 
     cache = default_cache() if cache is None else Path(cache)
-    full = load_scenario(DEMO_SCENARIO)
+    full = load_scenario(scenario)
     n = full.frames if frames is None else min(frames, full.frames)
-    sc = load_scenario(DEMO_SCENARIO, frames=n, size=size)
+    sc = load_scenario(scenario, frames=n, size=size)
     variant = (sc.width, sc.height, n) != (full.width, full.height, full.frames)
-    path = cache / (f"{DEMO_SCENARIO}_{sc.width}x{sc.height}_{n}f" if variant else DEMO_SCENARIO)
+    path = cache / (f"{scenario}_{sc.width}x{sc.height}_{n}f" if variant else scenario)
     try:
         seq = read_dataset(path)
         if seq.num_frames == n and tuple(seq.size) == (sc.width, sc.height):
@@ -215,7 +219,7 @@ def demo_dataset(cache: Path | None = None, *, size: tuple[int, int] | None = No
         pass
     path.parent.mkdir(parents=True, exist_ok=True)
     if progress:
-        tqdm.write(f"rendering the demo scene ({n} frames, {sc.width}x{sc.height}) into {path}")
+        tqdm.write(f"rendering the {scenario} scene ({n} frames, {sc.width}x{sc.height}) into {path}")
     return write_scenario(sc, path, progress=progress, overwrite=True)
 
 
