@@ -26,7 +26,7 @@ from torchtrack.cli.engine_ray import RayEngine  # noqa: E402
 
 SIZE = (160, 120)
 LONG, SHORT = 8, 3
-FAST = ["--quiet", "--batch-size", "2", "--set", "candidates.max_candidates=4"]
+FAST = ["--quiet", "--batch-size", "2", "--topview", "--set", "candidates.max_candidates=4"]
 RAY = ["--engine", "ray", "--workers", "2"]
 # In batch order (find_datasets sorts): [a_long, b_short], [c_bad, d_short], [e_long].
 NAMES = ("a_long", "b_short", "c_bad", "d_short", "e_long")
@@ -194,6 +194,30 @@ def test_killed_worker_gives_complete_results(on_ray, data, local, tmp_path):
     assert all((out / n).stat().st_ino != ino for n, ino in old.items())   # every result is this run's
     assert_same_results(out, local, drop=("batch",))
     assert _workers_released()
+
+
+class _Interrupted(RayEngine):
+    """Ctrl-C on the driver as the first sequence is settled (the progress bar counts it)."""
+
+    def progress(self, jobs, opts):
+        bar = super().progress(jobs, opts)
+
+        def update(n: int = 1) -> None:
+            raise KeyboardInterrupt
+
+        bar.update = update
+        return bar
+
+
+def test_interrupted_driver_stops_its_workers_and_leaves_no_unfinished_folder(cluster, data, tmp_path):
+    out = tmp_path / "out"
+    rc = bt.main([str(data), "--out", str(out), *FAST, *RAY], engine=_Interrupted(workers=2, quiet=True))
+    assert rc == bt.EXIT_INTERRUPTED
+    assert _workers_released()
+    assert [p.name for p in out.iterdir() if p.name.startswith(".")] == []   # no .partial folder, no lock
+    assert "failures.json" in _results(out)
+    for name in set(_results(out)) - {"failures.json"}:   # what is there is complete
+        assert json.loads((out / name / "summary.json").read_text())["status"] == "complete"
 
 
 _DRIVER = r"""

@@ -49,8 +49,9 @@ from torchtrack.io.atomic import move_into_place, umask
 from torchtrack.runner import Step, Targets, TrackingError, outputs_to_numpy, run
 from torchtrack.tracker import Tracker, describe_flags
 
-__all__ = ["main", "build_parser", "demo_dataset", "scenario_dataset", "default_cache", "lock_output", "EXIT_OK", "EXIT_FAILED",
-           "EXIT_USAGE", "EXIT_LOST", "EXIT_NOT_STARTED", "EXIT_INTERRUPTED"]
+__all__ = ["main", "build_parser", "demo_dataset", "scenario_dataset", "default_cache", "lock_output", "plan_batches",
+           "track_batch", "track_isolating", "LocalEngine", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE", "EXIT_LOST",
+           "EXIT_NOT_STARTED", "EXIT_INTERRUPTED"]
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_LOST, EXIT_NOT_STARTED, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 LOCK = ".torchtrack.lock"

@@ -21,9 +21,10 @@ rerun leaves out the sequences this run has already finished or failed, so none 
 twice. A batch whose worker died more often than that fails its unfinished sequences, and the
 other batches go on. (The driver re-runs the batch itself rather than through Ray's
 ``max_task_retries``: Ray counts a retry each time it finds the actor still restarting, so the
-retries ran out before a worker that imports torch was back.) A sequence that fails on its own is isolated as in the local engine. The
-workers tell the driver what they do through a small actor (:class:`Ledger`): the frames
-tracked, each sequence finished (with its verdicts) or failed.
+retries ran out before a worker that imports torch was back.) A sequence that fails on its
+own is isolated as in the local engine. The workers tell the driver what they do through a
+small actor (:class:`Ledger`): the frames tracked, each sequence finished (with its verdicts)
+or failed; the driver's :class:`Dispatch` keeps the books.
 """
 from __future__ import annotations
 
@@ -46,7 +47,7 @@ from torchtrack.cli.bench import peak_rss_gib, reset_peak_rss
 from torchtrack.cli.status import TargetStatus
 from torchtrack.config import Config, resolve_device
 
-__all__ = ["RayEngine", "TrackWorker", "Ledger", "placed_by_this_run", "NO_RAY"]
+__all__ = ["RayEngine", "Dispatch", "TrackWorker", "Ledger", "placed_by_this_run", "NO_RAY"]
 
 NO_RAY = ("--engine ray needs Ray, which is not installed: pip install 'torchtrack[ray]' "
           "(or pip install ray)")
@@ -222,9 +223,9 @@ class RayEngine:
             one's place each time).
 
     After a run, ``startup_s`` holds the seconds until every worker was ready, ``started`` where
-    each worker ran (``node``, ``pid``) and ``batches`` one record per batch: its ``sequences`` and ``frames``, the worker's
-    ``node`` and ``pid``, ``seconds`` in the worker, ``round_trip_s`` from sending to the result,
-    the worker's ``peak_rss_gib``.
+    each worker ran (``node``, ``pid``) and ``batches`` one record per batch: its ``sequences``
+    and ``frames``, the worker's ``node`` and ``pid``, ``seconds`` in the worker, ``round_trip_s``
+    from sending to the result, the worker's ``peak_rss_gib``.
     """
 
     address: str | None = None
@@ -285,79 +286,10 @@ class RayEngine:
 
     def run(self, batches: list[list[Job]], cfg: Config, device: torch.device, opts: Options, report,
             failures: list[dict[str, Any]]) -> None:
-        """Send each batch to an idle worker and settle what the workers tell, until every batch is
-        back; a batch whose worker died goes again, first, to the next idle worker (``retries``
-        times), and a new worker takes the dead one's place."""
+        """Track ``batches`` on the workers (:class:`Dispatch`); an interrupt stops them first."""
         ray = _ray()
-        jobs = {j.name: j for b in batches for j in b}
-        before = {name: folder_id(j.out_dir) for name, j in jobs.items()}
-        settled: set[str] = set()
-        worker_opts = dataclasses.replace(opts, progress=False)
-
-        def settle(kind: str, name: str, value: Any) -> None:
-            settled.add(name)
-            if kind == "failed":
-                failures.append(value)
-                report(value)
-            else:
-                jobs[name].statuses = value
-                report(done=jobs[name])
-
-        def take() -> None:
-            for kind, name, value in ray.get(self._ledger.take.remote()):
-                if kind == "frames":
-                    self._bar.frames(value)
-                else:
-                    settle(kind, name, value)
-
-        def give_up(batch: list[Job], why: str) -> None:
-            for j in batch:
-                if j.name in settled:
-                    continue
-                verdicts = placed_by_this_run(j, before[j.name])  # finished just before its worker died
-                if verdicts is not None:
-                    settle("done", j.name, verdicts)
-                else:
-                    settle("failed", j.name, {"sequence": j.name, "path": str(j.seq.path), "type": "WorkerFailed",
-                                              "frame": None, "status": "failed", "error": f"{j.seq.path}: {why}"})
-
-        todo = deque((batch, 0) for batch in batches)   # (batch, times its worker died)
-        idle, pending, starting = list(self._pool), {}, {}
         try:
-            while todo or pending:
-                while todo and idle:
-                    worker, (batch, died) = idle.pop(), todo.popleft()
-                    ref = worker.track.remote(batch, [before[j.name] for j in batch], cfg, worker_opts, self._ledger)
-                    pending[ref] = (worker, batch, died, time.perf_counter())
-                if not pending:
-                    for ref in [r for r, (_, t0) in starting.items() if time.monotonic() - t0 > START_WAIT_S]:
-                        del starting[ref]   # a new worker that cannot be placed (its node gone): no more
-                    if not starting:
-                        for batch, _ in todo:
-                            give_up(batch, "no worker is left to track it (each died, or could not start)")
-                        break
-                ready, _ = ray.wait([*pending, *starting], num_returns=1, timeout=0.25)
-                take()
-                for ref in ready:
-                    if ref in starting:
-                        worker, _ = starting.pop(ref)
-                        with contextlib.suppress(ray.exceptions.RayError):
-                            ray.get(ref)
-                            idle.append(worker)
-                        continue
-                    worker, batch, died, t0 = pending.pop(ref)
-                    alive, why = self._result(ray, ref, batch, t0)
-                    if alive:
-                        idle.append(worker)
-                        if why is not None:
-                            give_up(batch, why)
-                    elif died < self.retries:
-                        todo.appendleft((batch, died + 1))
-                        new = self._spawn()
-                        starting[new.where.remote()] = (new, time.monotonic())
-                    else:
-                        give_up(batch, f"its worker died {died + 1} time(s) while tracking it ({why}); "
-                                       f"--retries {self.retries}")
+            Dispatch(self, ray, batches, cfg, opts, report, failures).loop()
         except BaseException:
             self._stop(ray, opts.out)   # no worker writes on once the driver has stopped
             raise
@@ -403,7 +335,8 @@ class RayEngine:
             fit = min(fit, int(gpus // self.gpus))
         n = self.workers or fit
         if n < 1 or n > fit:
-            ask = f"{n or 1} worker(s) of {self.threads} thread(s)" + (f" and {self.gpus:g} GPU(s)" if self.gpus else "")
+            gpu = f" and {self.gpus:g} GPU(s)" if self.gpus else ""
+            ask = f"{n or 1} worker(s) of {self.threads} thread(s){gpu}"
             raise UsageError(f"the Ray cluster has {cpus:g} CPU(s) and {gpus:g} GPU(s): {ask} do not fit; "
                              f"give fewer --workers, --threads-per-worker or --gpus-per-worker")
         t0 = time.perf_counter()
@@ -441,3 +374,100 @@ class RayEngine:
         if self._ledger is not None:
             ray.kill(self._ledger)
             self._ledger = None
+
+
+class Dispatch:
+    """One run on the driver: the batches to send, those out on a worker, the workers idle or
+    starting, the sequences settled.
+
+    Each batch goes to an idle worker; what the workers tell is settled as it comes (reported, and
+    each failure added to ``failures``), until every batch is back. A batch whose worker died goes
+    again, first, to the next idle worker (``engine.retries`` times), and a new worker takes the
+    dead one's place; a batch given up fails its sequences that nobody settled.
+    """
+
+    def __init__(self, engine: RayEngine, ray, batches: list[list[Job]], cfg: Config, opts: Options, report,
+                 failures: list[dict[str, Any]]) -> None:
+        self.engine, self.ray, self.cfg, self.report, self.failures = engine, ray, cfg, report, failures
+        self.opts = dataclasses.replace(opts, progress=False)   # the driver's bar counts for all
+        self.jobs = {j.name: j for b in batches for j in b}
+        self.before = {name: folder_id(j.out_dir) for name, j in self.jobs.items()}
+        self.settled: set[str] = set()
+        self.todo = deque((batch, 0) for batch in batches)      # (batch, times its worker died)
+        self.idle, self.pending, self.starting = list(engine._pool), {}, {}
+
+    def loop(self) -> None:
+        while self.todo or self.pending:
+            while self.todo and self.idle:
+                self.send(self.idle.pop(), *self.todo.popleft())
+            if not self.pending and not self.workers_coming():
+                for batch, _ in self.todo:
+                    self.give_up(batch, "no worker is left to track it (each died, or could not start)")
+                return
+            ready, _ = self.ray.wait([*self.pending, *self.starting], num_returns=1, timeout=0.25)
+            self.take()
+            for ref in ready:
+                if ref in self.starting:
+                    self.started(ref)
+                else:
+                    self.returned(ref)
+
+    def send(self, worker, batch: list[Job], died: int) -> None:
+        ref = worker.track.remote(batch, [self.before[j.name] for j in batch], self.cfg, self.opts,
+                                  self.engine._ledger)
+        self.pending[ref] = (worker, batch, died, time.perf_counter())
+
+    def workers_coming(self) -> bool:
+        """Whether a new worker may still start (one that cannot be placed, its node gone, is given up)."""
+        for ref in [r for r, (_, t0) in self.starting.items() if time.monotonic() - t0 > START_WAIT_S]:
+            del self.starting[ref]
+        return bool(self.starting)
+
+    def started(self, ref) -> None:
+        worker, _ = self.starting.pop(ref)
+        with contextlib.suppress(self.ray.exceptions.RayError):   # it could not start: the others go on
+            self.ray.get(ref)
+            self.idle.append(worker)
+
+    def returned(self, ref) -> None:
+        worker, batch, died, t0 = self.pending.pop(ref)
+        alive, why = self.engine._result(self.ray, ref, batch, t0)
+        if alive:
+            self.idle.append(worker)
+            if why is not None:
+                self.give_up(batch, why)
+        elif died < self.engine.retries:
+            self.todo.appendleft((batch, died + 1))
+            new = self.engine._spawn()
+            self.starting[new.where.remote()] = (new, time.monotonic())
+        else:
+            self.give_up(batch, f"its worker died {died + 1} time(s) while tracking it ({why}); "
+                                f"--retries {self.engine.retries}")
+
+    def take(self) -> None:
+        """Settle what the workers have told since the last time."""
+        for kind, name, value in self.ray.get(self.engine._ledger.take.remote()):
+            if kind == "frames":
+                self.engine._bar.frames(value)
+            else:
+                self.settle(kind, name, value)
+
+    def settle(self, kind: str, name: str, value: Any) -> None:
+        self.settled.add(name)
+        if kind == "failed":
+            self.failures.append(value)
+            self.report(value)
+        else:
+            self.jobs[name].statuses = value
+            self.report(done=self.jobs[name])
+
+    def give_up(self, batch: list[Job], why: str) -> None:
+        for j in batch:
+            if j.name in self.settled:
+                continue
+            verdicts = placed_by_this_run(j, self.before[j.name])   # finished just before its worker died
+            if verdicts is not None:
+                self.settle("done", j.name, verdicts)
+            else:
+                self.settle("failed", j.name, {"sequence": j.name, "path": str(j.seq.path), "type": "WorkerFailed",
+                                               "frame": None, "status": "failed", "error": f"{j.seq.path}: {why}"})
