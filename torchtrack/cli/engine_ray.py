@@ -214,7 +214,7 @@ class RayEngine:
 
     Args:
         address: the cluster to join (``auto``, ``HOST:PORT``); ``None``: a Ray instance of the
-            run's own on this machine. A Ray session already open in the process is used as it is.
+            run's own on this machine. Ray already initialised in the process (``ray.init``) is used as it is.
         workers: tracking processes (``None``: as many as the cluster's CPUs, or GPUs, hold; never
             more than there are batches).
         threads: torch threads and CPUs asked of Ray per worker.
@@ -294,7 +294,7 @@ class RayEngine:
             self._stop(ray, opts.out)   # no worker writes on once the driver has stopped
             raise
 
-    # -- helpers
+    # -- the cluster, the workers, their results
 
     def _result(self, ray, ref, batch: list[Job], t0: float) -> tuple[bool, str | None]:
         """Record a batch that came back: ``(whether its worker lives on, None or why the batch's
