@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from torchtrack.config import Config
 from torchtrack.state import free_pose_names
-from torchtrack.ekf import (GaussianState, motion_model, stride_mask,
+from torchtrack.ekf import (GaussianState, innovation, motion_model, regate, stride_mask, within_gate,
                             predict, return_to_level, update_information, update_level, update_restricted)
 
 try:
@@ -489,3 +489,42 @@ class TestUpdateRestricted:
         sample = torch.cov((est - x).T)
         torch.testing.assert_close(got.cov[0], sample, atol=0.02, rtol=0.03)
         assert torch.linalg.eigvalsh(got.cov).min() > 0
+
+
+class TestRegate:
+    """The second gate at the posterior (``ekf.gate_passes = 2``) against an update of the right
+    observations alone."""
+
+    def case(self, wrong_share):
+        g = torch.Generator().manual_seed(4)
+        n, m = 4, 400
+        truth = torch.tensor([0.3, -0.2, 0.1, 0.05], dtype=torch.float64)
+        prior = GaussianState(torch.zeros(n, dtype=torch.float64), torch.eye(n, dtype=torch.float64) * 4.0)
+        H = torch.randn(m, n, generator=g, dtype=torch.float64)
+        W = torch.full((m,), 0.04, dtype=torch.float64)
+        r = H @ truth + 0.2 * torch.randn(m, generator=g, dtype=torch.float64)
+        wrong = torch.arange(m) < int(wrong_share * m)
+        other = truth + torch.tensor([0.0, 0.0, 0.8, 0.6], dtype=torch.float64)
+        r = torch.where(wrong, r + H @ (other - truth), r)      # a coherent group: another state's
+        return prior, H, W, r, wrong, truth
+
+    def test_a_coherent_wrong_group_is_removed(self):
+        prior, H, W, r, wrong, truth = self.case(0.25)
+        valid = torch.ones_like(wrong)
+        first = within_gate(*innovation(prior, H, W, r, valid), valid, 3.0)
+        assert bool(first[wrong].all())                        # the wide prediction lets them all in
+        dragged = update_information(prior, H, W, r, first).state
+        second = regate(prior, dragged, H, W, r, first, 3.0)
+        assert float(second[wrong].float().mean()) < 0.6 and float(second[~wrong].float().mean()) > 0.9
+        again = update_information(prior, H, W, r, second).state
+        oracle = update_information(prior, H, W, r, ~wrong).state
+        before = float((dragged.mean - oracle.mean).norm())     # 0.25 when written
+        after = float((again.mean - oracle.mean).norm())        # 0.08
+        assert before > 0.2 and after < 0.4 * before
+
+    def test_no_majority_keeps_the_first_gate(self):
+        prior, H, W, r, wrong, _ = self.case(0.5)
+        r = torch.where(wrong, r + 4.0, r - 2.0)          # two halves, the posterior between them
+        valid = torch.ones_like(wrong)
+        post = update_information(prior, H, W, r, valid).state
+        assert torch.equal(regate(prior, post, H, W, r, valid, 3.0), valid)

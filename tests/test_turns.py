@@ -49,3 +49,23 @@ def test_the_heading_follows_the_turn(run):
         pytest.xfail(f"heading median {median:.1f} deg over the turn (target 10): the pixel observations "
                      f"hold r_y, docs/notes/2026-12-17-stop-and-go.md")
     assert median <= 10.0
+
+
+# A straight walk towards the camera on a diagonal; the default shirt's horizontal stripes are about
+# 5.6 px apart, and a quarter of the torso's flow is matched one stripe off on the first update.
+STRIPES = {"description": "walks towards the camera on a diagonal, striped shirt", "seed": 5, "frames": 30,
+           "fps": 25, "props": TURN["props"],
+           "people": [{"id": 1, "start": [-0.6, 4.2], "heading_deg": 150.0,
+                       "segments": [{"duration": 1.2, "speed": 1.2}]}]}
+
+
+def test_a_shirt_matched_one_stripe_off_does_not_throw_the_first_update():
+    r = Rendered(load_scenario(STRIPES, size=(320, 240)), torch.device("cpu"), progress=False)
+    one, = track_batch([r], Config().replace(**{"ekf.gate_passes": 1}), progress=False)
+    two, = track_batch([r], Config().replace(**{"ekf.gate_passes": 2}), progress=False)
+    # the first update's (frame 2) speed, m/frame (the truth: 0.048)
+    speed = [float(np.hypot(*run["state"][list(run["frame"]).index(2), [9, 11]])) for run in (one, two)]
+    assert speed[0] > 0.3, speed              # one gate: 0.71 m/frame, the hypothesis flies off
+    assert speed[1] < 0.1, speed
+    m = score(two, Config())          # with two: 14 cm, no track failure
+    assert m["survival"] == 1.0 and m["rmse_m"] < 0.2 and not m["track_failure"], m

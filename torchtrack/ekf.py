@@ -55,6 +55,7 @@ __all__ = [
     "mean_ratio",
     "motion_model",
     "predict",
+    "regate",
     "return_to_level",
     "update_level",
     "update_information",
@@ -435,6 +436,39 @@ def within_gate(r2: Tensor, innov: Tensor, valid: Tensor, sigma: float) -> Tenso
         [True, False]
     """
     return valid & (r2 <= sigma * sigma * innov) if sigma > 0 else valid
+
+
+def regate(prediction: GaussianState, posterior: GaussianState, H: Tensor, W_diag: Tensor, residual: Tensor,
+           valid: Tensor, sigma: float, keep_min: float = 0.5) -> Tensor:
+    """The validation gate again, at the posterior: ``valid`` without the observations whose residual
+    there is beyond ``sigma`` stds of ``H_i X^ H_i^T + W_i``.
+
+    **[choice]** (docs/method.md section 10) where the prediction is uncertain (the first update, a
+    hypothesis that was blind), :func:`within_gate` is wide, and a coherent group of wrong
+    observations (a striped shirt matched one stripe off) passes it and drags the update. At the
+    posterior of all of them the right ones, the majority, agree and the wrong ones stand out; the
+    update is then redone from the prediction with the ones that pass (``ekf.gate_passes``). Where
+    fewer than ``keep_min`` of them would pass, the posterior is no majority's, and ``valid`` is
+    returned as it is. ``residual`` is ``y - h(x~)`` at the prediction; at the posterior it is
+    ``residual - H (x^ - x~)``.
+
+    Example:
+        >>> s = GaussianState(torch.zeros(1), torch.eye(1) * 100.0)        # a wide prediction
+        >>> H, W = torch.ones(5, 1), torch.ones(5) * 0.25
+        >>> r, valid = torch.tensor([1.0, 1.1, 0.9, 1.0, 5.0]), torch.ones(5, dtype=torch.bool)
+        >>> within_gate(*innovation(s, H, W, r, valid), valid, 3.0).tolist()          # all pass the first
+        [True, True, True, True, True]
+        >>> post = update_information(s, H, W, r, valid).state
+        >>> regate(s, post, H, W, r, valid, 3.0).tolist()          # 5: 3.2 off the posterior, 6 stds
+        [True, True, True, True, False]
+        >>> regate(s, post, H, W * 0.01, r, valid, 3.0).tolist()   # all off the compromise: kept
+        [True, True, True, True, True]
+    """
+    shift = (H @ (posterior.mean - prediction.mean).unsqueeze(-1)).squeeze(-1)
+    r2, innov = innovation(posterior, H, W_diag, residual - shift, valid)
+    kept = within_gate(r2, innov, valid, sigma)
+    enough = kept.sum(-1) >= keep_min * valid.sum(-1)
+    return torch.where(enough.unsqueeze(-1), kept, valid)
 
 
 def innovation(state: GaussianState, H: Tensor, W_diag: Tensor, residual: Tensor,

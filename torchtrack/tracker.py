@@ -512,6 +512,9 @@ def _update(pred, blind, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) ->
                                           pix_valid.shape[-1], cfg)
     v_all = v_all & ~inconsistent.unsqueeze(-1)
     upd = ekf.update_information(pred, H_all, W_all, r_all, v_all)
+    for _ in range(cfg.ekf.gate_passes - 1):
+        v_all = ekf.regate(pred, upd.state, H_all, W_all, r_all, v_all, cfg.ekf.gate_sigma)
+        upd = ekf.update_information(pred, H_all, W_all, r_all, v_all)
     # The walking direction observes r_y, after (11) and outside criterion (15).
     # Its gain moves r_y and its rate only (the translation is the pixels' to say).
     fo = observation.observe_facing(upd.state.mean, upd.state.cov, cfg)

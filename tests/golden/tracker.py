@@ -200,6 +200,13 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
         keep.append(sigma <= 0 or r_i * r_i <= sigma * sigma * (H_i @ cov @ H_i + W_i))
     Hm = np.array(rows).reshape(-1, n)
     x_new, X_new, C, n_obs = gekf.update_gain(mean, cov, Hm, np.array(w_diag), np.array(resid), keep)
+    for _ in range(cfg.ekf.gate_passes - 1):
+        # the gate again at the posterior (residuals there, its covariance); redone where half pass
+        again = [k and (sigma <= 0 or (r_i - H_i @ (x_new - mean)) ** 2 <= sigma * sigma * (H_i @ X_new @ H_i + W_i))
+                 for k, r_i, H_i, W_i in zip(keep, resid, rows, w_diag)]
+        if sum(again) >= 0.5 * sum(keep):
+            keep = again
+            x_new, X_new, C, n_obs = gekf.update_gain(mean, cov, Hm, np.array(w_diag), np.array(resid), keep)
     if n_obs:
         x_new, X_new = facing_update(x_new, X_new, cfg)
         i_ry = _slot(cfg, "ry")
