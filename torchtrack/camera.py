@@ -27,6 +27,7 @@ __all__ = [
     "Camera",
     "scale_world",
     "camera_to_world_from_height_tilt",
+    "roll_about_optical_axis",
     "project",
     "back_project",
     "depth_to_disparity",
@@ -71,6 +72,29 @@ def camera_to_world_from_height_tilt(height: Tensor | float, tilt: Tensor | floa
     return q
 
 
+def roll_about_optical_axis(q_cw: Tensor, roll: Tensor | float) -> Tensor:
+    """``Q_cw (..., 4, 4)`` with the camera turned by ``roll`` rad about its own optical axis.
+
+    The rotation becomes ``R_cw R_z(roll)``: a positive roll turns the camera's x axis
+    (image right) towards its y axis (image down), clockwise as seen from behind the
+    camera, so a level horizon rises to the right in the image. The camera centre stays.
+
+    Example:
+        >>> q = roll_about_optical_axis(camera_to_world_from_height_tilt(1.2, 0.0), 0.1)
+        >>> [round(v, 4) for v in q[:3, 0].tolist()]      # image right, in the world: a little down
+        [0.995, -0.0998, 0.0]
+    """
+    roll = torch.as_tensor(roll, dtype=q_cw.dtype, device=q_cw.device)
+    c, s = torch.cos(roll), torch.sin(roll)
+    zero, one = torch.zeros_like(c), torch.ones_like(c)
+    rz = torch.stack([torch.stack([c, -s, zero], -1),
+                      torch.stack([s, c, zero], -1),
+                      torch.stack([zero, zero, one], -1)], -2)
+    out = q_cw.clone()
+    out[..., :3, :3] = q_cw[..., :3, :3] @ rz
+    return out
+
+
 class Camera(NamedTuple):
     """A batch of rectified stereo cameras; every field has leading dims ``(B,)``.
 
@@ -88,9 +112,10 @@ class Camera(NamedTuple):
     Q_cw: Tensor
 
     @staticmethod
-    def create(f, cx, cy, baseline, *, height=None, tilt=0.0, Q_cw=None,
+    def create(f, cx, cy, baseline, *, height=None, tilt=0.0, roll=None, Q_cw=None,
                dtype=torch.float32, device=None) -> "Camera":
-        """Build a camera batch from scalars or ``(B,)`` values; pose from height/tilt or ``Q_cw``."""
+        """Build a camera batch from scalars or ``(B,)`` values; pose from height/tilt (and
+        ``roll`` about the optical axis, :func:`roll_about_optical_axis`) or ``Q_cw``."""
         f = torch.as_tensor(f, dtype=dtype, device=device).reshape(-1)
         dev = f.device
         cx = torch.as_tensor(cx, dtype=dtype, device=dev).reshape(-1)
@@ -103,6 +128,8 @@ class Camera(NamedTuple):
             Q_cw = camera_to_world_from_height_tilt(
                 torch.as_tensor(height, dtype=dtype, device=dev).reshape(-1),
                 torch.as_tensor(tilt, dtype=dtype, device=dev).reshape(-1), dtype=dtype, device=dev)
+            if roll is not None:
+                Q_cw = roll_about_optical_axis(Q_cw, torch.as_tensor(roll, dtype=dtype, device=dev).reshape(-1))
         else:
             Q_cw = torch.as_tensor(Q_cw, dtype=dtype, device=dev)
             if Q_cw.shape[-2:] != (4, 4):

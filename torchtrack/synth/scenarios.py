@@ -105,7 +105,7 @@ SCHEMA: dict = {
     "texture_contrast": 1.0,       # multiplies every texture's contrast
     "image": {"width": 320, "height": 240},
     "camera": {"f": 300.0, "reference_width": 320, "cx": -1.0, "cy": -1.0, "baseline": 0.12,
-               "height": 1.2, "tilt_deg": 4.0},
+               "height": 1.2, "tilt_deg": 4.0, "roll_deg": 0.0},
     "render": {"noise": _R.noise, "gain_right": _R.gain_right, "offset_right": _R.offset_right,
                "light": list(_R.light), "ambient": _R.ambient, "exposure": _R.exposure, "blur": _R.blur,
                "shading": _R.shading, "quantize": _R.quantize},
@@ -319,7 +319,9 @@ class Scenario:
     def camera(self, device=None) -> Camera:
         """The left camera as a :class:`~torchtrack.camera.Camera` batch of one."""
         s = self.scene
-        return Camera.create(s.f, s.cx, s.cy, s.baseline, height=s.camera_height, tilt=s.tilt, device=device)
+        roll = s.roll if s.roll != 0 else None  # roll 0: the very same float32 pose as before roll existed
+        return Camera.create(s.f, s.cx, s.cy, s.baseline, height=s.camera_height, tilt=s.tilt, roll=roll,
+                             device=device)
 
 
 def _find(name_or_path: str | Path) -> Path:
@@ -506,7 +508,8 @@ def _build(spec: dict, base: Path) -> Scenario:
     scene = Scene(W, H, f, cx, cy, cam["baseline"], cam["height"], math.radians(cam["tilt_deg"]),
                   spec["fps"], spec["seed"], room["wall_z"],
                   _texture(room["floor"], "room.floor", spec, base),
-                  _texture(room["wall"], "room.wall", spec, base), tuple(props), tuple(people))
+                  _texture(room["wall"], "room.wall", spec, base), tuple(props), tuple(people),
+                  math.radians(cam["roll_deg"]))
     r = spec["render"]
     settings = RenderSettings(r["noise"], r["gain_right"], r["offset_right"], tuple(r["light"]), r["ambient"],
                               r["exposure"], r["blur"], r["shading"], r["quantize"])

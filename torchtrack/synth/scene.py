@@ -74,6 +74,7 @@ class Scene:
     wall_texture: Texture
     props: tuple[Prop, ...] = ()
     people: tuple[Person, ...] = ()
+    roll: float = 0.0               # camera roll about its optical axis, radians (torchtrack.camera)
 
     def states(self, frame: int) -> dict[int, np.ndarray]:
         return {p.id: p.state(frame, self.fps) for p in self.people}

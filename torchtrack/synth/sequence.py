@@ -106,7 +106,7 @@ def init_box(mask: Tensor, person: int, margin: int = 2) -> tuple[int, int, int,
 def calibration(scenario: Scenario) -> Calibration:
     """The scenario's :class:`torchtrack.io.Calibration`."""
     s = scenario.scene
-    return Calibration.from_height_tilt(s.f, s.cx, s.cy, s.baseline, s.camera_height, s.tilt)
+    return Calibration.from_height_tilt(s.f, s.cx, s.cy, s.baseline, s.camera_height, s.tilt, roll_rad=s.roll)
 
 
 def to_dataset_frame(frame: SynthFrame) -> Frame:
