@@ -355,6 +355,12 @@ def fit_floor(disp: Tensor, valid: Tensor, f: float, cx: float, cy: float, basel
     return _measure(plane, pts, f, cx, cy, baseline, tuple(d.shape), counts, sigma, frames, settings)
 
 
+def _disparities(left: Tensor, right: Tensor, cfg: Config, chunk: int = 4) -> tuple[Tensor, Tensor]:
+    """``(disp, valid)`` of ``(N, H, W)`` pairs, matched ``chunk`` frames at a time (bounds memory)."""
+    parts = [disparity(left[i:i + chunk], right[i:i + chunk], cfg) for i in range(0, left.shape[0], chunk)]
+    return torch.cat([p.disp for p in parts]), torch.cat([p.disp_valid for p in parts])
+
+
 def _warp_right(right: Tensor, shift: Tensor) -> tuple[Tensor, Tensor]:
     """``right (N, H, W)`` resampled at ``u - shift (H, W)`` along its rows (bilinear); and where
     that lies inside the image."""
@@ -386,8 +392,7 @@ def _refine(left: Tensor, right: Tensor, plane: Tensor, cfg: Config, cx: float, 
     near = cfg.replace(**{"matching.scale_with_width": False,
                           "matching.d_max": int(math.ceil(2 * s.refine_offset_px)) + 2,
                           **({"matching.sad_window": s.refine_window} if s.refine_window else {})})
-    res = disparity(left, warped, near)
-    med, ok = median_disparity(res.disp, res.disp_valid)
+    med, ok = median_disparity(*_disparities(left, warped, near))
     resid = med - s.refine_offset_px
     ok &= inside & (at > s.refine_offset_px)
     use = ok & (v >= s.lower_part * H)
@@ -414,8 +419,7 @@ def estimate_floor(left: Tensor, right: Tensor, f: float, cx: float, cy: float, 
     """
     s = settings
     left, right = left.float(), right.float()
-    res = disparity(left, right, cfg)
-    med, ok = median_disparity(res.disp, res.disp_valid)
+    med, ok = median_disparity(*_disparities(left, right, cfg))
     plane, pts, counts, sigma = _coarse(med, ok, f, cx, cy, baseline, s)
     for _ in range(s.refinements):
         if _plausible(plane, f, baseline, s) is not None:

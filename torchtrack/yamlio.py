@@ -18,7 +18,7 @@ from typing import Any
 
 import yaml
 
-__all__ = ["load_yaml", "as_number", "YAMLError"]
+__all__ = ["load_yaml", "yaml_loader", "as_number", "YAMLError"]
 
 YAMLError = yaml.YAMLError
 
@@ -35,6 +35,11 @@ _Yaml12Loader.add_implicit_resolver(
                 |[-+]?\.(?:inf|Inf|INF)
                 |\.(?:nan|NaN|NAN))$""", re.X),
     list("-+0123456789."))
+
+
+def yaml_loader() -> type:
+    """The loader class of :func:`load_yaml`, for a file format that adds its own tags."""
+    return _Yaml12Loader
 
 
 def load_yaml(text: str) -> Any:

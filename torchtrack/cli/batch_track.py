@@ -40,6 +40,8 @@ from tqdm import tqdm
 
 import torchtrack
 from torchtrack.cli import run_tool
+from torchtrack.cli.inputs import (InputOptions, add_input_options, estimate_floor, floor_lines, floor_warnings,
+                                  open_dataset)
 from torchtrack.cli.outputs import (TracksWriter, atomic_write_json, flag_counts, free_names, read_json)
 from torchtrack.cli.status import FAILED_TO_START, LOST, TRACKED, LossMonitor, TargetStatus, worst
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
@@ -124,6 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "at batch size 32, after a first batch that compiles (30-60 s); results agree with "
                          "the eager run to float32 rounding")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_input_options(ap)
     return ap
 
 
@@ -140,6 +143,7 @@ class Options:
     config_files: list[str]
     overrides: list[str]
     command: list[str]
+    inputs: InputOptions = field(default_factory=InputOptions)
 
 
 # ---------------------------------------------------------------- demo
@@ -559,7 +563,8 @@ def _finish(job: Job, cfg: Config, device: torch.device, opts: Options, timing: 
         "fps": job.frames / track_s if track_s > 0 else None,
         "batch": {"sequences": [j.name for j in batch], "targets": sum(len(j.targets) for j in batch),
                   "fps_aggregate": sum(j.frames for j in batch) / track_s if track_s > 0 else None},
-        "failures": job.warnings,
+        "failures": job.warnings + floor_warnings(job.seq),
+        **job.seq.describe(),
         "flags": per_target,
         "outputs": outputs,
         "versions": _versions(),
@@ -694,6 +699,7 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
     finally:
         bar.close()
         for j in jobs:
+            j.seq.close()
             if not j.done:
                 _discard(j)
     return failures
@@ -776,7 +782,7 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
     opts = Options(out=args.out, batch_size=args.batch_size, frames=args.frames, pictures=frozenset(pictures),
                    video=not args.no_video, force=args.force, progress=not args.quiet, compiled=args.compile,
                    config_files=[str(p) for p in args.config], overrides=list(args.overrides),
-                   command=["torchtrack", *argv])
+                   command=["torchtrack", *argv], inputs=InputOptions.from_args(args))
     if not demo:
         try:
             paths = find_datasets(args.inputs)
@@ -808,12 +814,12 @@ def _target_entries(job: Job, statuses: list[dict], previous: bool) -> list[dict
     return out
 
 
-def _read_sequences(paths: list[Path], failed) -> list[Sequence]:
+def _read_sequences(paths: list[Path], failed, inputs: InputOptions = InputOptions()) -> list[Sequence]:
     """The dataset of each of ``paths``; one that cannot be read is handed to ``failed``."""
     sequences: list[Sequence] = []
     for path in paths:
         try:
-            sequences.append(read_dataset(path))
+            sequences.append(open_dataset(path, inputs))
         except DatasetError as e:
             failed({"sequence": path.name, "path": str(path), "error": str(e), "type": "DatasetError",
                     "frame": None, "status": "failed"})
@@ -855,6 +861,25 @@ def _plan_jobs(sequences: list[Sequence], cfg: Config, opts: Options, failed) ->
             continue
         jobs.append(job)
     return jobs, skipped
+
+
+def _estimate_floors(jobs: list[Job], cfg: Config, device: torch.device, opts: Options, failed) -> list[Job]:
+    """The jobs, each sequence without a camera pose given the floor's (``cli.inputs.estimate_floor``);
+    one where no floor is found goes to ``failed``."""
+    kept = []
+    for j in jobs:
+        try:
+            j.seq = estimate_floor(j.seq, cfg, device)
+        except DatasetError as e:
+            failed({"sequence": j.name, "path": str(j.seq.path), "type": "DatasetError", "frame": None,
+                    "status": "failed", "error": str(e)})
+            continue
+        if j.seq.floor is not None:
+            tqdm.write(floor_lines(j.seq, j.name))
+        for w in floor_warnings(j.seq):
+            tqdm.write(f"warning: {j.name}: {w}", file=sys.stderr)
+        kept.append(j)
+    return kept
 
 
 def _run_batches(jobs: list[Job], cfg: Config, device: torch.device, opts: Options, report,
@@ -963,7 +988,8 @@ def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Optio
         failures.append(entry)
         tqdm.write(f"FAILED {entry['sequence']}: {entry['error']}", file=sys.stderr)
 
-    jobs, skipped = _plan_jobs(_read_sequences(paths, failed), cfg, opts, failed)
+    jobs, skipped = _plan_jobs(_read_sequences(paths, failed, opts.inputs), cfg, opts, failed)
+    jobs = _estimate_floors(jobs, cfg, device, opts, failed)
     if skipped and opts.progress:
         tqdm.write(f"skipped {len(skipped)} sequence(s) already finished in {opts.out} (--force redoes them)")
     _check_memory(jobs, cfg, device, opts.batch_size)

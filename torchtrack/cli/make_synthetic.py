@@ -3,6 +3,7 @@
     python scripts/make_synthetic.py --scenario rotate --out data/synthetic/rotate
     python scripts/make_synthetic.py --scenario my_scene.yaml --out out/mine --frames 40 \\
         --size 640x480 --seed 3 --set render.noise=0 --set people.0.speed=1.3
+    python scripts/make_synthetic.py --scenario cross --out data/cross_sbs --frames-format side_by_side
 
 ``--scenario`` takes a built-in name (``--list`` prints them) or the path of a
 scenario YAML file (schema in ``docs/synthetic.md``).
@@ -17,6 +18,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from torchtrack.io import DatasetError, write_dataset
+from torchtrack.io.writer import FRAME_FORMATS
 from torchtrack.synth.scenarios import Scenario, ScenarioError, load_scenario, scenario_names
 from torchtrack.synth.sequence import calibration, init_box, iter_frames, to_dataset_frame
 
@@ -46,6 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="override a scenario key, e.g. render.noise=0 or people.0.speed=1.3 (repeatable)")
     ap.add_argument("--device", default="cpu", help="torch device to render on (default cpu)")
+    ap.add_argument("--frames-format", choices=FRAME_FORMATS, default="png",
+                    help="how to store the frames: png (default) or jpg files in left/ and right/, or mp4v video: "
+                         "side_by_side or top_bottom in stereo.mp4, pair in left.mp4 + right.mp4 (lossy)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing non-empty --out folder")
     ap.add_argument("--list", action="store_true", help="list the built-in scenarios and exit")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -53,9 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def write_scenario(scenario: Scenario, out: Path, *, device="cpu", progress: bool = True,
-                   overwrite: bool = False) -> Path:
+                   overwrite: bool = False, frames_format: str = "png") -> Path:
     """Render every frame of ``scenario`` and write the dataset folder ``out`` (with ``init.yaml``
-    holding the target's rectangle in frame 0)."""
+    holding the target's rectangle in frame 0); ``frames_format`` as :func:`torchtrack.io.write_dataset`."""
     bar = tqdm(total=scenario.frames, unit="frame", desc=scenario.name, disable=not progress)
     rendered = iter_frames(scenario, device=device)
     first = next(rendered)
@@ -72,7 +77,7 @@ def write_scenario(scenario: Scenario, out: Path, *, device="cpu", progress: boo
 
     try:
         return write_dataset(out, dataset_frames(), calibration(scenario), init=init, meta=meta,
-                             overwrite=overwrite)
+                             overwrite=overwrite, frames_format=frames_format)
     finally:
         bar.close()
 
@@ -95,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(e))
     try:
         path = write_scenario(sc, args.out, device=args.device, progress=not args.quiet,
-                              overwrite=args.overwrite)
+                              overwrite=args.overwrite, frames_format=args.frames_format)
     except DatasetError as e:
         ap.error(str(e))
     print(f"wrote {sc.frames} frames of '{sc.name}' to {path}")

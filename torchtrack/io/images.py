@@ -1,7 +1,7 @@
-"""Image and array files of a dataset folder: grey and 16-bit PNG, ``.npy`` and Middlebury ``.flo``.
+"""Image and array files of a dataset folder: grey and 16-bit PNG, JPEG, ``.npy`` and Middlebury ``.flo``.
 
-Readers raise :class:`~torchtrack.io.errors.DatasetError` naming the file; ``_png_size`` reads
-a PNG's size from its header without decoding the image.
+Readers raise :class:`~torchtrack.io.errors.DatasetError` naming the file; ``_image_size`` reads
+a PNG's or a JPEG's size from its header without decoding the image.
 """
 from __future__ import annotations
 
@@ -61,6 +61,57 @@ def read_flo(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     return flow, valid
 
 
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}   # start-of-frame markers (not DHT, JPG, DAC)
+_JPEG_BARE = frozenset([0x01, *range(0xD0, 0xD9)])              # markers without a length
+
+
+def _image_format(path: Path) -> str:
+    """``"JPEG"`` for a ``.jpg``/``.jpeg`` file, else ``"PNG"``."""
+    return "JPEG" if path.suffix.lower() in (".jpg", ".jpeg") else "PNG"
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    """``(W, H)`` of a PNG or JPEG file from its header, without decoding the image."""
+    return _jpeg_size(path) if _image_format(path) == "JPEG" else _png_size(path)
+
+
+def _jpeg_size(path: Path) -> tuple[int, int]:
+    """``(W, H)`` from a JPEG's start-of-frame segment (the segments before it are skipped)."""
+    bad = DatasetError(f"{path}: not a readable JPEG image (bad or truncated header)")
+    try:
+        with open(path, "rb") as fh:
+            if fh.read(2) != b"\xff\xd8":
+                raise bad
+            while True:
+                byte = fh.read(1)
+                while byte and byte != b"\xff":   # bytes between segments (not allowed, but seen)
+                    byte = fh.read(1)
+                while byte == b"\xff":              # fill bytes
+                    byte = fh.read(1)
+                if not byte:
+                    raise bad
+                marker = byte[0]
+                if marker in _JPEG_BARE:
+                    continue
+                head = fh.read(2)
+                if len(head) < 2:
+                    raise bad
+                length = struct.unpack(">H", head)[0]
+                if marker in _JPEG_SOF:
+                    body = fh.read(5)
+                    if len(body) < 5:
+                        raise bad
+                    h, w = struct.unpack(">HH", body[1:5])
+                    if w == 0 or h == 0:
+                        raise DatasetError(f"{path}: JPEG image has zero size")
+                    return w, h
+                if marker == 0xD9 or length < 2:
+                    raise bad
+                fh.seek(length - 2, os.SEEK_CUR)
+    except OSError as err:
+        raise DatasetError(f"{path}: cannot read image ({err.strerror})") from None
+
+
 def _png_size(path: Path) -> tuple[int, int]:
     """``(W, H)`` from a PNG header, without decoding the image."""
     try:
@@ -76,28 +127,33 @@ def _png_size(path: Path) -> tuple[int, int]:
     return w, h
 
 
-def _decode_png(path: Path, flags: int) -> np.ndarray:
+def _decode_image(path: Path, flags: int) -> np.ndarray:
     try:
         data = np.fromfile(path, dtype=np.uint8)
     except OSError as err:
         raise DatasetError(f"{path}: cannot read image ({err.strerror})") from None
     image = cv2.imdecode(data, flags) if data.size else None
     if image is None:
-        raise DatasetError(f"{path}: unreadable or corrupt PNG image")
+        raise DatasetError(f"{path}: unreadable or corrupt {_image_format(path)} image")
     return image
 
 
 def _read_grey(path: Path) -> np.ndarray:
-    """An 8-bit grey ``(H, W)`` image; colour images are converted to grey."""
-    image = _decode_png(path, cv2.IMREAD_UNCHANGED)
+    """An 8-bit grey ``(H, W)`` image (PNG or JPEG); colour images are converted to grey."""
+    image = _decode_image(path, cv2.IMREAD_UNCHANGED)
     if image.dtype != np.uint8:
         raise DatasetError(f"{path}: image must be 8-bit, got {image.dtype}")
+    return _grey(image, path)
+
+
+def _grey(image: np.ndarray, where) -> np.ndarray:
+    """An 8-bit ``(H, W)``, ``(H, W, 1)``, BGR or BGRA image as ``(H, W)`` grey (OpenCV's weights)."""
     if image.ndim == 3:
         code = {3: cv2.COLOR_BGR2GRAY, 4: cv2.COLOR_BGRA2GRAY}.get(image.shape[2])
         if code is None:
             image = image[..., 0] if image.shape[2] == 1 else None
             if image is None:
-                raise DatasetError(f"{path}: unsupported channel count")
+                raise DatasetError(f"{where}: unsupported channel count")
         else:
             image = cv2.cvtColor(image, code)
     return np.ascontiguousarray(image)
@@ -105,7 +161,7 @@ def _read_grey(path: Path) -> np.ndarray:
 
 def _read_uint16(path: Path, allow_8bit: bool = False) -> np.ndarray:
     """A single-channel 16-bit PNG (or, with ``allow_8bit``, 8-bit, widened) as ``(H, W)`` uint16."""
-    image = _decode_png(path, cv2.IMREAD_UNCHANGED)
+    image = _decode_image(path, cv2.IMREAD_UNCHANGED)
     if allow_8bit and image.dtype == np.uint8 and image.ndim == 2:
         return image.astype(np.uint16)
     if image.dtype != np.uint16 or image.ndim != 2:
@@ -128,9 +184,14 @@ def _read_npy(path: Path, shape: tuple[int, int]) -> np.ndarray:
 
 
 def _write_png(path: Path, image: np.ndarray) -> None:
-    ok, buf = cv2.imencode(".png", image)
+    _write_image(path, image)
+
+
+def _write_image(path: Path, image: np.ndarray) -> None:
+    """A PNG, or a JPEG for a ``.jpg`` path (OpenCV's default quality, 95)."""
+    ok, buf = cv2.imencode(path.suffix, image)
     if not ok:
-        raise DatasetError(f"{path}: PNG encoding failed")
+        raise DatasetError(f"{path}: {_image_format(path)} encoding failed")
     path.write_bytes(buf.tobytes())
 
 

@@ -1,19 +1,24 @@
 """A read dataset folder: :class:`Sequence`, and the :class:`Frame` (with :class:`FrameTruth`) it gives."""
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
-from torchtrack.io.calibration import Calibration
+from torchtrack.config import Config
+from torchtrack.floor import FloorNotFound, FloorSettings, estimate_floor
+from torchtrack.io.calibration import Calibration, q_from_height_tilt
 from torchtrack.io.errors import DatasetError
-from torchtrack.io.images import KITTI_DISPARITY_SCALE, _read_grey, _read_npy, _read_uint16, read_flo
+from torchtrack.io.images import KITTI_DISPARITY_SCALE, _read_npy, _read_uint16, read_flo
 
-__all__ = ["FrameTruth", "Frame", "Sequence"]
+__all__ = ["FrameTruth", "Frame", "Sequence", "floor_record"]
 
 
 @dataclass
@@ -52,26 +57,34 @@ class Sequence:
 
     Attributes:
         path: the folder.
-        calib: its :class:`Calibration`.
-        num_frames: number of stereo frames ``T``.
+        calib: its rectified :class:`Calibration` (``calib.has_pose`` False until the floor
+            is estimated, when ``calib.yaml`` gives no pose: :meth:`with_floor`).
+        num_frames: number of stereo frames ``T`` (of the :meth:`select`-ed range).
         size: ``(W, H)`` in pixels.
         init: target id -> ``(x0, y0, x1, y1)`` first-frame box (empty without init.yaml).
         meta: the ``meta.yaml`` mapping (empty without it).
         has_truth: whether ``gt/`` is present.
-        left_paths, right_paths: the frame files, index ``t``.
+        source: where the frames come from (:mod:`torchtrack.io.sources`).
+        rectification: the :class:`~torchtrack.io.rectification.Rectification` applied to every
+            frame (a raw calibration), or ``None``.
+        frame_range: ``(start, stop, step)`` of the source's frames this sequence holds.
+        floor: the :class:`torchtrack.floor.FloorEstimate` its pose comes from, or ``None``.
+        left_paths, right_paths: the frame files, index ``t`` (empty for a video).
     """
 
-    def __init__(self, path: Path, calib: Calibration, left_paths: list[Path],
-                 right_paths: list[Path], size: tuple[int, int], init: dict[int, tuple],
-                 meta: dict, truth_files: dict[str, dict[int, Path]] | None,
-                 states: dict[int, dict[int, np.ndarray]] | None):
+    def __init__(self, path: Path, calib: Calibration, source, init: dict[int, tuple], meta: dict,
+                 truth_files: dict[str, dict[int, Path]] | None, states: dict[int, dict[int, np.ndarray]] | None,
+                 *, rectification=None, calib_record: dict | None = None):
         self.path = path
         self.calib = calib
-        self.left_paths = left_paths
-        self.right_paths = right_paths
-        self.size = size
+        self.source = source
+        self.size = source.size
         self.init = init
         self.meta = meta
+        self.rectification = rectification
+        self.frame_range = (0, source.num_frames, 1)
+        self.floor = None
+        self._calib_record = calib.to_dict() if calib_record is None else calib_record
         self._truth_files = truth_files
         self._states = states
 
@@ -81,11 +94,19 @@ class Sequence:
 
     @property
     def num_frames(self) -> int:
-        return len(self.left_paths)
+        return len(range(*self.frame_range))
 
     @property
     def has_truth(self) -> bool:
         return self._truth_files is not None
+
+    @property
+    def left_paths(self) -> list[Path]:
+        return [self.source.left_paths[i] for i in range(*self.frame_range)] if self.source.kind == "images" else []
+
+    @property
+    def right_paths(self) -> list[Path]:
+        return [self.source.right_paths[i] for i in range(*self.frame_range)] if self.source.kind == "images" else []
 
     def __len__(self) -> int:
         return self.num_frames
@@ -99,14 +120,19 @@ class Sequence:
         w, h = self.size
         if array.shape[:2] != (h, w):
             raise DatasetError(f"{path}: size {array.shape[1]}x{array.shape[0]}, "
-                               f"expected {w}x{h} like {self.left_paths[0]}")
+                               f"expected {w}x{h} like the frames")
         return array
 
+    def _source_index(self, t: int) -> int:
+        start, _, step = self.frame_range
+        return start + self._index(t) * step
+
     def images(self, t: int) -> tuple[np.ndarray, np.ndarray]:
-        """Left and right ``(H, W)`` uint8 images of frame ``t``."""
-        t = self._index(t)
-        return (self._check_shape(self.left_paths[t], _read_grey(self.left_paths[t])),
-                self._check_shape(self.right_paths[t], _read_grey(self.right_paths[t])))
+        """Left and right ``(H, W)`` uint8 images of frame ``t`` (rectified with a raw calibration)."""
+        left, right = self.source.read(self._source_index(t))
+        if self.rectification is not None:
+            left, right = self.rectification.apply(left, right)
+        return left, right
 
     def frame(self, t: int, truth: bool = True) -> Frame:
         """Frame ``t``, with its :class:`FrameTruth` when ``gt/`` exists and ``truth`` is set."""
@@ -114,65 +140,150 @@ class Sequence:
         return Frame(left, right, self.frame_truth(t) if truth and self.has_truth else None)
 
     def frame_truth(self, t: int) -> FrameTruth:
-        """Ground truth of frame ``t`` (requires ``gt/``)."""
-        t = self._index(t)
+        """Ground truth of frame ``t`` (requires ``gt/``; no flow in a range with a step other than 1)."""
+        i = self._source_index(t)
         if self._truth_files is None:
             raise DatasetError(f"{self.path}: no gt/ folder")
         files = self._truth_files
         w, h = self.size
-        mask = self._check_shape(files["mask"][t], _read_uint16(files["mask"][t], allow_8bit=True))
+        mask = self._check_shape(files["mask"][i], _read_uint16(files["mask"][i], allow_8bit=True))
         depth = disparity = flow = flow_valid = None
         if "depth" in files:
-            depth = _read_npy(files["depth"][t], (h, w))
+            depth = _read_npy(files["depth"][i], (h, w))
         if "disparity" in files:
-            p = files["disparity"][t]
+            p = files["disparity"][i]
             if p.suffix == ".png":
                 disparity = self._check_shape(p, _read_uint16(p)).astype(np.float32) / np.float32(
                     KITTI_DISPARITY_SCALE)
             else:
                 disparity = _read_npy(p, (h, w))
-        if "flow" in files and t in files["flow"]:
-            flow, flow_valid = read_flo(files["flow"][t])
-            self._check_shape(files["flow"][t], flow)
-        states = {pid: s.copy() for pid, s in self._states.get(t, {}).items()}
+        if "flow" in files and i in files["flow"] and self.frame_range[2] == 1 and int(t) > 0:
+            flow, flow_valid = read_flo(files["flow"][i])
+            self._check_shape(files["flow"][i], flow)
+        states = {pid: s.copy() for pid, s in self._states.get(i, {}).items()}
+        step = self.frame_range[2]
+        for s in states.values():
+            s[6:] *= step
         return FrameTruth(states, mask, depth, disparity, flow, flow_valid)
 
     def truth_states(self) -> dict[int, np.ndarray]:
-        """Person id -> ``(T, 12)`` float64 states; rows are NaN where the person is absent."""
+        """Person id -> ``(T, 12)`` float64 states; rows are NaN where the person is absent (rates
+        per frame of this sequence: times the range's step)."""
         if self._states is None:
             raise DatasetError(f"{self.path}: no gt/ folder")
-        persons = sorted({pid for per in self._states.values() for pid in per})
+        index = {i: t for t, i in enumerate(range(*self.frame_range))}
+        persons = sorted({pid for i, per in self._states.items() if i in index for pid in per})
         out = {pid: np.full((self.num_frames, 12), np.nan) for pid in persons}
-        for t, per in self._states.items():
-            for pid, s in per.items():
-                out[pid][t] = s
+        for i, per in self._states.items():
+            if i in index:
+                for pid, s in per.items():
+                    out[pid][index[i]] = s
+        if self.frame_range[2] != 1:
+            for s in out.values():
+                s[:, 6:] *= self.frame_range[2]
         return out
 
     def fingerprint(self) -> dict[str, str]:
         """What identifies the sequence's source, as SHA-256 digests (16 hex digits).
 
-        ``calib``: the calibration's values (``Calibration.to_dict``, exact floats), so a
-        reformatted ``calib.yaml`` keeps it; ``init``: the targets' boxes; ``frames``: the image
-        size and the names and byte sizes of every ``left/`` and ``right/`` frame (a frame
-        rewritten with other content but the same size is not noticed); ``all``: the three.
+        ``calib``: the values of ``calib.yaml`` (``Calibration.to_dict``, or the raw calibration,
+        exact floats; never an estimated floor), so a reformatted ``calib.yaml`` keeps it;
+        ``init``: the targets' boxes; ``frames``: the image size and the names and byte sizes
+        of every ``left/`` and ``right/`` frame or of the video file(s), with the frame range
+        when it is not the whole source (a frame rewritten with other content but the same size
+        is not noticed); ``all``: the three.
         """
         def digest(value: Any) -> str:
             text = json.dumps(value, sort_keys=True, separators=(",", ":"))
             return hashlib.sha256(text.encode()).hexdigest()[:16]
 
-        try:
-            frames = [[p.parent.name + "/" + p.name, p.stat().st_size]
-                      for p in (*self.left_paths, *self.right_paths)]
-        except OSError as err:
-            raise DatasetError(f"{self.path}: cannot read a frame's size ({err})") from None
-        parts = {"calib": digest(self.calib.to_dict()),
+        frames: dict[str, Any] = {"size": list(self.size), "files": self.source.files(range(*self.frame_range))}
+        if self.frame_range != (0, self.source.num_frames, 1):
+            frames["range"] = list(self.frame_range)
+        parts = {"calib": digest(self._calib_record),
                  "init": digest({str(k): list(v) for k, v in sorted(self.init.items())}),
-                 "frames": digest({"size": list(self.size), "files": frames})}
+                 "frames": digest(frames)}
         parts["all"] = digest(parts)
         return parts
+
+    def select(self, start: int = 0, stop: int | None = None, step: int = 1) -> "Sequence":
+        """The frames ``start, start + step, ...`` before ``stop`` (default: the end) of this one.
+
+        ``init.yaml``'s boxes are taken to be in the first frame of the range; the truth follows
+        the frames. Raises :class:`DatasetError` for a range that holds no frame.
+        """
+        n = self.num_frames
+        stop = n if stop is None else min(int(stop), n)
+        if int(step) < 1 or int(start) < 0:
+            raise DatasetError(f"{self.path}: frame range start {start}, step {step}: start must be >= 0, step >= 1")
+        if not int(start) < stop:
+            raise DatasetError(f"{self.path}: frame range {start}..{stop} holds no frame (the sequence has {n})")
+        base, _, base_step = self.frame_range
+        out = copy.copy(self)
+        out.frame_range = (base + int(start) * base_step, base + stop * base_step, base_step * int(step))
+        return out
+
+    def with_floor(self, estimate) -> "Sequence":
+        """This sequence with the pose of a :class:`torchtrack.floor.FloorEstimate` (left camera,
+        rectified frame); :attr:`floor` records it."""
+        out = copy.copy(self)
+        out.calib = self.calib.with_pose(q_from_height_tilt(estimate.height, estimate.tilt, estimate.roll))
+        out.floor = estimate
+        return out
+
+    def estimate_floor(self, cfg: Config, settings: FloorSettings | None = None, device=None) -> "Sequence":
+        """This sequence with the pose of the floor seen in its first frames (:func:`torchtrack.floor.estimate_floor`,
+        the matcher of ``cfg``): see :meth:`with_floor`.
+
+        Raises:
+            DatasetError: naming ``calib.yaml`` when no floor is found, with the reason and the
+                keys that give the pose instead.
+        """
+        s = settings or FloorSettings()
+        n = min(s.frames, self.num_frames)
+        pairs = [self.images(t) for t in range(n)]
+        left, right = (torch.from_numpy(np.stack([p[k] for p in pairs])).to(device=device, dtype=torch.float32)
+                       for k in (0, 1))
+        c = self.calib
+        try:
+            est = estimate_floor(left, right, c.f, c.cx, c.cy, c.baseline, cfg, s)
+        except FloorNotFound as err:
+            raise DatasetError(f"{self.path / 'calib.yaml'}: no floor found in frames 0-{n - 1}: {err}. Give the "
+                               f"camera's pose instead: camera_height (metres above the floor) and camera_tilt_deg "
+                               f"(degrees, positive looking down; and camera_roll_deg), or Q_cw") from None
+        return self.with_floor(est)
+
+    def describe(self) -> dict[str, Any]:
+        """``summary.json``'s ``input`` (where the frames come from, the range) and ``camera`` (the
+        rectified camera, its pose and where the pose comes from) entries."""
+        start, stop, step = self.frame_range
+        inputs = {**self.source.describe(), "source_frames": self.source.num_frames, "start": start,
+                  "stop": stop, "step": step}
+        c = self.calib
+        camera: dict[str, Any] = {"f": c.f, "cx": c.cx, "cy": c.cy, "baseline": c.baseline,
+                                  "calibration": "rectified" if self.rectification is None else "raw",
+                                  "rectification": None if self.rectification is None else self.rectification.to_dict()}
+        if c.has_pose:
+            camera.update({"Q_cw": c.to_dict()["Q_cw"], "height_m": c.height, "tilt_deg": c.tilt_deg,
+                           "roll_deg": c.roll_deg})
+        camera["floor"] = "estimated" if self.floor is not None else "given" if c.has_pose else None
+        camera["floor_estimate"] = None if self.floor is None else floor_record(self.floor)
+        return {"input": inputs, "camera": camera}
+
+    def close(self) -> None:
+        """Let go of what the source holds open (a video's decoder)."""
+        self.source.close()
 
     def _index(self, t: int) -> int:
         t = int(t)
         if not 0 <= t < self.num_frames:
             raise IndexError(f"{self.path}: frame {t} out of range 0..{self.num_frames - 1}")
         return t
+
+
+def floor_record(est) -> dict[str, Any]:
+    """A :class:`torchtrack.floor.FloorEstimate` as ``summary.json`` records it (metres, degrees)."""
+    return {"frames": est.frames, "height_m": est.height, "height_sd_m": est.height_sd,
+            "tilt_deg": math.degrees(est.tilt), "tilt_sd_deg": math.degrees(est.tilt_sd),
+            "roll_deg": math.degrees(est.roll), "roll_sd_deg": math.degrees(est.roll_sd),
+            "inliers": est.inliers, "inlier_share": est.share, "residual_px": est.residual_px}

@@ -1,6 +1,13 @@
-"""Text files of a dataset folder: UTF-8 text, and YAML read and written (plain values)."""
+"""Text files of a dataset folder: UTF-8 text, and YAML read and written (plain values).
+
+``calib.yaml`` may also be in the layout OpenCV's ``cv2.FileStorage`` writes: a ``%YAML:1.0``
+(OpenCV 4) or ``%YAML 1.2`` (OpenCV 5) first line and matrices tagged ``!!opencv-matrix``
+(``rows, cols, dt, data``) or ``!!opencv-nd-matrix`` (``sizes, dt, data``), which read as
+NumPy arrays.
+"""
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -8,7 +15,7 @@ import numpy as np
 import yaml
 
 from torchtrack.io.errors import DatasetError
-from torchtrack.yamlio import load_yaml
+from torchtrack.yamlio import load_yaml, yaml_loader
 
 __all__ = ["read_text"]
 
@@ -28,9 +35,32 @@ def read_text(path: Path) -> str:
         raise DatasetError(f"{path}: not UTF-8 text (byte 0x{data[err.start]:02x} at offset {err.start})") from None
 
 
-def _load_yaml(path: Path) -> Any:
+class _OpenCVLoader(yaml_loader()):
+    """The YAML loader of :func:`torchtrack.yamlio.load_yaml` that also reads OpenCV's matrices."""
+
+
+def _opencv_matrix(loader: yaml.SafeLoader, node: yaml.Node) -> np.ndarray:
+    m = loader.construct_mapping(node, deep=True)
+    shape = m.get("sizes") if "sizes" in m else [m.get("rows"), m.get("cols")]
+    try:
+        return np.array(m["data"], dtype=np.float64).reshape([int(v) for v in shape])
+    except (KeyError, TypeError, ValueError):
+        raise yaml.constructor.ConstructorError(None, None, f"an OpenCV matrix needs rows, cols (or sizes) and "
+                                                f"data of that many numbers, got {m!r}", node.start_mark) from None
+
+
+for _tag in ("opencv-matrix", "opencv-nd-matrix"):
+    _OpenCVLoader.add_constructor(f"tag:yaml.org,2002:{_tag}", _opencv_matrix)
+# OpenCV 4 writes "%YAML:1.0", which is no YAML directive: it is read as a comment.
+_OPENCV_DIRECTIVE = re.compile(r"\A(\ufeff)?%YAML:[0-9.]+[ \t]*(\r?\n)")
+
+
+def _load_yaml(path: Path, opencv: bool = False) -> Any:
+    """The YAML of ``path``; with ``opencv`` also OpenCV ``FileStorage``'s layout (module docstring)."""
     text = read_text(path)
     try:
+        if opencv:
+            return yaml.load(_OPENCV_DIRECTIVE.sub(r"# \g<0>", text, count=1), Loader=_OpenCVLoader)
         return load_yaml(text)
     except yaml.YAMLError as err:
         raise DatasetError(f"{path}: not valid YAML ({err})".replace("\n", " ")) from None
