@@ -7,22 +7,23 @@ floor ``h`` metres below the camera centre) has the disparity
 
 affine in the pixel, so the floor is a plane ``d = alpha x + beta y + gamma`` of
 ``(x, y, d) = (u - c_x, v - c_y, d)`` space, where the disparity's noise is about
-the same everywhere (docs/method.md section 13). From a fit,
+the same everywhere (docs/method.md section 17). From a fit,
 ``g ~ (alpha, beta, gamma / f)``, ``h = b / |(alpha, beta, gamma / f)|``, the tilt
 (positive looking down) is ``asin(g_z)`` and the roll about the optical axis
 ``atan2(g_x, g_y)`` (positive: image right turned down, :func:`torchtrack.camera.roll_about_optical_axis`).
 
 :func:`fit_floor` fits one disparity map (typically the per-pixel median of the
 first frames, :func:`median_disparity`): RANSAC over the valid pixels of the
-lower image part, with a pixel an inlier when its disparity is within
-``inlier_px`` of the plane *and* its neighbourhood has the plane's slopes (a wall,
-a person or the side of a box has ``d`` nearly constant down a column, the
-floor's grows by ``beta`` per row), the plane near-horizontal and below the
-camera; then Tukey-weighted least squares on the inliers. The spread of the fit
-over the image is measured by a jackknife over blocks of the image.
+lower image part, a pixel an inlier when its disparity is within ``inlier_px``
+of the plane *and* the column above it follows the plane (a wall, a person or
+the side of a box has ``d`` nearly constant up a column where the floor's falls
+by ``beta`` per row: :func:`_not_vertical`), the plane near-horizontal and below
+the camera; then Tukey-weighted least squares on the inliers. The spread of
+the fit is measured by a jackknife over blocks of the image.
 :func:`estimate_floor` runs the matcher (:func:`torchtrack.matching.disparity`)
-on frames, takes their median and fits. Where no floor is seen it raises
-:class:`FloorNotFound` with the reason; it never invents one.
+on frames, takes their median, fits, and refines the plane on the images
+(:func:`_refine`). Where no floor is seen it raises :class:`FloorNotFound` with
+the reason; it never invents one.
 
 Example:
     >>> import torch
@@ -52,13 +53,15 @@ __all__ = ["FloorSettings", "FloorEstimate", "FloorNotFound", "fit_floor", "medi
 
 @dataclass(frozen=True)
 class FloorSettings:
-    """Constants of the floor estimate (docs/method.md section 13).
+    """Constants of the floor estimate (docs/method.md section 17).
 
     Attributes:
         frames: how many first frames are matched; their per-pixel median is fitted.
         lower_part: the fit uses the rows below this share of the image height.
         column_drop_px: the column test's scale: how much the floor's disparity changes over
-            the windows above and below a pixel (:func:`_not_vertical`).
+            the window above a pixel (:func:`_not_vertical`).
+        column_rows: the window is at most this share of the image height (a floor seen over
+            few rows, far away, would have none of its pixels pass otherwise).
         inlier_px: largest disparity residual of an inlier, px.
         iterations: RANSAC draws (a fixed seed: the estimate is deterministic).
         candidates: how many of the draws that fit most pixels are scored with the column test.
@@ -77,6 +80,7 @@ class FloorSettings:
     frames: int = 10
     lower_part: float = 0.5
     column_drop_px: float = 3.0
+    column_rows: float = 0.125
     inlier_px: float = 0.5
     iterations: int = 400
     candidates: int = 30
@@ -85,8 +89,8 @@ class FloorSettings:
     max_roll_deg: float = 30.0
     max_height: float = 10.0
     blocks: int = 4
-    max_height_sd: float = 0.05
-    max_angle_sd_deg: float = 1.0
+    max_height_sd: float = 0.02
+    max_angle_sd_deg: float = 0.5
     refinements: int = 2
     refine_offset_px: float = 2.0
     refine_window: int = 0
@@ -145,40 +149,55 @@ def median_disparity(disp: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
     return torch.where(ok, med, torch.zeros_like(med)), ok
 
 
-def _column_means(x: Tensor, valid: Tensor, rows: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Means of ``x`` over the valid pixels of the ``rows x 3`` windows just above and just below
-    each pixel (the pixel's own row left out): ``(above, above_ok, below, below_ok)``, ``ok`` where
-    a window has at least ``max(3, rows / 2)`` valid pixels (a sixth of it)."""
-    w = valid.to(x.dtype)
-    both = torch.stack([w, w * torch.where(valid, x, torch.zeros_like(x))])[:, None]   # (2, 1, H, W)
-    box = F.avg_pool2d(F.pad(both, (1, 1, rows, rows)), (rows, 3), stride=1) * (3 * rows)
-    H = x.shape[0]
-    up, down = box[:, 0, :H], box[:, 0, rows + 1:rows + 1 + H]     # windows ending above, starting below
-    need = max(3.0, rows / 2)
-    return up[1] / up[0].clamp_min(1), up[0] >= need, down[1] / down[0].clamp_min(1), down[0] >= need
+class _Columns:
+    """Running sums down the columns of a disparity map, over 3 columns: the sums of ``w``, ``w d``
+    and ``w v`` (``w`` the validity) over any run of rows above a pixel, for any plane, cheaply."""
+
+    def __init__(self, d: Tensor, valid: Tensor):
+        w = valid.to(d.dtype)
+        v = torch.arange(d.shape[0], dtype=d.dtype, device=d.device)[:, None].expand_as(d)
+        maps = torch.stack([w, w * torch.where(valid, d, torch.zeros_like(d)), w * v])        # (3, H, W)
+        maps = F.pad(maps, (1, 1))
+        maps = maps[..., :-2] + maps[..., 1:-1] + maps[..., 2:]                               # 3 columns
+        self.sums = F.pad(maps.cumsum(1), (0, 0, 1, 0))                                       # (3, H + 1, W)
+
+    def above(self, v: Tensor, u: Tensor, rows: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """``(n, sum d, sum v)`` over the valid pixels of rows ``v - rows .. v - 1`` (clipped to the
+        image) in columns ``u - 1 .. u + 1``; ``v, u`` long, ``rows`` long, broadcast."""
+        lo = (v - rows).clamp_min(0)
+        v, u = torch.broadcast_tensors(v, u, lo)[:2]
+        s = self.sums[:, v, u] - self.sums[:, lo, u]
+        return s[0], s[1], s[2]
 
 
-def _not_vertical(d: Tensor, valid: Tensor, plane: Tensor, cx: float, cy: float, s: "FloorSettings") -> Tensor:
-    """``(H, W)``: pixels whose column above them is not a vertical surface standing on ``plane``.
+def _not_vertical(cols: _Columns, v: Tensor, u: Tensor, planes: Tensor, cx: float, cy: float,
+                  height: int, s: "FloorSettings", both_sides: bool = False) -> Tensor:
+    """Whether the column above each pixel ``(v, u)`` follows the plane (no vertical surface on it).
 
     On the floor the disparity grows down a column by ``beta`` per row; on a wall, a person or
     the side of a box it stays nearly the same, so where such a surface meets the floor its
     lowest pixels fit the plane too. Above such a pixel the surface is nearer than the floor
     would be: over the ``rows`` rows in which the plane's disparity falls by
-    ``s.column_drop_px``, the mean disparity of the ``rows x 3`` window just above a pixel on
-    a vertical surface exceeds the plane's by half of that fall, on the floor it matches it. A
-    pixel fails when that excess is more than a quarter of the fall (a window with too few
-    valid pixels passes). The pixel's own disparity takes no part, and only the side of the
-    vertical surfaces is tested, so the floor's own errors are not truncated on both sides.
+    ``s.column_drop_px`` (at most ``s.column_rows`` of the image height), the mean disparity
+    of the ``rows x 3`` window just above a pixel on a vertical surface exceeds the plane's
+    there by half of that fall, on the floor it matches it. A pixel fails when the excess is
+    more than a quarter of the fall (a window with fewer than ``max(3, rows / 2)`` valid pixels
+    passes). The pixel's own disparity takes no part, and only the side of the vertical
+    surfaces is tested, so the floor's own errors are not truncated on both sides; with
+    ``both_sides`` (RANSAC's scoring) a window further than the plane fails too, so that a
+    plane as steep as a wall, through its foot, does not pass on the wall.
+
+    ``v, u (N,)`` long pixels, ``planes (..., 3)``: returns ``(..., N)`` bool.
     """
-    H, W = d.shape
-    beta = float(plane[1])
-    rows = int(min(max(math.ceil(s.column_drop_px / max(beta, 1e-6)), 3), max(H // 4, 3)))
-    v, u = torch.meshgrid(torch.arange(H, dtype=d.dtype, device=d.device),
-                          torch.arange(W, dtype=d.dtype, device=d.device), indexing="ij")
-    excess = d - (plane[0] * (u - cx) + plane[1] * (v - cy) + plane[2])
-    above, above_ok, _, _ = _column_means(excess, valid, rows)
-    return ~above_ok | (above <= 0.25 * beta * rows)
+    beta = planes[..., 1:2]
+    cap = max(int(s.column_rows * height), 3)
+    rows = torch.ceil(s.column_drop_px / beta.clamp_min(1e-6)).clamp(3, cap).long()          # (..., 1)
+    n, sum_d, sum_v = cols.above(v, u, rows)
+    plane_sum = (planes[..., 0:1] * (u - cx) + planes[..., 2:3] - planes[..., 1:2] * cy) * n + beta * sum_v
+    excess = (sum_d - plane_sum) / n.clamp_min(1)
+    asked = n >= torch.clamp(rows / 2, min=3)
+    margin = 0.25 * beta * rows
+    return ~asked | ((excess.abs() if both_sides else excess) <= margin)
 
 
 def _pose(plane: Tensor, f: float, baseline: float) -> tuple[float, float, float, Tensor]:
@@ -209,41 +228,40 @@ def _residuals(plane: Tensor, pts: Tensor) -> Tensor:
     return pts[..., 0] * plane[0] + pts[..., 1] * plane[1] + plane[2] - pts[..., 2]
 
 
-def _inliers(plane: Tensor, pts: Tensor, d: Tensor, valid: Tensor, use: Tensor, cx: float, cy: float,
-             s: FloorSettings) -> Tensor:
-    """The pixels ``use`` (given as ``pts``) within ``inlier_px`` of ``plane`` whose column follows it."""
-    return (_residuals(plane, pts).abs() < s.inlier_px) & _not_vertical(d, valid, plane, cx, cy, s)[use]
+def _inliers(planes: Tensor, pts: Tensor, pix: tuple[Tensor, Tensor], cols: _Columns, cx: float, cy: float,
+             height: int, s: FloorSettings, both_sides: bool = False) -> Tensor:
+    """``(..., N)``: which points ``pts`` (at pixels ``pix = (v, u)``) are within ``inlier_px`` of
+    ``planes (..., 3)`` and have a column that follows it (:func:`_not_vertical`)."""
+    res = _residuals(planes.unsqueeze(-2).movedim(-1, 0), pts)
+    return (res.abs() < s.inlier_px) & _not_vertical(cols, pix[0], pix[1], planes, cx, cy, height, s, both_sides)
 
 
-def _ransac(pts: Tensor, d: Tensor, valid: Tensor, use: Tensor, f: float, cx: float, cy: float, baseline: float,
-            s: FloorSettings) -> Tensor | None:
-    """The plausible plane with the most inliers among ``s.iterations`` planes through three pixels.
-
-    The draws are ranked by how many pixels of a fixed sample (at most 5000) lie within
-    ``inlier_px``; the ``s.candidates`` best plausible ones are scored with the column test
-    too (:func:`_inliers`), which a plane through a wall's foot and the far floor fails.
-    """
+def _ransac(pts: Tensor, pix: tuple[Tensor, Tensor], cols: _Columns, f: float, cx: float, cy: float,
+            baseline: float, height: int, s: FloorSettings) -> Tensor | None:
+    """The plausible plane with the most inliers (:func:`_inliers`, counted on a fixed sample of at
+    most 5000 of the pixels) among ``s.iterations`` planes through three pixels."""
     gen = torch.Generator().manual_seed(0)
     n = pts.shape[0]
     idx = torch.randint(0, n, (s.iterations, 3), generator=gen).to(pts.device)
-    sample = pts[torch.randint(0, n, (min(n, 5000),), generator=gen).to(pts.device)]
+    pick = torch.randint(0, n, (min(n, 5000),), generator=gen).to(pts.device)
     tri = pts[idx]                                                         # (I, 3, 3)
     a = torch.cat([tri[..., :2], torch.ones_like(tri[..., :1])], -1)
     good = torch.linalg.det(a).abs() > 1e-6
     eye = torch.eye(3, dtype=a.dtype, device=a.device)
     planes = torch.linalg.solve(torch.where(good[:, None, None], a, eye.expand_as(a)), tri[..., 2])
-    counts = (_residuals(planes.T[:, :, None], sample.T[None]).abs() < s.inlier_px).sum(-1)
-    best, best_count, tried = None, 0, 0
+    good &= planes[:, 1] > 0
+    counts = torch.zeros(len(planes), dtype=torch.long, device=pts.device)
+    for i in range(0, len(planes), 50):    # 50 planes x 5000 pixels at a time
+        block = planes[i:i + 50]
+        counts[i:i + 50] = _inliers(block, pts[pick], (pix[0][pick], pix[1][pick]), cols, cx, cy, height, s,
+                                    both_sides=True).sum(-1)
+    counts = torch.where(good, counts, torch.zeros_like(counts))
     for k in torch.argsort(counts, descending=True, stable=True).tolist():
-        if tried == s.candidates:
+        if int(counts[k]) == 0:
             break
-        if not bool(good[k]) or _plausible(planes[k], f, baseline, s) is not None:
-            continue
-        tried += 1
-        count = int(_inliers(planes[k], pts, d, valid, use, cx, cy, s).sum())
-        if count > best_count:
-            best, best_count = planes[k], count
-    return best
+        if _plausible(planes[k], f, baseline, s) is None:
+            return planes[k]
+    return None
 
 
 def _tukey_fit(pts: Tensor, plane: Tensor, rounds: int = 8) -> tuple[Tensor, float]:
@@ -311,25 +329,26 @@ def _coarse(d: Tensor, valid: Tensor, f: float, cx: float, cy: float, baseline: 
             s: FloorSettings) -> tuple[Tensor, Tensor, tuple[int, int], float]:
     """RANSAC and Tukey fit on a disparity map: ``(plane, inlier points, (inliers, pixels used), sigma)``."""
     H, W = d.shape
-    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64, device=d.device),
-                          torch.arange(W, dtype=torch.float64, device=d.device), indexing="ij")
-    use = valid & (v >= s.lower_part * H)
+    use = valid.clone()
+    use[: int(math.ceil(s.lower_part * H))] = False
     need = max(int(s.min_inliers * H * W), 50)
     n_use = int(use.sum())
     if n_use < need:
         raise FloorNotFound(f"only {n_use} pixels of the lower {100 * (1 - s.lower_part):.0f} % of the image have "
                             f"a disparity (at least {need} are needed)")
-    pts = torch.stack([u[use] - cx, v[use] - cy, d[use]], -1)
-    plane = _ransac(pts, d, valid, use, f, cx, cy, baseline, s)
+    pix = torch.nonzero(use, as_tuple=True)
+    pts = torch.stack([pix[1].to(d.dtype) - cx, pix[0].to(d.dtype) - cy, d[pix]], -1)
+    cols = _Columns(d, valid)
+    plane = _ransac(pts, pix, cols, f, cx, cy, baseline, H, s)
     if plane is None:
         raise FloorNotFound("no plane below the camera fits the disparities of the lower image part")
     sigma = 0.0
     for _ in range(3):
-        inl = _inliers(plane, pts, d, valid, use, cx, cy, s)
+        inl = _inliers(plane, pts, pix, cols, cx, cy, H, s)
         if int(inl.sum()) < need:
             break
         plane, sigma = _tukey_fit(pts[inl], plane)
-    inl = _inliers(plane, pts, d, valid, use, cx, cy, s)
+    inl = _inliers(plane, pts, pix, cols, cx, cy, H, s)
     residual = pts[inl].clone()
     residual[:, 2] = -_residuals(plane, residual)
     return plane, residual, (int(inl.sum()), n_use), sigma
@@ -376,7 +395,7 @@ def _warp_right(right: Tensor, shift: Tensor) -> tuple[Tensor, Tensor]:
 
 def _refine(left: Tensor, right: Tensor, plane: Tensor, cfg: Config, cx: float, cy: float,
             s: FloorSettings) -> tuple[Tensor, Tensor, tuple[int, int], float]:
-    """One refinement of ``plane`` on the images (docs/method.md section 13).
+    """One refinement of ``plane`` on the images (docs/method.md section 17).
 
     The right images are resampled so that the floor of ``plane`` has the same small
     disparity ``s.refine_offset_px`` everywhere (a fronto-parallel surface for the SAD
@@ -397,8 +416,9 @@ def _refine(left: Tensor, right: Tensor, plane: Tensor, cfg: Config, cx: float, 
     ok &= inside & (at > s.refine_offset_px)
     use = ok & (v >= s.lower_part * H)
     full = torch.where(ok, at + resid, torch.zeros_like(at))
-    inl = use & (resid.abs() < s.inlier_px) & _not_vertical(full, ok, plane, cx, cy, s)
-    pts = torch.stack([u[inl] - cx, v[inl] - cy, resid[inl]], -1)
+    pix = torch.nonzero(use, as_tuple=True)
+    keep = (resid[pix].abs() < s.inlier_px) & _not_vertical(_Columns(full, ok), pix[0], pix[1], plane, cx, cy, H, s)
+    pts = torch.stack([u[pix] - cx, v[pix] - cy, resid[pix]], -1)[keep]
     if pts.shape[0] < 10:
         return plane, pts, (pts.shape[0], int(use.sum())), 0.0
     step, sigma = _tukey_fit(pts, torch.zeros(3, dtype=torch.float64, device=left.device))

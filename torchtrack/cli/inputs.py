@@ -21,7 +21,7 @@ __all__ = ["InputOptions", "add_input_options", "open_dataset", "estimate_floor"
            "ROLL_WARNING_DEG"]
 
 #: Above this estimated roll (degrees) the summary and the console warn that the shape
-#: observations, measured along image rows, lose accuracy (docs/method.md section 13).
+#: observations, measured along image rows, lose accuracy (docs/method.md section 17).
 ROLL_WARNING_DEG = 2.0
 
 
@@ -82,7 +82,7 @@ def floor_warnings(seq: Sequence) -> list[str]:
         return []
     return [f"the estimated camera roll is {math.degrees(seq.floor.roll):.1f} deg: the tracker uses it in the "
             f"camera's pose, but it measures the shoulder width along image rows and the head top as a row "
-            f"(exact without roll), so the shape observations lose accuracy (docs/method.md section 13)"]
+            f"(exact without roll), so the shape observations lose accuracy (docs/method.md section 17)"]
 
 
 def floor_lines(seq: Sequence, name: str) -> str:

@@ -1,0 +1,151 @@
+"""The floor found from disparity (``torchtrack.floor``): the camera's height, tilt and roll.
+
+Oracles: planes written down (a disparity map made from a known floor, walls and boxes on it,
+noise), the renderer's camera for rendered scenes, and a scene without a floor in view (it is
+refused, with the reason and the keys to give instead).
+"""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchtrack.cli.batch_track import main
+from torchtrack.cli.outputs import read_tracks
+from torchtrack.config import Config
+from torchtrack.floor import FloorNotFound, estimate_floor, fit_floor
+from torchtrack.io import Calibration, DatasetError, Frame, read_dataset, write_dataset
+from torchtrack.synth.scenarios import load_scenario
+from torchtrack.synth.sequence import calibration, init_box, iter_frames, to_dataset_frame
+
+H, W, F, CX, CY, B = 240, 320, 300.0, 160.0, 120.0, 0.12
+
+
+def floor_disparity(height, tilt, roll, f=F, cx=CX, cy=CY, b=B, size=(H, W)):
+    """``d(u, v)`` of the floor seen by a camera ``height`` m above it, tilted and rolled (radians)."""
+    g = np.array([math.cos(tilt) * math.sin(roll), math.cos(tilt) * math.cos(roll), math.sin(tilt)])
+    v, u = np.mgrid[0:size[0], 0:size[1]].astype(np.float64)
+    return b / height * (g[0] * (u - cx) + g[1] * (v - cy) + g[2] * f)
+
+
+def scene_map(height, tilt, roll, seed=0):
+    """The floor with a wall far away, two people and a box standing on it, 0.2 px noise and 40 %
+    of the pixels valid: ``(disparity, valid)``."""
+    rng = np.random.default_rng(seed)
+    d = floor_disparity(height, tilt, roll)
+    wall = F * B / 9.0
+    d = np.where(d < wall, wall, d)                       # the back wall: constant disparity
+    for x0, x1, z in ((60, 80, 3.0), (200, 230, 4.5), (250, 300, 6.0)):
+        foot = np.argmax(d[:, (x0 + x1) // 2] >= F * B / z)
+        d[max(foot - 90, 0):foot, x0:x1] = F * B / z        # a vertical body standing at depth z
+    d = d + rng.normal(0, 0.2, d.shape)
+    valid = (rng.random(d.shape) < 0.4) & (d > 0.3)
+    return torch.from_numpy(np.where(valid, d, 0.0)), torch.from_numpy(valid)
+
+
+CASES = [(h, t, r) for h in (0.8, 1.2, 1.8, 2.5) for t in (0.0, 10.0, 25.0) for r in (0.0, 5.0, -4.0)]
+
+
+@pytest.mark.parametrize("height,tilt,roll", CASES[::4])
+def test_planes_written_down(height, tilt, roll):
+    """On a known floor with walls and bodies standing on it: height to 5 mm, angles to 0.05 deg;
+    the standard errors are of the size of the errors."""
+    d, valid = scene_map(height, math.radians(tilt), math.radians(roll))
+    est = fit_floor(d, valid, F, CX, CY, B)
+    assert est.height == pytest.approx(height, abs=0.005)
+    assert math.degrees(est.tilt) == pytest.approx(tilt, abs=0.05)
+    assert math.degrees(est.roll) == pytest.approx(roll, abs=0.05)
+    assert est.height_sd < 0.005 and math.degrees(max(est.tilt_sd, est.roll_sd)) < 0.05
+    assert 0.0 < est.share <= 1.0 and 0.15 < est.residual_px < 0.3
+
+
+def test_refused():
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    every = torch.ones(H, W, dtype=torch.bool)
+    with pytest.raises(FloorNotFound, match=r"only 0 pixels of the lower 50 % of the image have a disparity"):
+        fit_floor(torch.zeros(H, W, dtype=torch.float64), torch.zeros(H, W, dtype=torch.bool), F, CX, CY, B)
+    with pytest.raises(FloorNotFound, match=r"no plane below the camera"):     # a wall facing the camera
+        fit_floor(torch.full((H, W), 9.0, dtype=torch.float64), every, F, CX, CY, B)
+    ceiling = torch.from_numpy(-floor_disparity(1.0, 0.0, 0.0) + 40.0)        # grows up the image
+    with pytest.raises(FloorNotFound, match=r"no plane below the camera"):
+        fit_floor(ceiling, every, F, CX, CY, B)
+    noise = torch.from_numpy(np.random.default_rng(0).uniform(2, 30, (H, W)))
+    with pytest.raises(FloorNotFound, match=r"inlier pixels, fewer than the 1536 needed|too uncertain"):
+        fit_floor(noise, every, F, CX, CY, B)
+
+
+@pytest.fixture(scope="module")
+def cross():
+    """The first 10 frames of ``cross`` (what the estimate uses), as tensors."""
+    scenario = load_scenario("cross", frames=10)
+    frames = list(iter_frames(scenario))
+    return scenario, frames
+
+
+def test_rendered_scene(cross):
+    """``cross``: within 2 cm and 0.3 deg of the renderer's camera (measured 0.5 cm, 0.14 deg)."""
+    scenario, frames = cross
+    s = scenario.scene
+    est = estimate_floor(torch.stack([f.left for f in frames]), torch.stack([f.right for f in frames]),
+                         s.f, s.cx, s.cy, s.baseline, Config())
+    assert est.height == pytest.approx(s.camera_height, abs=0.02)
+    assert math.degrees(est.tilt) == pytest.approx(math.degrees(s.tilt), abs=0.3)
+    assert math.degrees(est.roll) == pytest.approx(0.0, abs=0.3)
+    assert est.frames == 10
+
+
+def test_no_floor_in_view(tmp_path):
+    """A camera 1.2 m high facing a wall 1.6 m away sees no floor: the sequence is refused, with the
+    reason and the calib.yaml keys that give the pose instead."""
+    scenario = load_scenario("demo", frames=4, overrides=["room.wall_z=1.6", "camera.tilt_deg=0"])
+    frames = [to_dataset_frame(f) for f in iter_frames(scenario)]
+    s = scenario.scene
+    d = write_dataset(tmp_path / "wall", frames, Calibration(s.f, s.cx, s.cy, s.baseline))
+    seq = read_dataset(d)
+    with pytest.raises(DatasetError, match=r"calib\.yaml: no floor found in frames 0-3: .*camera_height .*"
+                                           r"camera_tilt_deg .*or Q_cw"):
+        seq.estimate_floor(Config())
+
+
+def test_real_pair_without_floor(data_root):
+    """The oakd-selfie pair (a seated person, a desk, no floor in view) is refused."""
+    import cv2
+    d = data_root / "oakd-selfie"
+    if not d.is_dir():
+        pytest.skip(f"{d} not found")
+    calib = json.loads((d / "stereodemo_calibration.json").read_text())
+    left = torch.from_numpy(cv2.imread(str(d / "selfie_left.png"), cv2.IMREAD_GRAYSCALE)).float()
+    right = torch.from_numpy(cv2.imread(str(d / "selfie_right.png"), cv2.IMREAD_GRAYSCALE)).float()
+    with pytest.raises(FloorNotFound, match="inlier pixels, fewer than"):
+        estimate_floor(left[None].repeat(3, 1, 1), right[None].repeat(3, 1, 1), calib["fx"], calib["cx0"],
+                       calib["cy"], calib["baseline_meters"], Config())
+
+
+def test_batch_track_with_the_floor_estimated(cross, tmp_path, capsys):
+    """Without a pose in calib.yaml batch_track estimates it, prints it, records it, and tracks as
+    with the true pose (position RMSE within 2 cm of it on these frames)."""
+    scenario, frames = cross
+    s = scenario.scene
+    data = [to_dataset_frame(f) for f in frames]
+    box = {scenario.target: init_box(frames[0].mask, scenario.target)}
+    given = write_dataset(tmp_path / "given", data, calibration(scenario), init=box)
+    estimated = write_dataset(tmp_path / "estimated", data, Calibration(s.f, s.cx, s.cy, s.baseline), init=box)
+    out = tmp_path / "out"
+    assert main([str(given), str(estimated), "--out", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "floor of estimated estimated from frames 0-9: camera height 1.1" in printed
+    summary = json.loads((out / "estimated/summary.json").read_text())
+    cam = summary["camera"]
+    assert cam["floor"] == "estimated" and cam["floor_estimate"]["frames"] == 10
+    assert cam["height_m"] == pytest.approx(cam["floor_estimate"]["height_m"]) == pytest.approx(1.2, abs=0.02)
+    assert json.loads((out / "given/summary.json").read_text())["camera"]["floor"] == "given"
+    truth = np.stack([s.states(k)[scenario.target] for k in range(len(frames))])
+
+    def rmse(name):
+        f, states = read_tracks(out / name / "tracks.csv").reported(scenario.target)
+        return float(np.sqrt((np.linalg.norm(states[:, 3:6] - truth[f, 3:6], axis=1) ** 2).mean()))
+
+    assert rmse("estimated") <= rmse("given") + 0.02, (rmse("estimated"), rmse("given"))

@@ -1,0 +1,97 @@
+"""Tracking from video: the same rendered scene as PNG folders, a side-by-side mp4 and two mp4 files.
+
+mp4v (what opencv-python-headless writes) is lossy: 2.3-2.9 grey levels of mean absolute
+difference on these renders, about the renderer's own sensor noise (2 levels). So the tracks
+from video are not those of the PNG run; what the codec's loss explains is measured by a run on
+the PNG frames with Gaussian noise of 3 grey levels added (a loss of the same size, but no
+codec). The slow test asks each video's track to stay as near the PNG run as that one does
+(within 1.3 times), which a pair whose frames are one off fails (measured on ``cross``:
+video 1.9 cm RMS from the PNG run, noise 2.2 cm, one frame off 3.6 cm), and a pair with left
+and right swapped does not start. That a video decodes to its own frames and to no neighbour is
+checked frame by frame in ``tests/test_inputs.py``.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from torchtrack.cli.batch_track import main
+from torchtrack.cli.outputs import read_tracks
+from torchtrack.io import Frame, write_dataset
+from torchtrack.synth.scenarios import load_scenario
+from torchtrack.synth.sequence import calibration, init_box, iter_frames, to_dataset_frame
+
+
+def write_variants(root, scenario, kinds):
+    """The scene as dataset folders, one per kind: ``png``, ``side_by_side``, ``pair``, ``top_bottom``,
+    ``noisy`` (PNG + noise), ``shifted`` (video one frame ahead), ``swapped`` (left and right exchanged)."""
+    rendered = list(iter_frames(scenario))
+    frames = [to_dataset_frame(f) for f in rendered]
+    box = {scenario.target: init_box(rendered[0].mask, scenario.target)}
+    calib = calibration(scenario)
+    rng = np.random.default_rng(7)
+
+    def noisy(image):
+        return np.clip(np.round(image + rng.normal(0.0, 3.0, image.shape)), 0, 255).astype(np.uint8)
+
+    made = {"png": (frames, "png"), "side_by_side": (frames, "side_by_side"), "pair": (frames, "pair"),
+            "top_bottom": (frames, "top_bottom"),
+            "noisy": ([Frame(noisy(f.left), noisy(f.right), f.truth) for f in frames], "png"),
+            "shifted": (frames[1:] + frames[-1:], "side_by_side"),
+            "swapped": ([Frame(f.right, f.left, f.truth) for f in frames], "side_by_side")}
+    return {k: write_dataset(root / k, made[k][0], calib, init=box, meta={"fps": scenario.scene.fps},
+                             frames_format=made[k][1]) for k in kinds}
+
+
+def track(paths, out):
+    main([*(str(p) for p in paths), "--out", str(out), "--quiet", "--batch-size", str(len(paths))])
+    tracks = {}
+    for p in paths:
+        summary = json.loads((out / p.name / "summary.json").read_text())
+        t = read_tracks(out / p.name / "tracks.csv")
+        tracks[p.name] = (summary, t.reported(summary["targets"][0]["id"]) if summary["frames"]["rows"] else None)
+    return tracks
+
+
+def rms_apart(a, b) -> float:
+    return float(np.sqrt((np.linalg.norm(a[1][:, 3:6] - b[1][:, 3:6], axis=1) ** 2).mean()))
+
+
+def test_short_clip(tmp_path):
+    """12 frames of ``demo``: the videos are read as videos and tracked; their tracks are as near the
+    renderer's truth as the PNG run's (position RMSE at most 3 cm more); swapped images do not start."""
+    scenario = load_scenario("demo", frames=12)
+    paths = write_variants(tmp_path, scenario, ("png", "side_by_side", "pair", "swapped"))
+    tracks = track(list(paths.values()), tmp_path / "out")
+    truth = np.stack([scenario.scene.states(k)[scenario.target] for k in range(scenario.frames)])
+
+    def rmse(kind):
+        frames, states = tracks[kind][1]
+        return float(np.sqrt((np.linalg.norm(states[:, 3:6] - truth[frames, 3:6], axis=1) ** 2).mean()))
+
+    for kind in ("side_by_side", "pair"):
+        summary = tracks[kind][0]
+        assert summary["input"]["kind"] == "video" and summary["input"]["layout"] == kind
+        assert summary["outcome"] == "tracked" and summary["frames"]["used"] == 12
+        assert rmse(kind) <= rmse("png") + 0.03, (kind, rmse(kind), rmse("png"))
+    assert tracks["swapped"][0]["outcome"] == "failed_to_start"
+
+
+@pytest.mark.slow
+def test_cross_as_video(tmp_path):
+    """``cross`` (90 frames): each video's track within 1.3 times the distance that codec-sized noise
+    puts between two runs of the PNG frames; a video one frame off is not."""
+    scenario = load_scenario("cross")
+    kinds = ("png", "side_by_side", "pair", "top_bottom", "noisy", "shifted", "swapped")
+    paths = write_variants(tmp_path, scenario, kinds)
+    tracks = track(list(paths.values()), tmp_path / "out")
+    tolerance = 1.3 * rms_apart(tracks["noisy"], tracks["png"])
+    for kind in ("side_by_side", "pair", "top_bottom"):
+        assert tracks[kind][0]["outcome"] == "tracked"
+        assert rms_apart(tracks[kind], tracks["png"]) <= tolerance, (kind, rms_apart(tracks[kind], tracks["png"]))
+    # The controls: what the check must catch.
+    assert rms_apart(tracks["shifted"], tracks["png"]) > tolerance
+    assert tracks["swapped"][0]["outcome"] == "failed_to_start"
