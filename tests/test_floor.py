@@ -149,3 +149,83 @@ def test_batch_track_with_the_floor_estimated(cross, tmp_path, capsys):
         return float(np.sqrt((np.linalg.norm(states[:, 3:6] - truth[f, 3:6], axis=1) ** 2).mean()))
 
     assert rmse("estimated") <= rmse("given") + 0.02, (rmse("estimated"), rmse("given"))
+
+
+# --------------------------------------------------------------------------- slow: the scenarios and a camera grid
+
+SCENARIOS = ("rotate", "cross", "overlap", "approach", "occlude")
+# The grid's cameras see the floor of the 8 m room (cross) from h / tan(tilt + 21.8 deg) on; where that
+# is 4 m or more the estimate may be refused as too uncertain (standard error over 2 cm or 0.5 deg:
+# measured at 1.8 m with no tilt, at 2.5 m with none or 10 deg). Measured, not yet within 2 cm
+# (docs/notes/2026-12-17-user-recordings.md): 1.2 m, no tilt, no roll: +2.1 cm, +0.25 deg (its standard
+# error says 1.0 cm; the matcher's own error on that floor, every floor pixel taken, is +1.0 cm).
+GRID = [(h, t, r) for h in (0.8, 1.2, 1.8, 2.5) for t in (0, 10, 25) for r in (0, 5)]
+GRID_NOT_YET = {(1.2, 0, 0)}
+
+
+def _estimate(scenario):
+    s = scenario.scene
+    frames = list(iter_frames(scenario, stop=10))
+    return estimate_floor(torch.stack([f.left for f in frames]), torch.stack([f.right for f in frames]),
+                          s.f, s.cx, s.cy, s.baseline, Config())
+
+
+def _within(est, scene) -> tuple[bool, str]:
+    err = (100 * (est.height - scene.camera_height), math.degrees(est.tilt - scene.tilt),
+           math.degrees(est.roll - scene.roll))
+    ok = abs(err[0]) <= 2.0 and abs(err[1]) <= 0.3 and abs(err[2]) <= 0.3
+    return ok, "height %+.2f cm, tilt %+.3f deg, roll %+.3f deg" % err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_scenarios(name):
+    """The five scenarios: within 2 cm and 0.3 deg (measured: 0.4 cm and 0.12 deg at most)."""
+    scenario = load_scenario(name, frames=10)
+    ok, figure = _within(_estimate(scenario), scenario.scene)
+    assert ok, figure
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("height,tilt,roll", GRID)
+def test_camera_grid(height, tilt, roll):
+    """Heights 0.8-2.5 m, tilts 0-25 deg, rolls 0 and 5 deg in the room of ``cross``."""
+    scenario = load_scenario("cross", frames=10, overrides=[f"camera.height={height}", f"camera.tilt_deg={tilt}",
+                                                            f"camera.roll_deg={roll}"])
+    s = scenario.scene
+    nearest = height / math.tan(math.radians(tilt) + math.atan(s.cy / s.f))
+    try:
+        est = _estimate(scenario)
+    except FloorNotFound as err:
+        assert nearest >= 4.0 and "too uncertain" in str(err), (nearest, str(err))
+        return
+    ok, figure = _within(est, s)
+    if (height, tilt, roll) in GRID_NOT_YET and not ok:
+        pytest.xfail(f"not within 2 cm and 0.3 deg yet: {figure}")
+    assert ok, figure
+
+
+@pytest.mark.slow
+def test_tracking_with_the_estimated_floor():
+    """The five scenarios tracked with the camera of the estimated floor meet every target that the
+    true camera meets (tests/test_scenarios.py's targets), and their figures stay near."""
+    from test_scenarios import SCENARIOS as NAMES
+    from torchtrack.cli.eval_scenarios import Rendered, score, track_batch
+    from torchtrack.camera import Camera
+    cfg = Config()
+    scenarios = [load_scenario(n) for n in NAMES]
+    rendered = [Rendered(sc, "cpu", progress=False) for sc in scenarios]
+    true_runs = track_batch(rendered, cfg, progress=False)
+    for r, sc in zip(rendered, scenarios):
+        est = _estimate(sc)
+        s = sc.scene
+        r.camera = Camera.create(s.f, s.cx, s.cy, s.baseline, height=est.height, tilt=est.tilt, roll=est.roll)
+    est_runs = track_batch(rendered, cfg, progress=False)
+    for name, a, b in zip(NAMES, true_runs, est_runs):
+        true, est = score(a, cfg), score(b, cfg)
+        targets = {"survival": lambda e: e["survival"] == 1.0, "rmse": lambda e: e["rmse_m"] <= 0.05,
+                   "heading": lambda e: e["heading_median_deg"] <= 10.0,
+                   "correct": lambda e: e["correct_share"] >= 0.95, "failure": lambda e: not e["track_failure"]}
+        for what, met in targets.items():
+            assert met(est) or not met(true), (name, what, true, est)
+        assert est["rmse_m"] <= true["rmse_m"] + 0.02, (name, true["rmse_m"], est["rmse_m"])

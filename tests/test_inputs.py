@@ -125,60 +125,50 @@ class TestVideo:
         assert np.array_equal(tb.images(2)[1], read_dataset(videos["top_bottom"]).images(2)[1])
 
 
-class TestVideoErrors:
-    def test_unreadable_video(self, videos, tmp_path):
-        d = shutil.copytree(videos["side_by_side"], tmp_path / "s")
-        (d / "stereo.mp4").write_bytes(b"this is not a video")
-        with pytest.raises(DatasetError, match=r"stereo\.mp4: not a video OpenCV can read"):
-            read_dataset(d)
+def _append(path: Path, text: str) -> None:
+    with open(path, "a") as fh:
+        fh.write(text)
 
-    def test_odd_width_side_by_side(self, tmp_path):
-        # OpenCV's video writers round an odd width down; its FFmpeg reader takes one image as a video.
-        d = tmp_path / "odd"
-        d.mkdir()
-        cv2.imwrite(str(d / "stereo.png"), np.zeros((40, 95), np.uint8))
-        (d / "calib.yaml").write_text(yaml.safe_dump(CALIB.to_dict()))
-        with pytest.raises(DatasetError, match=r"stereo\.png: frames are 95 px wide, an odd number"):
-            read_dataset(d)
 
-    def test_left_without_right(self, videos, tmp_path):
-        d = shutil.copytree(videos["pair"], tmp_path / "p")
-        (d / "right.mp4").unlink()
-        with pytest.raises(DatasetError, match=r"left\.mp4: no right\.\* video beside it"):
-            read_dataset(d)
+BROKEN = {
+    # name: (the folder copied, how it is broken (folder, the other folders, frames, tmp), the message)
+    "unreadable video": ("side_by_side", lambda d, v, fr, tmp: (d / "stereo.mp4").write_bytes(b"no video"),
+                         r"stereo\.mp4: not a video OpenCV can read"),
+    "left without right": ("pair", lambda d, v, fr, tmp: (d / "right.mp4").unlink(),
+                           r"left\.mp4: no right\.\* video beside it"),
+    "videos of different lengths": ("pair", lambda d, v, fr, tmp: shutil.copy(
+        write_dataset(tmp / "short", fr[:5], CALIB, frames_format="pair") / "right.mp4", d / "right.mp4"),
+        r"right\.mp4: 5 frames, but .*left\.mp4 has 8"),
+    "images and video": ("png", lambda d, v, fr, tmp: shutil.copy(v["side_by_side"] / "stereo.mp4", d),
+                         r"holds image folders .* and video files \(stereo\.mp4\)"),
+    "layout with images": ("png", lambda d, v, fr, tmp: _append(d / "calib.yaml", "stereo_layout: top_bottom\n"),
+                           r"calib\.yaml: stereo_layout applies to a single stereo\.\* video"),
+    "layout with two videos": ("pair", lambda d, v, fr, tmp: _append(d / "calib.yaml", "stereo_layout: top_bottom\n"),
+                               r"stereo_layout applies to a single stereo\.\* video, and this folder has left\.mp4"),
+    "bad layout": ("side_by_side", lambda d, v, fr, tmp: _append(d / "calib.yaml", "stereo_layout: diagonal\n"),
+                   r"stereo_layout must be one of \['side_by_side', 'top_bottom'\]"),
+    "truth of another length": ("side_by_side", lambda d, v, fr, tmp: (d / "gt/mask/000007.png").unlink(),
+                                r"gt/mask/000007\.png: missing \(stereo\.mp4 has frame 7\)"),
+}
 
-    def test_videos_of_different_lengths(self, videos, frames, tmp_path):
-        short = write_dataset(tmp_path / "short", frames[:5], CALIB, frames_format="pair")
-        d = shutil.copytree(videos["pair"], tmp_path / "p")
-        shutil.copy(short / "right.mp4", d / "right.mp4")
-        with pytest.raises(DatasetError, match=r"right\.mp4: 5 frames, but .*left\.mp4 has 8"):
-            read_dataset(d)
 
-    def test_images_and_video_together(self, videos, tmp_path):
-        d = shutil.copytree(videos["png"], tmp_path / "both")
-        shutil.copy(videos["side_by_side"] / "stereo.mp4", d)
-        with pytest.raises(DatasetError, match=r"holds image folders .* and video files \(stereo\.mp4\)"):
-            read_dataset(d)
+@pytest.mark.parametrize("case", list(BROKEN))
+def test_broken_video_folder(videos, frames, tmp_path, case):
+    fmt, breaker, message = BROKEN[case]
+    d = shutil.copytree(videos[fmt], tmp_path / "broken")
+    breaker(d, videos, frames, tmp_path)
+    with pytest.raises(DatasetError, match=message):
+        read_dataset(d)
 
-    def test_layout_key_with_image_folders(self, videos, tmp_path):
-        d = shutil.copytree(videos["png"], tmp_path / "png")
-        with open(d / "calib.yaml", "a") as fh:
-            fh.write("stereo_layout: top_bottom\n")
-        with pytest.raises(DatasetError, match=r"calib\.yaml: stereo_layout applies to a single stereo\.\* video"):
-            read_dataset(d)
 
-    def test_bad_layout_value(self, videos, tmp_path):
-        d = shutil.copytree(videos["side_by_side"], tmp_path / "s")
-        with open(d / "calib.yaml", "a") as fh:
-            fh.write("stereo_layout: diagonal\n")
-        with pytest.raises(DatasetError, match=r"stereo_layout must be one of \['side_by_side', 'top_bottom'\]"):
-            read_dataset(d)
-
-    def test_truth_of_another_length(self, videos, tmp_path):
-        d = shutil.copytree(videos["side_by_side"], tmp_path / "s")
-        (d / "gt/mask/000007.png").unlink()
-        with pytest.raises(DatasetError, match=r"gt/mask/000007\.png: missing \(stereo\.mp4 has frame 7\)"):
-            read_dataset(d)
+def test_odd_width_side_by_side(tmp_path):
+    # OpenCV's video writers round an odd width down; its FFmpeg reader takes one image as a video.
+    d = tmp_path / "odd"
+    d.mkdir()
+    cv2.imwrite(str(d / "stereo.png"), np.zeros((40, 95), np.uint8))
+    (d / "calib.yaml").write_text(yaml.safe_dump(CALIB.to_dict()))
+    with pytest.raises(DatasetError, match=r"stereo\.png: frames are 95 px wide, an odd number"):
+        read_dataset(d)
 
 
 # --------------------------------------------------------------------------- JPEG frames

@@ -127,6 +127,15 @@ def _png_size(path: Path) -> tuple[int, int]:
     return w, h
 
 
+def _check_size(path: Path, array: np.ndarray, size: tuple[int, int], like: object) -> np.ndarray:
+    """``array`` when its ``(H, W)`` is ``size = (W, H)``, else :class:`DatasetError` naming ``path``
+    and what it should be ``like``."""
+    w, h = size
+    if array.shape[:2] != (h, w):
+        raise DatasetError(f"{path}: size {array.shape[1]}x{array.shape[0]}, expected {w}x{h} like {like}")
+    return array
+
+
 def _decode_image(path: Path, flags: int) -> np.ndarray:
     try:
         data = np.fromfile(path, dtype=np.uint8)

@@ -16,7 +16,7 @@ from torchtrack.config import Config
 from torchtrack.floor import FloorNotFound, FloorSettings, estimate_floor
 from torchtrack.io.calibration import Calibration, q_from_height_tilt
 from torchtrack.io.errors import DatasetError
-from torchtrack.io.images import KITTI_DISPARITY_SCALE, _read_npy, _read_uint16, read_flo
+from torchtrack.io.images import KITTI_DISPARITY_SCALE, _check_size, _read_npy, _read_uint16, read_flo
 
 __all__ = ["FrameTruth", "Frame", "Sequence", "floor_record"]
 
@@ -117,11 +117,7 @@ class Sequence:
                 f"targets={sorted(self.init)}, truth={self.has_truth})")
 
     def _check_shape(self, path: Path, array: np.ndarray) -> np.ndarray:
-        w, h = self.size
-        if array.shape[:2] != (h, w):
-            raise DatasetError(f"{path}: size {array.shape[1]}x{array.shape[0]}, "
-                               f"expected {w}x{h} like the frames")
-        return array
+        return _check_size(path, array, self.size, "the frames")
 
     def _source_index(self, t: int) -> int:
         start, _, step = self.frame_range

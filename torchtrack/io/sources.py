@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from torchtrack.io.errors import DatasetError
-from torchtrack.io.images import _grey, _read_grey
+from torchtrack.io.images import _check_size, _grey, _read_grey
 
 __all__ = ["STEREO_LAYOUTS", "ImagePairs", "VideoPairs", "probe_video"]
 
@@ -37,16 +37,9 @@ class ImagePairs:
     def num_frames(self) -> int:
         return len(self.left_paths)
 
-    def _check_shape(self, path: Path, array: np.ndarray) -> np.ndarray:
-        w, h = self.size
-        if array.shape[:2] != (h, w):
-            raise DatasetError(f"{path}: size {array.shape[1]}x{array.shape[0]}, "
-                               f"expected {w}x{h} like {self.left_paths[0]}")
-        return array
-
     def read(self, index: int) -> tuple[np.ndarray, np.ndarray]:
-        return (self._check_shape(self.left_paths[index], _read_grey(self.left_paths[index])),
-                self._check_shape(self.right_paths[index], _read_grey(self.right_paths[index])))
+        return tuple(_check_size(p, _read_grey(p), self.size, self.left_paths[0])
+                     for p in (self.left_paths[index], self.right_paths[index]))
 
     def files(self, indices) -> list[list]:
         """``[folder/name, bytes]`` of the frames ``indices`` (the fingerprint's file list)."""
