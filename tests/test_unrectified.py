@@ -128,3 +128,26 @@ def test_summary_and_tracks(pair, tmp_path):
         return float(np.sqrt((np.linalg.norm(states[:, 3:6] - truth[frames, 3:6], axis=1) ** 2).mean()))
 
     assert rmse("raw") <= rmse("rectified") + 0.02, (rmse("raw"), rmse("rectified"))
+
+
+@pytest.mark.slow
+def test_meets_the_scenario_targets(tmp_path):
+    """``approach`` (90 frames) from the raw frames and calibration, rectified by the tool, meets the
+    targets of tests/test_scenarios.py (the rendered frames meet them all)."""
+    from torchtrack.cli.eval_scenarios import Rendered, score, track_batch
+    from torchtrack.config import Config
+    scenario = load_scenario("approach")
+    frames = list(iter_frames(scenario))
+    _, raw_dir, _ = write_pair(tmp_path, scenario, frames)
+    seq = read_dataset(raw_dir)
+    run = Rendered.__new__(Rendered)
+    run.name, run.camera = scenario.name, seq.calib.to_camera()
+    images = [seq.images(t) for t in range(seq.num_frames)]
+    run.left = torch.stack([torch.from_numpy(l).float() for l, _ in images])
+    run.right = torch.stack([torch.from_numpy(r).float() for _, r in images])
+    run.truth = np.stack([f.states[scenario.target] for f in frames])
+    x0, y0, x1, y1 = seq.init[scenario.target]
+    run.box = torch.tensor([x0, y0, math.ceil(x1) - 1, math.ceil(y1) - 1], dtype=torch.float32)
+    e = score(track_batch([run], Config(), progress=False)[0], Config())
+    assert e["survival"] == 1.0 and e["rmse_m"] <= 0.05 and e["heading_median_deg"] <= 10.0, e
+    assert e["correct_share"] >= 0.95 and not e["track_failure"], e

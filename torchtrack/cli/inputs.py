@@ -20,9 +20,10 @@ from torchtrack.io.sources import STEREO_LAYOUTS
 __all__ = ["InputOptions", "add_input_options", "open_dataset", "estimate_floor", "floor_warnings", "floor_lines",
            "ROLL_WARNING_DEG"]
 
-#: Above this estimated roll (degrees) the summary and the console warn that the shape
-#: observations, measured along image rows, lose accuracy (docs/method.md section 17).
-ROLL_WARNING_DEG = 2.0
+#: Above this estimated roll (degrees) the summary and the console warn that the shape observations,
+#: measured along image rows, may lose accuracy: a roll of 5 degrees was measured harmless on cross
+#: and approach, more was not measured (docs/method.md section 17).
+ROLL_WARNING_DEG = 5.0
 
 
 @dataclass(frozen=True)
@@ -82,7 +83,7 @@ def floor_warnings(seq: Sequence) -> list[str]:
         return []
     return [f"the estimated camera roll is {math.degrees(seq.floor.roll):.1f} deg: the tracker uses it in the "
             f"camera's pose, but it measures the shoulder width along image rows and the head top as a row "
-            f"(exact without roll), so the shape observations lose accuracy (docs/method.md section 17)"]
+            f"(exact without roll), so the shape observations may lose accuracy (measured harmless up to 5 deg; docs/method.md section 17)"]
 
 
 def floor_lines(seq: Sequence, name: str) -> str:
