@@ -21,6 +21,7 @@ Formats and flags: ``docs/batch_track.md``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as _dt
 import errno
 import os
@@ -50,8 +51,9 @@ from torchtrack.io.atomic import move_into_place, umask
 from torchtrack.runner import Step, Targets, TrackingError, outputs_to_numpy, run
 from torchtrack.tracker import Tracker, describe_flags
 
-__all__ = ["main", "build_parser", "demo_dataset", "default_cache", "lock_output", "EXIT_OK", "EXIT_FAILED",
-           "EXIT_USAGE", "EXIT_LOST", "EXIT_NOT_STARTED", "EXIT_INTERRUPTED"]
+__all__ = ["main", "build_parser", "demo_dataset", "scenario_dataset", "default_cache", "lock_output", "plan_batches",
+           "track_batch", "track_isolating", "LocalEngine", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE", "EXIT_LOST",
+           "EXIT_NOT_STARTED", "EXIT_INTERRUPTED"]
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_LOST, EXIT_NOT_STARTED, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 LOCK = ".torchtrack.lock"
@@ -79,14 +81,30 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def _positive(text: str) -> int:
+def _at_least(least: int):
+    """An argparse type: an integer ``>= least``."""
+    def integer(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if n < least:
+            raise argparse.ArgumentTypeError(f"must be >= {least}, got {n}")
+        return n
+    return integer
+
+
+_positive, _count = _at_least(1), _at_least(0)
+
+
+def _gpus(text: str) -> float:
     try:
-        n = int(text)
+        g = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
-    return n
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not 0 <= g <= 64:
+        raise argparse.ArgumentTypeError(f"must be in 0..64, got {text}")
+    return g
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -127,6 +145,23 @@ def build_parser() -> argparse.ArgumentParser:
                          "the eager run to float32 rounding")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     add_input_options(ap)
+    ray = ap.add_argument_group("engine", "where the batches are tracked (docs/scaling.md)")
+    ray.add_argument("--engine", choices=("local", "ray"), default="local",
+                     help="local: in this process (default); ray: on the workers of a Ray cluster, "
+                          "needs pip install 'torchtrack[ray]'")
+    ray.add_argument("--address", metavar="auto|HOST:PORT",
+                     help="--engine ray: the cluster to join (auto: the one started on this machine with "
+                          "ray start); default: a Ray instance of this run's own, on this machine")
+    ray.add_argument("--workers", type=_positive, metavar="N",
+                     help="--engine ray: tracking processes (default: as many as the cluster's CPUs, or GPUs, hold)")
+    ray.add_argument("--threads-per-worker", type=_positive, metavar="T",
+                     help="--engine ray: torch threads, and CPUs asked of Ray, per worker (default 1)")
+    ray.add_argument("--gpus-per-worker", type=_gpus, metavar="G",
+                     help="--engine ray: GPUs per worker (e.g. 1, or 0.5 for two per GPU); the workers track on "
+                          "CUDA (default 0: on the CPU)")
+    ray.add_argument("--retries", type=_count, metavar="N",
+                     help="--engine ray: times a batch is run again, on a new worker, after its worker died "
+                          "(default 3)")
     return ap
 
 
@@ -164,15 +199,23 @@ def demo_dataset(cache: Path | None = None, *, size: tuple[int, int] | None = No
     ``size`` ``(W, H)`` and ``frames`` (capped at the scenario's length) pick a variant;
     the default one lives in ``cache/demo``, others in ``cache/demo_WxH_Nf``.
     """
+    return scenario_dataset(DEMO_SCENARIO, cache, size=size, frames=frames, progress=progress)
+
+
+def scenario_dataset(scenario: str, cache: Path | None = None, *, size: tuple[int, int] | None = None,
+                     frames: int | None = None, progress: bool = True) -> Path:
+    """The dataset folder of a synthetic scenario in ``cache`` (default :func:`default_cache`),
+    rendered on first use: ``cache/<scenario>``, or ``cache/<scenario>_WxH_Nf`` for a variant
+    (``size`` ``(W, H)``, ``frames`` capped at the scenario's length)."""
     from torchtrack.cli.make_synthetic import write_scenario
     from torchtrack.synth.scenarios import load_scenario
 
     cache = default_cache() if cache is None else Path(cache)
-    full = load_scenario(DEMO_SCENARIO)
+    full = load_scenario(scenario)
     n = full.frames if frames is None else min(frames, full.frames)
-    sc = load_scenario(DEMO_SCENARIO, frames=n, size=size)
+    sc = load_scenario(scenario, frames=n, size=size)
     variant = (sc.width, sc.height, n) != (full.width, full.height, full.frames)
-    path = cache / (f"{DEMO_SCENARIO}_{sc.width}x{sc.height}_{n}f" if variant else DEMO_SCENARIO)
+    path = cache / (f"{scenario}_{sc.width}x{sc.height}_{n}f" if variant else scenario)
     try:
         seq = read_dataset(path)
         if seq.num_frames == n and tuple(seq.size) == (sc.width, sc.height):
@@ -181,7 +224,7 @@ def demo_dataset(cache: Path | None = None, *, size: tuple[int, int] | None = No
         pass
     path.parent.mkdir(parents=True, exist_ok=True)
     if progress:
-        tqdm.write(f"rendering the demo scene ({n} frames, {sc.width}x{sc.height}) into {path}")
+        tqdm.write(f"rendering the {scenario} scene ({n} frames, {sc.width}x{sc.height}) into {path}")
     return write_scenario(sc, path, progress=progress, overwrite=True)
 
 
@@ -299,18 +342,23 @@ def _check_memory(jobs: list["Job"], cfg: Config, device: torch.device, batch_si
     if available is None:
         return
     K = cfg.candidates.max_candidates
-    for group in group_by_size([j.seq for j in jobs]):
-        group_jobs = [j for j in jobs if j.seq in group]
-        for i in range(0, len(group_jobs), batch_size):
-            batch = group_jobs[i:i + batch_size]
-            need = memory_needed(len(batch), sum(len(j.targets) for j in batch), K, batch[0].seq.size)
-            if need > available:
-                w, h = batch[0].seq.size
-                raise UsageError(
-                    f"tracking {sum(len(j.targets) for j in batch)} target(s) of {len(batch)} sequence(s) of "
-                    f"{w}x{h} with candidates.max_candidates={K} needs at least {need / 2**30:.1f} GiB, and "
-                    f"{available / 2**30:.1f} GiB are available on {device}; use a smaller --batch-size "
-                    f"or fewer candidate slots")
+    for batch in plan_batches(jobs, batch_size):
+        need = memory_needed(len(batch), sum(len(j.targets) for j in batch), K, batch[0].seq.size)
+        if need > available:
+            w, h = batch[0].seq.size
+            raise UsageError(
+                f"tracking {sum(len(j.targets) for j in batch)} target(s) of {len(batch)} sequence(s) of "
+                f"{w}x{h} with candidates.max_candidates={K} needs at least {need / 2**30:.1f} GiB, and "
+                f"{available / 2**30:.1f} GiB are available on {device}; use a smaller --batch-size "
+                f"or fewer candidate slots")
+
+
+def plan_batches(jobs: list["Job"], batch_size: int) -> list[list["Job"]]:
+    """The batches ``jobs`` are tracked in: grouped by image size (groups in order of first
+    appearance), then ``batch_size`` at a time in the order given."""
+    job_of = {id(j.seq): j for j in jobs}
+    return [[job_of[id(s)] for s in group[i:i + batch_size]]
+            for group in group_by_size([j.seq for j in jobs]) for i in range(0, len(group), batch_size)]
 
 
 def output_names(sequences: Seq[Path]) -> list[str]:
@@ -646,12 +694,13 @@ def _write_frame(job: Job, t: int, sl: slice, arrays: dict[str, Any], overlay_ar
 
 
 def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Options,
-                report) -> list[dict[str, Any]]:
+                report, frames=None) -> list[dict[str, Any]]:
     """Track one batch of same-size sequences; finished ones are renamed into place as they end.
 
     Returns the failures of sequences whose data is bad (corrupt frames) or whose results
     cannot be written (a full disk, ...); raises :class:`BatchFailed` when the tracker itself
-    raises.
+    raises. ``frames`` is called after each frame with the number of sequences that had it
+    (default: the batch's own progress bar counts them).
     """
     failures: list[dict[str, Any]] = []
     reader = BatchReader([j.seq for j in jobs], device=device, on_error="stop")
@@ -682,7 +731,7 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
         trk = Tracker(cfg, cams, seq=torch.tensor(targets.seq, device=device),
                       boxes=None if targets.boxes is None else targets.boxes.to(device), compiled=opts.compiled)
         steps = run(trk, reader.frame, [j.frames for j in jobs], stop=lambda: all(j.failed or j.done for j in jobs),
-                    progress=bar.update, clock=timing)
+                    progress=frames or bar.update, clock=timing)
         q_cw = cams.Q_cw.detach().cpu().numpy()
         for step in steps:
             for b, err in reader.failures.items():
@@ -757,7 +806,7 @@ def _finish_ended(jobs: list[Job], t: int, cams, cfg: Config, device: torch.devi
 # ---------------------------------------------------------------- main
 
 
-def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser) -> int:
+def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser, engine=None) -> int:
     demo = not args.inputs
     if args.size is not None and not demo:
         raise UsageError("--size only applies to the demo run (no INPUT folders)")
@@ -769,7 +818,7 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
             cfg = cfg.replace(**{"matching.compile": True})
         if args.device:
             cfg = cfg.replace(device=args.device)
-        device = resolve_device(cfg)
+        engine, cfg, device = _engine(args, cfg, engine)
     except ConfigError as e:
         raise UsageError(str(e)) from None
     pictures = {"overlay"} if args.overlay else set()
@@ -797,7 +846,24 @@ def _run(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser)
             except (OSError, DatasetError) as e:
                 raise UsageError(f"cannot render the demo into the cache folder {default_cache()}: {e} "
                                  f"(set TORCHTRACK_CACHE to a writable folder)") from None
-        return _track_all(paths, cfg, device, opts)
+        return _track_all(paths, cfg, device, opts, engine)
+
+
+ENGINE_FLAGS = ("address", "workers", "threads_per_worker", "gpus_per_worker", "retries")
+
+
+def _engine(args: argparse.Namespace, cfg: Config, engine=None) -> tuple[Any, Config, torch.device]:
+    """The engine (``engine``, else the one ``--engine`` names), the config it runs and the device it tracks on."""
+    if engine is None and args.engine == "ray":
+        from torchtrack.cli.engine_ray import RayEngine
+
+        engine = RayEngine.from_args(args)
+    elif engine is None:
+        given = [f"--{name.replace('_', '-')}" for name in ENGINE_FLAGS if getattr(args, name) is not None]
+        if given:
+            raise UsageError(f"{', '.join(given)} only apply with --engine ray")
+        engine = LocalEngine()
+    return (engine, *engine.place(cfg, args.device))
 
 
 def _target_entries(job: Job, statuses: list[dict], previous: bool) -> list[dict[str, Any]]:
@@ -864,12 +930,14 @@ def _plan_jobs(sequences: list[Sequence], cfg: Config, opts: Options, failed) ->
 
 
 def _estimate_floors(jobs: list[Job], cfg: Config, device: torch.device, opts: Options, failed) -> list[Job]:
-    """The jobs, each sequence without a camera pose given the floor's (``cli.inputs.estimate_floor``);
-    one where no floor is found goes to ``failed``."""
+    """The jobs, each sequence without a camera pose given the floor's (``cli.inputs.estimate_floor``,
+    in this process: on the CPU where ``device`` is a GPU it does not have); one where no floor is
+    found goes to ``failed``."""
+    here = device if device.type != "cuda" or torch.cuda.is_available() else torch.device("cpu")
     kept = []
     for j in jobs:
         try:
-            j.seq = estimate_floor(j.seq, cfg, device)
+            j.seq = estimate_floor(j.seq, cfg, here)
         except DatasetError as e:
             failed({"sequence": j.name, "path": str(j.seq.path), "type": "DatasetError", "frame": None,
                     "status": "failed", "error": str(e)})
@@ -882,27 +950,52 @@ def _estimate_floors(jobs: list[Job], cfg: Config, device: torch.device, opts: O
     return kept
 
 
-def _run_batches(jobs: list[Job], cfg: Config, device: torch.device, opts: Options, report,
-                 failures: list[dict[str, Any]]) -> None:
-    """Track ``jobs`` in batches of one image size; a failed batch is retried one sequence at a time."""
-    for group in group_by_size([j.seq for j in jobs]):
-        group_jobs = [next(j for j in jobs if j.seq is s) for s in group]
-        for i in range(0, len(group_jobs), opts.batch_size):
-            batch = group_jobs[i:i + opts.batch_size]
+def track_isolating(batch: list[Job], cfg: Config, device: torch.device, opts: Options, report,
+                    failures: list[dict[str, Any]], frames=None) -> None:
+    """Track one batch (:func:`track_batch`), its failures added to ``failures``; when the tracker
+    raises, the batch's unfinished sequences are tracked again one at a time, so that only the
+    one at fault fails. ``frames`` as in :func:`track_batch`."""
+    try:
+        failures.extend(track_batch(batch, cfg, device, opts, report, frames))
+    except BatchFailed as e:
+        if len(batch) == 1:
+            failures.append(_failure(batch[0], e.error, e.frame))
+            report(failures[-1])
+            return
+        for j in e.unfinished:  # again one by one, so that only the sequence at fault fails
+            single = _make_job(j.seq, j.name, opts)
             try:
-                failures.extend(track_batch(batch, cfg, device, opts, report))
-            except BatchFailed as e:
-                if len(batch) == 1:
-                    failures.append(_failure(batch[0], e.error, e.frame))
-                    report(failures[-1])
-                    continue
-                for j in e.unfinished:  # again one by one, so that only the sequence at fault fails
-                    single = _make_job(j.seq, j.name, opts)
-                    try:
-                        failures.extend(track_batch([single], cfg, device, opts, report))
-                    except BatchFailed as e1:
-                        failures.append(_failure(single, e1.error, e1.frame))
-                        report(failures[-1])
+                failures.extend(track_batch([single], cfg, device, opts, report, frames))
+            except BatchFailed as e1:
+                failures.append(_failure(single, e1.error, e1.frame))
+                report(failures[-1])
+
+
+class LocalEngine:
+    """``--engine local``: the batches tracked one after another in this process.
+
+    An engine (``--engine ray``: :class:`torchtrack.cli.engine_ray.RayEngine`) has four parts:
+    ``place(cfg, device flag)``, the config it runs and the device it tracks on; ``open(batches,
+    opts)``, a context manager around the run that holds what the engine needs (a
+    :class:`UsageError` there stops the run before anything is written); ``progress(jobs, opts)``,
+    the progress bar, whose ``update(1)`` counts a sequence finished or failed; and ``run(batches,
+    cfg, device, opts, report, failures)``, which tracks the batches, adding each failure to
+    ``failures`` and telling ``report`` of it and of each finished sequence.
+    """
+
+    def place(self, cfg: Config, device: str | None) -> tuple[Config, torch.device]:
+        return cfg, resolve_device(cfg)
+
+    def open(self, batches: list[list[Job]], opts: Options):
+        return contextlib.nullcontext()
+
+    def progress(self, jobs: list[Job], opts: Options) -> tqdm:
+        return tqdm(total=len(jobs), unit="seq", desc="sequences", disable=not opts.progress, dynamic_ncols=True)
+
+    def run(self, batches: list[list[Job]], cfg: Config, device: torch.device, opts: Options, report,
+            failures: list[dict[str, Any]]) -> None:
+        for batch in batches:
+            track_isolating(batch, cfg, device, opts, report, failures)
 
 
 def _write_failures(opts: Options, failures: list[dict[str, Any]], finished: list[Job],
@@ -967,8 +1060,9 @@ def _exit_code(failures: list[dict[str, Any]], targets: list[dict[str, Any]], wr
     return EXIT_OK
 
 
-def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Options) -> int:
-    """Read, track and write every sequence of ``paths`` into the (locked) output folder."""
+def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Options, engine) -> int:
+    """Read, track (with ``engine``, see :class:`LocalEngine`) and write every sequence of ``paths``
+    into the (locked) output folder."""
     failures: list[dict[str, Any]] = []
     finished: list[Job] = []
 
@@ -993,32 +1087,36 @@ def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Optio
     if skipped and opts.progress:
         tqdm.write(f"skipped {len(skipped)} sequence(s) already finished in {opts.out} (--force redoes them)")
     _check_memory(jobs, cfg, device, opts.batch_size)
+    batches = plan_batches(jobs, opts.batch_size)
 
-    seq_bar = tqdm(total=len(jobs), unit="seq", desc="sequences", disable=not opts.progress, dynamic_ncols=True)
-    try:
-        _run_batches(jobs, cfg, device, opts, report, failures)
-    finally:
-        seq_bar.close()
-        targets, written = _write_failures(opts, failures, finished, skipped)
+    with engine.open(batches, opts):
+        seq_bar = engine.progress(jobs, opts)
+        try:
+            engine.run(batches, cfg, device, opts, report, failures)
+        finally:
+            seq_bar.close()
+            targets, written = _write_failures(opts, failures, finished, skipped)
     _print_results(finished, skipped, failures, targets, opts)
     return _exit_code(failures, targets, written, opts)
 
 
-def _interruptible(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser) -> int:
+def _interruptible(args: argparse.Namespace, argv: list[str], ap: argparse.ArgumentParser, engine=None) -> int:
     """:func:`_run`, with an interrupt reported and turned into its exit code."""
     try:
-        return _run(args, argv, ap)
+        return _run(args, argv, ap, engine)
     except KeyboardInterrupt:
         print(f"{ap.prog}: interrupted; finished sequences are kept, unfinished ones left nothing",
               file=sys.stderr)
         return EXIT_INTERRUPTED
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command-line entry point; returns the exit code (see the module docstring)."""
+def main(argv: list[str] | None = None, *, engine=None) -> int:
+    """Command-line entry point; returns the exit code (see the module docstring). ``engine``, an
+    engine object (:class:`LocalEngine`, :class:`~torchtrack.cli.engine_ray.RayEngine`), stands
+    for the one ``--engine`` names (and keeps its figures for the caller)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = build_parser()
-    return run_tool(ap, lambda args: _interruptible(args, argv, ap), UsageError, argv, usage_code=EXIT_USAGE)
+    return run_tool(ap, lambda args: _interruptible(args, argv, ap, engine), UsageError, argv, usage_code=EXIT_USAGE)
 
 
 if __name__ == "__main__":  # pragma: no cover
