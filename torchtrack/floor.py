@@ -74,7 +74,6 @@ class FloorSettings:
             refused (too uncertain to be the floor).
         refinements: passes of the refinement on the images (:func:`estimate_floor`).
         refine_offset_px: the disparity the refinement leaves the floor with.
-        refine_window: the SAD window of the refinement's matching (0: ``cfg.matching.sad_window``).
     """
 
     frames: int = 10
@@ -93,7 +92,6 @@ class FloorSettings:
     max_angle_sd_deg: float = 0.5
     refinements: int = 2
     refine_offset_px: float = 2.0
-    refine_window: int = 0
 
 
 class FloorEstimate(NamedTuple):
@@ -206,7 +204,7 @@ def _pose(plane: Tensor, f: float, baseline: float) -> tuple[float, float, float
     norm = torch.linalg.norm(g)
     down = g / norm
     return (baseline / float(norm), math.asin(max(-1.0, min(1.0, float(down[2])))),
-            math.atan2(float(down[0]), float(down[1])), down)
+            math.atan2(float(down[0]), float(down[1])) + 0.0, down)   # + 0.0: no "-0.0"
 
 
 def _plausible(plane: Tensor, f: float, baseline: float, s: FloorSettings) -> str | None:
@@ -409,8 +407,7 @@ def _refine(left: Tensor, right: Tensor, plane: Tensor, cfg: Config, cx: float, 
     at = plane[0] * (u - cx) + plane[1] * (v - cy) + plane[2]
     warped, inside = _warp_right(right, at - s.refine_offset_px)
     near = cfg.replace(**{"matching.scale_with_width": False,
-                          "matching.d_max": int(math.ceil(2 * s.refine_offset_px)) + 2,
-                          **({"matching.sad_window": s.refine_window} if s.refine_window else {})})
+                          "matching.d_max": int(math.ceil(2 * s.refine_offset_px)) + 2})
     med, ok = median_disparity(*_disparities(left, warped, near))
     resid = med - s.refine_offset_px
     ok &= inside & (at > s.refine_offset_px)
