@@ -342,3 +342,26 @@ class TestRawCalibration:
         (d / "calib.yaml").write_text(yaml.safe_dump(raw_yaml(**change)))
         with pytest.raises(DatasetError, match=re.escape(str(d / "calib.yaml")) + ": " + message):
             read_dataset(d)
+
+
+def test_evaluate_a_run_of_a_frame_range(tmp_path):
+    """``evaluate`` opens the dataset with the range a result was tracked with (``summary.json``'s
+    ``input``), so it compares the tracks with the truth of those frames."""
+    from torchtrack.cli import batch_track as bt
+    from torchtrack.cli import evaluate as ev
+    data = tmp_path / "data"
+    data.mkdir()
+    shutil.copytree(bt.demo_dataset(tmp_path / "cache", size=(160, 120), frames=9, progress=False), data / "demo")
+    out = tmp_path / "out"
+    args = ["--quiet", "--set", "candidates.max_candidates=4"]
+    assert bt.main([str(data), "--out", str(out), "--start", "1", "--step", "2", *args]) == 0
+    summary = yaml.safe_load((out / "demo/summary.json").read_text())
+    assert summary["input"]["start"] == 1 and summary["input"]["step"] == 2 and summary["frames"]["total"] == 4
+    assert ev.main([str(out), "--data", str(data), "--json", str(tmp_path / "e.json"), "--quiet"]) == 0
+    figures = yaml.safe_load((tmp_path / "e.json").read_text())["sequences"]["demo"]
+    # Recomputed here: frame t of the results is the folder's frame 1 + 2 t.
+    from torchtrack.cli.outputs import read_tracks
+    frames, states = read_tracks(out / "demo/tracks.csv").reported(1)
+    truth = read_dataset(data / "demo").truth_states()[1][1 + 2 * frames]
+    rmse = float(np.sqrt((np.linalg.norm(states[:, 3:6] - truth[:, 3:6], axis=1) ** 2).mean()))
+    assert figures["frames"] == 3 and figures["rmse_m"] == pytest.approx(rmse, rel=1e-6)

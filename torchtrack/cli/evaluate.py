@@ -34,6 +34,7 @@ from tqdm import tqdm
 
 from torchtrack.cli import run_tool
 from torchtrack.cli.batch_track import MOTION_TARGET, SUMMARY, output_names, source_differs
+from torchtrack.cli.inputs import as_recorded
 from torchtrack.cli.eval_scenarios import VARIANTS
 from torchtrack.cli.outputs import TracksError, atomic_write_json, atomic_write_text, read_json, read_tracks
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
@@ -151,6 +152,7 @@ def match_sequences(results: dict[str, Result], datasets: dict[str, Sequence],
     for n, seq in datasets.items():
         summary = results[n].summary
         try:
+            seq = datasets[n] = as_recorded(seq, summary)   # the layout and frame range it was tracked with
             why = source_differs(summary.get("source"), seq, summary)
         except DatasetError as e:
             raise EvaluationError(str(e)) from None

@@ -4,7 +4,8 @@
 a parser; :func:`open_dataset` opens a dataset folder with them (``torchtrack.io.read_dataset``
 and ``Sequence.select``); :func:`estimate_floor` gives a sequence whose ``calib.yaml`` has no
 camera pose the pose of the floor seen in its first frames (``torchtrack.floor``),
-:func:`floor_lines` says what was found and :func:`floor_warnings` what it warns of.
+:func:`floor_lines` says what was found and :func:`floor_warnings` what it warns of;
+:func:`as_recorded` opens a dataset as the run of a ``summary.json`` did (``evaluate``).
 """
 from __future__ import annotations
 
@@ -17,8 +18,8 @@ from torchtrack.config import Config
 from torchtrack.io import Sequence, read_dataset
 from torchtrack.io.sources import STEREO_LAYOUTS
 
-__all__ = ["InputOptions", "add_input_options", "open_dataset", "estimate_floor", "floor_warnings", "floor_lines",
-           "ROLL_WARNING_DEG"]
+__all__ = ["InputOptions", "add_input_options", "open_dataset", "as_recorded", "estimate_floor", "floor_warnings",
+           "floor_lines", "ROLL_WARNING_DEG"]
 
 #: Above this estimated roll (degrees) the summary and the console warn that the shape observations,
 #: measured along image rows, may lose accuracy: a roll of 5 degrees was measured harmless on cross
@@ -70,6 +71,21 @@ def open_dataset(path: Path, options: InputOptions) -> Sequence:
     if (options.start, options.stop, options.step) == (0, None, 1):
         return seq
     return seq.select(options.start, options.stop, options.step)
+
+
+def as_recorded(seq: Sequence, summary: dict) -> Sequence:
+    """``seq`` opened as the run that wrote ``summary`` (``summary.json``) opened it: the same
+    stereo layout and frame range (``input``), so that its frames and truth are the ones tracked."""
+    recorded = summary.get("input") if isinstance(summary, dict) else None
+    if not isinstance(recorded, dict):
+        return seq
+    layout = recorded.get("layout")
+    if layout in STEREO_LAYOUTS and seq.describe()["input"]["layout"] != layout:
+        seq = read_dataset(seq.path, stereo_layout=layout)
+    start, stop, step = (recorded.get(k) for k in ("start", "stop", "step"))
+    if isinstance(start, int) and isinstance(step, int) and (start, stop, step) != (0, seq.num_frames, 1):
+        seq = seq.select(start, stop, step)
+    return seq
 
 
 def estimate_floor(seq: Sequence, cfg: Config, device=None) -> Sequence:
