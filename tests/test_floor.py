@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -105,17 +106,22 @@ def test_rendered_scene(cross):
     assert est.frames == 10
 
 
-def test_no_floor_in_view(tmp_path):
+def test_no_floor_in_view(tmp_path, capsys):
     """A camera 1.2 m high facing a wall 1.6 m away sees no floor: the sequence is refused, with the
-    reason and the calib.yaml keys that give the pose instead."""
+    reason and the calib.yaml keys that give the pose instead; batch_track fails it alone."""
     scenario = load_scenario("demo", frames=4, overrides=["room.wall_z=1.6", "camera.tilt_deg=0"])
     frames = [to_dataset_frame(f) for f in iter_frames(scenario)]
     s = scenario.scene
     d = write_dataset(tmp_path / "wall", frames, Calibration(s.f, s.cx, s.cy, s.baseline))
-    seq = read_dataset(d)
-    with pytest.raises(DatasetError, match=r"calib\.yaml: no floor found in frames 0-3: .*camera_height .*"
-                                           r"camera_tilt_deg .*or Q_cw"):
-        seq.estimate_floor(Config())
+    message = r"calib\.yaml: no floor found in frames 0-3: .*camera_height .*camera_tilt_deg .*or Q_cw"
+    with pytest.raises(DatasetError, match=message):
+        read_dataset(d).estimate_floor(Config())
+    given = write_dataset(tmp_path / "given", frames, calibration(scenario))
+    assert main([str(d), str(given), "--out", str(tmp_path / "out"), "--quiet"]) == 1
+    failures = json.loads((tmp_path / "out/failures.json").read_text())["failures"]
+    assert [f["sequence"] for f in failures] == ["wall"] and re.search(message, failures[0]["error"])
+    assert "FAILED wall:" in capsys.readouterr().err
+    assert (tmp_path / "out/given/summary.json").is_file() and not (tmp_path / "out/wall").exists()
 
 
 def test_real_pair_without_floor(data_root):

@@ -929,7 +929,7 @@ def _plan_jobs(sequences: list[Sequence], cfg: Config, opts: Options, failed) ->
     return jobs, skipped
 
 
-def _estimate_floors(jobs: list[Job], cfg: Config, device: torch.device, opts: Options, failed) -> list[Job]:
+def _estimate_floors(jobs: list[Job], cfg: Config, device: torch.device, failed) -> list[Job]:
     """The jobs, each sequence without a camera pose given the floor's (``cli.inputs.estimate_floor``,
     in this process: on the CPU where ``device`` is a GPU it does not have); one where no floor is
     found goes to ``failed``."""
@@ -938,9 +938,10 @@ def _estimate_floors(jobs: list[Job], cfg: Config, device: torch.device, opts: O
     for j in jobs:
         try:
             j.seq = estimate_floor(j.seq, cfg, here)
-        except DatasetError as e:
-            failed({"sequence": j.name, "path": str(j.seq.path), "type": "DatasetError", "frame": None,
-                    "status": "failed", "error": str(e)})
+        except Exception as e:  # a corrupt frame, no floor in view, ...: that sequence fails, not the run
+            failed({"sequence": j.name, "path": str(j.seq.path), "type": type(e).__name__, "frame": None,
+                    "status": "failed", "error": str(e) if isinstance(e, DatasetError) else
+                    f"{j.seq.path}: the floor could not be estimated: {type(e).__name__}: {e}"})
             continue
         if j.seq.floor is not None:
             tqdm.write(floor_lines(j.seq, j.name))
@@ -1083,7 +1084,7 @@ def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Optio
         tqdm.write(f"FAILED {entry['sequence']}: {entry['error']}", file=sys.stderr)
 
     jobs, skipped = _plan_jobs(_read_sequences(paths, failed, opts.inputs), cfg, opts, failed)
-    jobs = _estimate_floors(jobs, cfg, device, opts, failed)
+    jobs = _estimate_floors(jobs, cfg, device, failed)
     if skipped and opts.progress:
         tqdm.write(f"skipped {len(skipped)} sequence(s) already finished in {opts.out} (--force redoes them)")
     _check_memory(jobs, cfg, device, opts.batch_size)
