@@ -6,7 +6,7 @@ from video are not those of the PNG run; what the codec's loss explains is measu
 the PNG frames with Gaussian noise of 3 grey levels added (a loss of the same size, but no
 codec). The slow test asks each video's track to stay as near the PNG run as that one does
 (within 1.3 times), which a pair whose frames are one off fails (measured on ``cross``:
-video 1.9 cm RMS from the PNG run, noise 2.2 cm, one frame off 3.6 cm), and a pair with left
+videos 1.9-2.0 cm RMS from the PNG run, noise 1.8 cm, one frame off 3.6 cm), and a pair with left
 and right swapped does not start. That a video decodes to its own frames and to no neighbour is
 checked frame by frame in ``tests/test_inputs.py``.
 """
@@ -57,7 +57,9 @@ def track(paths, out):
 
 
 def rms_apart(a, b) -> float:
-    return float(np.sqrt((np.linalg.norm(a[1][:, 3:6] - b[1][:, 3:6], axis=1) ** 2).mean()))
+    """RMS distance of the torso centres of two runs' reported tracks (``track``'s values)."""
+    (_, (_, sa)), (_, (_, sb)) = a, b
+    return float(np.sqrt((np.linalg.norm(sa[:, 3:6] - sb[:, 3:6], axis=1) ** 2).mean()))
 
 
 def test_short_clip(tmp_path):
@@ -89,6 +91,7 @@ def test_cross_as_video(tmp_path):
     paths = write_variants(tmp_path, scenario, kinds)
     tracks = track(list(paths.values()), tmp_path / "out")
     tolerance = 1.3 * rms_apart(tracks["noisy"], tracks["png"])
+    print({k: round(100 * rms_apart(tracks[k], tracks["png"]), 2) for k in kinds if tracks[k][1]}, "cm")
     for kind in ("side_by_side", "pair", "top_bottom"):
         assert tracks[kind][0]["outcome"] == "tracked"
         assert rms_apart(tracks[kind], tracks["png"]) <= tolerance, (kind, rms_apart(tracks[kind], tracks["png"]))
