@@ -41,23 +41,15 @@ class InputOptions:
         return cls(args.start, args.stop, args.step, args.stereo_layout)
 
 
-def _count(text: str, least: int) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if n < least:
-        raise argparse.ArgumentTypeError(f"must be >= {least}, got {n}")
-    return n
-
-
 def add_input_options(ap: argparse.ArgumentParser) -> None:
     """The frame range and stereo layout options (see :class:`InputOptions`)."""
-    ap.add_argument("--start", type=lambda t: _count(t, 0), default=0, metavar="N",
+    from torchtrack.cli.batch_track import _at_least  # the tool's own integer type (it imports this module)
+
+    ap.add_argument("--start", type=_at_least(0), default=0, metavar="N",
                     help="first frame of each sequence to track (default 0); init.yaml's boxes are then in frame N")
-    ap.add_argument("--stop", type=lambda t: _count(t, 1), metavar="N",
+    ap.add_argument("--stop", type=_at_least(1), metavar="N",
                     help="track the frames before frame N only (default: to the end)")
-    ap.add_argument("--step", type=lambda t: _count(t, 1), default=1, metavar="K",
+    ap.add_argument("--step", type=_at_least(1), default=1, metavar="K",
                     help="track every K-th frame (default 1)")
     ap.add_argument("--stereo-layout", choices=STEREO_LAYOUTS,
                     help="how a stereo.* video holds the pair when its calib.yaml has no stereo_layout key "
