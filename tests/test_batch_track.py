@@ -243,6 +243,21 @@ def test_tracker_error_is_reported(tmp_path, demo, monkeypatch):
     assert not (out / demo.name).exists() and _partials(out) == []
 
 
+def test_corrupt_frame_then_tracker_error_in_the_same_batch(tmp_path, demo, monkeypatch):
+    """A sequence fails on its own corrupt frame 1, then the tracker raises on frame 2 of the same
+    batch: the first failure is kept in failures.json (and the exit code) beside the batch's retry."""
+    data = _layout(tmp_path / "data", demo, names=("bad", "seq_a"), no_init=())
+    png = data / "bad" / "left" / "000001.png"
+    png.write_bytes(png.read_bytes()[:64])
+    out = tmp_path / "out"
+    _failing_update(monkeypatch, RuntimeError("boom"), at_call=3)  # frame 2 of the batch of two
+    assert bt.main([str(data), "--out", str(out), *FAST]) == 1
+    (failure,) = json.loads((out / "failures.json").read_text())["failures"]
+    assert failure["sequence"] == "bad" and failure["frame"] == 1 and "corrupt" in failure["error"]
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["seq_a"]   # tracked again alone
+    assert _partials(out) == []
+
+
 def test_demo_without_arguments(tmp_path, cache, demo, monkeypatch, capsys):
     monkeypatch.setenv("TORCHTRACK_CACHE", str(cache))
     monkeypatch.chdir(tmp_path)

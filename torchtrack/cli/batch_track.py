@@ -629,11 +629,12 @@ def _finish(job: Job, cfg: Config, device: torch.device, opts: Options, timing: 
 
 
 class BatchFailed(Exception):
-    """The tracker raised while running a batch; ``unfinished`` are the jobs it took down."""
+    """The tracker raised while running a batch; ``unfinished`` are the jobs it took down,
+    ``failures`` those of its sequences that had failed on their own before (a corrupt frame)."""
 
-    def __init__(self, error: BaseException, frame: int, unfinished: list[Job]):
+    def __init__(self, error: BaseException, frame: int, unfinished: list[Job], failures: list[dict[str, Any]]):
         super().__init__(str(error))
-        self.error, self.frame, self.unfinished = error, frame, unfinished
+        self.error, self.frame, self.unfinished, self.failures = error, frame, unfinished, failures
 
 
 def _failure(job: Job, error: BaseException, frame: int | None = None) -> dict[str, Any]:
@@ -744,7 +745,7 @@ def track_batch(jobs: list[Job], cfg: Config, device: torch.device, opts: Option
             timing["write_s"] += time.perf_counter() - t0
             _finish_ended(jobs, step.t, cams, cfg, device, opts, timing, fail, report)
     except TrackingError as e:  # the tracker is at fault, not one sequence's data
-        raise BatchFailed(e.cause, e.frame, [j for j in jobs if not j.done and not j.failed]) from e.cause
+        raise BatchFailed(e.cause, e.frame, [j for j in jobs if not j.done and not j.failed], failures) from e.cause
     finally:
         bar.close()
         for j in jobs:
@@ -959,6 +960,7 @@ def track_isolating(batch: list[Job], cfg: Config, device: torch.device, opts: O
     try:
         failures.extend(track_batch(batch, cfg, device, opts, report, frames))
     except BatchFailed as e:
+        failures.extend(e.failures)
         if len(batch) == 1:
             failures.append(_failure(batch[0], e.error, e.frame))
             report(failures[-1])
@@ -968,6 +970,7 @@ def track_isolating(batch: list[Job], cfg: Config, device: torch.device, opts: O
             try:
                 failures.extend(track_batch([single], cfg, device, opts, report, frames))
             except BatchFailed as e1:
+                failures.extend(e1.failures)
                 failures.append(_failure(single, e1.error, e1.frame))
                 report(failures[-1])
 
