@@ -8,9 +8,25 @@ PYTEST_ARGS ?=
 
 setup: $(VENV)/.installed
 
+# One OpenCV wheel (docs/design.md, "OpenCV"): the contrib build, the one whose cv2 has HOG's
+# people detector in OpenCV 5. The other cv2 wheels write the same cv2/ folder, so one left in
+# the venv (from before, or pulled in by hand) is removed and the contrib build's files restored.
+OPENCV := opencv-contrib-python-headless
+OPENCV_OTHERS := opencv-python-headless opencv-python opencv-contrib-python
+PIP := $(PY) -m pip --disable-pip-version-check
+
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	$(PIP) install --quiet -e '.[test]'
+	@others=$$($(PIP) show $(OPENCV_OTHERS) 2>/dev/null | sed -n 's/^Name: //p'); \
+	if [ -n "$$others" ]; then \
+	  echo "removing" $$others "(they share cv2/ with $(OPENCV)) and reinstalling $(OPENCV)"; \
+	  version=$$($(PIP) show $(OPENCV) | sed -n 's/^Version: //p'); \
+	  $(PIP) uninstall --quiet --yes $$others || exit 1; \
+	  $(PIP) install --quiet --force-reinstall --no-deps "$(OPENCV)==$$version" || exit 1; \
+	fi
+	@$(PY) -c "import cv2; cv2.HOGDescriptor.getDefaultPeopleDetector()" || \
+	  { echo "cv2 has no HOG people detector: $(OPENCV) is not installed correctly in $(VENV)"; exit 1; }
 	touch $@
 
 demo: setup

@@ -39,6 +39,7 @@ __all__ = [
     "ShapeConfig",
     "CandidateConfig",
     "InitConfig",
+    "DetectConfig",
     "load_config",
     "config_to_dict",
     "resolve_device",
@@ -247,6 +248,26 @@ class InitConfig:
 
 
 @dataclass(frozen=True)
+class DetectConfig:
+    """Persons found in the first frames (``init: detect``, :mod:`torchtrack.detection`; not in the paper)."""
+
+    frames: int = _f(3, lo=1, hi=1000, doc="the first frames HOG searches for upright persons")
+    min_height: float = _f(0.2, lo=0, hi=1, lo_open=True,
+                           doc="the smallest person HOG finds, as a share of the image height (sets the "
+                               "upscaling: 2x for 240 rows)")
+    hit_threshold: float = _f(-0.5, doc="HOG's SVM margin over which a window proposes a person (lower: more "
+                                        "proposals for the stereo check)")
+    floor_clearance: float = _f(0.1, lo=0, doc="m; points lower above the floor are floor, not person")
+    depth_tol: float = _f(0.4, lo=0, lo_open=True, doc="m; the person is the pixels within this depth of the "
+                                                       "proposal's dominant depth, connected to its torso")
+    lowest_max: float = _f(0.5, lo=0, hi=1, doc="a standing person's lowest point seen is at most this share of "
+                                                "the head-top height above the floor (seen down to the hips: legs "
+                                                "without texture have no disparity)")
+    width_min: float = _f(0.2, lo=0, doc="m; narrowest person")
+    width_max: float = _f(1.2, lo=0, lo_open=True, doc="m; widest person (arms and legs spread)")
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration; sections as in docs/method.md."""
 
@@ -259,6 +280,7 @@ class Config:
     shape: ShapeConfig = field(default_factory=ShapeConfig)
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     init: InitConfig = field(default_factory=InitConfig)
+    detect: DetectConfig = field(default_factory=DetectConfig)
 
     def replace(self, **dotted: Any) -> "Config":
         """A copy with dotted keys replaced, validated: ``cfg.replace(**{"ekf.acc_rot": 0.02})``."""
@@ -390,6 +412,9 @@ def _check_section(obj: Any, prefix: str) -> None:
     if isinstance(obj, InitConfig) and obj.stature_min > obj.stature_max:
         raise ConfigError(f"config key '{prefix}stature_min' ({obj.stature_min}) must not exceed "
                           f"'{prefix}stature_max' ({obj.stature_max})")
+    if isinstance(obj, DetectConfig) and obj.width_min > obj.width_max:
+        raise ConfigError(f"config key '{prefix}width_min' ({obj.width_min}) must not exceed "
+                          f"'{prefix}width_max' ({obj.width_max})")
     if isinstance(obj, StateConfig) and not obj.free:
         raise ConfigError(f"config key '{prefix}free' must name at least one component")
 

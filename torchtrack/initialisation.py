@@ -91,7 +91,7 @@ from torchtrack.shape import measure_shoulder, measure_vertex
 from torchtrack.window import image_boxes
 
 __all__ = ["Initialisation", "FirstFrame", "MAX_SOLUTIONS", "initialise", "first_frame", "body_scale",
-           "heading_solutions", "initial_covariance"]
+           "heading_solutions", "initial_covariance", "shows_motion", "depth_mode", "connected_to", "first_row"]
 
 MAX_SOLUTIONS = 4
 _BISECTION_STEPS = 30
@@ -187,7 +187,7 @@ def initial_covariance(cfg: Config, dtype=torch.float32, device=None) -> Tensor:
     return torch.diag(torch.tensor(pose + rate, dtype=dtype, device=device) ** 2)
 
 
-def _depth_mode(disp: Tensor, mask: Tensor, width: float, depth_estimate: str) -> Tensor:
+def depth_mode(disp: Tensor, mask: Tensor, width: float, depth_estimate: str) -> Tensor:
     """``Z_m (B,)`` of the disparities ``disp (B, P)`` selected by ``mask (B, P)``."""
     w = mask.to(disp.dtype)
     mean = (disp * w).sum(-1) / w.sum(-1).clamp_min(1)
@@ -210,7 +210,7 @@ def _depth_mode(disp: Tensor, mask: Tensor, width: float, depth_estimate: str) -
     return (disp * wn).sum(-1) / wn.sum(-1).clamp_min(1)
 
 
-def _connected_to(seed: Tensor, allowed: Tensor, check_every: int = 8) -> Tensor:
+def connected_to(seed: Tensor, allowed: Tensor, check_every: int = 8) -> Tensor:
     """Pixels of ``allowed (B, H, W)`` 8-connected within ``allowed`` to a pixel of ``seed``.
 
     Grown by 3x3 dilations until nothing changes (checked every ``check_every`` steps).
@@ -218,7 +218,7 @@ def _connected_to(seed: Tensor, allowed: Tensor, check_every: int = 8) -> Tensor
     Example:
         >>> m = torch.tensor([[[1, 1, 0, 1], [0, 1, 0, 1]]], dtype=torch.bool)
         >>> s = torch.zeros_like(m); s[0, 0, 0] = True
-        >>> _connected_to(s, m).int().tolist()
+        >>> connected_to(s, m).int().tolist()
         [[[1, 1, 0, 0], [0, 1, 0, 0]]]
     """
     cur = seed & allowed
@@ -232,7 +232,7 @@ def _connected_to(seed: Tensor, allowed: Tensor, check_every: int = 8) -> Tensor
     return cur
 
 
-def _first_row(mask: Tensor, n_top: int) -> tuple[Tensor, Tensor]:
+def first_row(mask: Tensor, n_top: int) -> tuple[Tensor, Tensor]:
     """Uppermost row ``(B,)`` of ``mask (B, H, W)`` with more than ``n_top`` pixels, and whether one exists."""
     enough = mask.sum(-1) > n_top
     return enough.to(torch.uint8).argmax(-1), enough.any(-1)
@@ -504,6 +504,30 @@ def initialise(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp
     return Initialisation(state, alive, s_0, ok, scale)
 
 
+def _moving(flow: Tensor, flow_valid: Tensor, ic: InitConfig) -> Tensor:
+    """``(B, H, W)`` bool: the pixels whose valid flow exceeds ``init_flow``."""
+    return flow_valid & (flow.norm(dim=-1) > ic.init_flow)
+
+
+def _enough_motion(moving: Tensor, ic: InitConfig) -> Tensor:
+    """``(B,)`` bool: at least ``min_pixels`` of ``moving (B, H, W)``."""
+    return moving.sum((-2, -1)) >= ic.min_pixels
+
+
+def shows_motion(flow: Tensor, flow_valid: Tensor, cfg: Config) -> Tensor:
+    """``(B,)`` bool: the first frame pair has motion to start a target from (step 1, no rectangle).
+
+    The rule by which :func:`initialise` raises "shows no motion" for a target without a
+    rectangle, for the tools to decide before tracking how a sequence starts.
+
+    Example:
+        >>> flow = torch.zeros(2, 8, 8, 2); flow[0, :4, :6, 0] = 2.0      # 24 moving pixels, none
+        >>> shows_motion(flow, torch.ones(2, 8, 8, dtype=torch.bool), Config()).tolist()
+        [True, False]
+    """
+    return _enough_motion(_moving(flow, flow_valid, cfg.init), cfg.init)
+
+
 def _moving_region(flow: Tensor, flow_valid: Tensor, disp_valid: Tensor, boxes: Tensor | None, given: Tensor,
                    ic: InitConfig) -> tuple[Tensor, Tensor, Tensor | None, Tensor, Tensor, Tensor, Tensor]:
     """Step 1, ``S_v``: pixel grids ``v_img, u_img``, the box centres, moving pixels, ``static``, ``rect``, ``s_v``."""
@@ -520,8 +544,8 @@ def _moving_region(flow: Tensor, flow_valid: Tensor, disp_valid: Tensor, boxes: 
         centre = ((u_img - 0.5 * (bx[:, 0] + bx[:, 2])).abs() <= 0.25 * (bx[:, 2] - bx[:, 0])) & \
                  ((v_img - 0.5 * (bx[:, 1] + bx[:, 3])).abs() <= 0.25 * (bx[:, 3] - bx[:, 1]))
         in_box = in_box | ~given[:, None, None]
-    moving = flow_valid & (flow.norm(dim=-1) > ic.init_flow) & in_box
-    static = moving.sum((-2, -1)) < ic.min_pixels
+    moving = _moving(flow, flow_valid, ic) & in_box
+    static = ~_enough_motion(moving, ic)
     rect = given[:, None, None]
     s_v = torch.where(rect, in_box & disp_valid, moving)
     return v_img, u_img, centre, moving, static, rect, s_v
@@ -571,15 +595,15 @@ def first_frame(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, dis
     with_disp = (s_v & disp_valid).reshape(B, -1)
     source = with_disp if boxes is None else torch.where(rect, s_v & (centre | moving), s_v).reshape(B, -1)
     source = source & with_disp
-    z_m = _depth_mode(disp.reshape(B, -1), source, ic.init_disp, ic.depth_estimate)
+    z_m = depth_mode(disp.reshape(B, -1), source, ic.init_disp, ic.depth_estimate)
     s_0 = s_v & disp_valid & ((disp - z_m[:, None, None]).abs() < ic.init_disp)
     if boxes is not None:   # the depth layer's part connected to the rectangle's centre
-        s_0 = torch.where(rect, _connected_to(s_0 & centre, s_0), s_0)
+        s_0 = torch.where(rect, connected_to(s_0 & centre, s_0), s_0)
     depth_ok = with_disp.any(-1) & (z_m > 0)
     z_s = fb / torch.where(depth_ok, z_m, torch.ones_like(z_m))          # visible-surface depth
 
     # Vertex row and head column of S_0.
-    top, top_ok = _first_row(s_0, cfg.shape.n_top)
+    top, top_ok = first_row(s_0, cfg.shape.n_top)
     topf = top.to(dtype)
     head_px = f * model.head_h / z_s
     rows = v_img.expand(B, H, W)

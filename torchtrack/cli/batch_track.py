@@ -6,10 +6,12 @@
 
 Sequences (``docs/dataset.md`` layout) are grouped by image size and tracked
 ``--batch-size`` at a time: the matching of a frame is computed once per
-sequence and shared by its targets (one per rectangle of ``init.yaml``, or one
-initialised from motion without it). Each sequence gets ``OUT/<name>/`` with
-``tracks.csv`` and ``summary.json`` (and the pictures asked for), written into a
-hidden temporary folder and renamed when complete, so a folder there is always
+sequence and shared by its targets (one per rectangle of ``init.yaml``, one
+initialised from motion without it, or the persons found in the first frames
+with ``init: detect`` or where there is no motion: :mod:`torchtrack.cli.starts`).
+Each sequence gets ``OUT/<name>/`` with ``tracks.csv`` and ``summary.json`` (and
+the pictures asked for), written into a hidden temporary folder and renamed when
+complete, so a folder there is always
 a finished result. A rerun skips finished sequences (``--force`` redoes them);
 a bad sequence is reported on the console and in ``OUT/failures.json`` while the
 others go on. Each target is tracked, lost at a frame, or failed to start
@@ -40,6 +42,7 @@ from tqdm import tqdm
 
 import torchtrack
 from torchtrack.cli import run_tool
+from torchtrack.cli.starts import MOTION_TARGET, Start, given_start, settle_starts
 from torchtrack.cli.outputs import (TracksWriter, atomic_write_json, flag_counts, free_names, read_json)
 from torchtrack.cli.status import FAILED_TO_START, LOST, TRACKED, LossMonitor, TargetStatus, worst
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
@@ -53,7 +56,6 @@ __all__ = ["main", "build_parser", "demo_dataset", "default_cache", "lock_output
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_LOST, EXIT_NOT_STARTED, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 LOCK = ".torchtrack.lock"
-MOTION_TARGET = 0  # target id of a sequence without init.yaml (initialised from motion)
 DEMO_SCENARIO = "demo"
 SUMMARY = "summary.json"
 FAILURES = "failures.json"
@@ -407,6 +409,7 @@ class Job:
     frames: int                      # frames used (after --frames)
     targets: list[int]
     boxes: list[tuple | None]
+    start: Start
     tmp: Path | None = None
     writer: TracksWriter | None = None
     out_frames: list[int] = field(default_factory=list)
@@ -429,14 +432,27 @@ class Job:
         return [self.targets[i] for i in (self.shown or [])]
 
 
-def _make_job(seq: Sequence, name: str, opts: Options) -> Job:
+def _make_job(seq: Sequence, name: str, opts: Options, start: Start | None = None) -> Job:
+    """A job of ``seq``; without ``start`` (and without rectangles in ``init.yaml``) a target from
+    motion until :func:`_settle_starts` says how the sequence starts."""
     frames = seq.num_frames if opts.frames is None else min(opts.frames, seq.num_frames)
-    if seq.init:
-        targets = sorted(seq.init)
-        boxes = [seq.init[i] for i in targets]
-    else:
-        targets, boxes = [MOTION_TARGET], [None]
-    return Job(seq, name, opts.out / name, frames, targets, boxes)
+    start = start or given_start(seq) or Start("motion", [MOTION_TARGET], [None])
+    return Job(seq, name, opts.out / name, frames, start.targets, start.boxes, start)
+
+
+def _settle_starts(jobs: list[Job], cfg: Config, device: torch.device, opts: Options, failed) -> list[Job]:
+    """The jobs with their targets (motion, or the persons found); a sequence with none goes to ``failed``."""
+    if opts.progress and any(given_start(j.seq) is None for j in jobs):
+        tqdm.write("checking for motion, and finding the persons where there is none (init: detect)")
+    out = []
+    for j, start in zip(jobs, settle_starts([j.seq for j in jobs], [j.frames for j in jobs], cfg, device,
+                                            opts.batch_size)):
+        if isinstance(start, Exception):
+            failed({"sequence": j.name, "path": str(j.seq.path), "type": type(start).__name__, "frame": None,
+                    "status": "failed", "error": str(start)})
+        else:
+            out.append(_make_job(j.seq, j.name, opts, start))
+    return out
 
 
 def _open(job: Job, opts: Options, cfg: Config) -> None:
@@ -545,9 +561,10 @@ def _finish(job: Job, cfg: Config, device: torch.device, opts: Options, timing: 
         "size": [w, h],
         "frames": {"total": job.seq.num_frames, "used": job.frames, "rows": rows,
                    "first_row": job.out_frames[0] if rows else None},
-        "targets": [{"id": tid, "init": "motion" if box is None else "box",
-                     "box": None if box is None else list(box), **st.to_dict(), **_target_size(job, i, cfg)}
+        "targets": [{"id": tid, "init": job.start.how, "box": None if box is None else list(box),
+                     **st.to_dict(), **_target_size(job, i, cfg), **_detected(job, i)}
                     for i, (tid, box, st) in enumerate(zip(job.targets, job.boxes, job.statuses))],
+        **({"detection": job.start.detection} if job.start.detection is not None else {}),
         "candidate_slots": cfg.candidates.max_candidates,
         "covariance_columns": ["var_" + n for n in free_names(cfg.state.free)],
         "config": config_to_dict(cfg),
@@ -599,6 +616,11 @@ def _target_size(job: Job, i: int, cfg: Config) -> dict[str, Any]:
         return {"scale": None, "stature_m": None}
     s = job.sizes[i]
     return {"scale": round(s, 4), "stature_m": round(s * cfg.model.stature, 3)}
+
+
+def _detected(job: Job, i: int) -> dict[str, Any]:
+    """summary.json's record of how target ``i`` was found (only for the persons found)."""
+    return {"detection": job.start.persons[i].to_dict()} if job.start.persons else {}
 
 
 def _first_frame(job: Job, out_alive: np.ndarray, sizes: np.ndarray) -> None:
@@ -872,7 +894,7 @@ def _run_batches(jobs: list[Job], cfg: Config, device: torch.device, opts: Optio
                     report(failures[-1])
                     continue
                 for j in e.unfinished:  # again one by one, so that only the sequence at fault fails
-                    single = _make_job(j.seq, j.name, opts)
+                    single = _make_job(j.seq, j.name, opts, j.start)
                     try:
                         failures.extend(track_batch([single], cfg, device, opts, report))
                     except BatchFailed as e1:
@@ -966,6 +988,7 @@ def _track_all(paths: list[Path], cfg: Config, device: torch.device, opts: Optio
     jobs, skipped = _plan_jobs(_read_sequences(paths, failed), cfg, opts, failed)
     if skipped and opts.progress:
         tqdm.write(f"skipped {len(skipped)} sequence(s) already finished in {opts.out} (--force redoes them)")
+    jobs = _settle_starts(jobs, cfg, device, opts, failed)
     _check_memory(jobs, cfg, device, opts.batch_size)
 
     seq_bar = tqdm(total=len(jobs), unit="seq", desc="sequences", disable=not opts.progress, dynamic_ncols=True)

@@ -93,10 +93,16 @@ def is_dataset_folder(path: str | os.PathLike) -> bool:
     return (path / "left").is_dir() or (path / "right").is_dir()
 
 
-def _read_init(path: Path, size: tuple[int, int]) -> dict[int, tuple]:
+def _read_init(path: Path, size: tuple[int, int]) -> tuple[dict[int, tuple], bool]:
+    """``init.yaml``: the targets' boxes, and whether it asks for the persons to be found (``init: detect``)."""
     data = _load_yaml(path)
+    if isinstance(data, dict) and "init" in data:
+        if data != {"init": "detect"}:
+            raise DatasetError(f"{path}: 'init' takes the value 'detect' alone (the persons found in the first "
+                               f"frames) instead of a 'targets' list, got {data!r}")
+        return {}, True
     if not isinstance(data, dict) or "targets" not in data:
-        raise DatasetError(f"{path}: expected a mapping with a 'targets' list")
+        raise DatasetError(f"{path}: expected a mapping with a 'targets' list, or 'init: detect'")
     unknown = sorted(set(map(str, data)) - {"targets"})
     if unknown:
         raise DatasetError(f"{path}: unknown key(s) {unknown}; the only key is 'targets'")
@@ -104,7 +110,7 @@ def _read_init(path: Path, size: tuple[int, int]) -> dict[int, tuple]:
     if not isinstance(targets, list) or not targets:
         raise DatasetError(f"{path}: 'targets' must be a non-empty list of {{id, box}}")
     return _check_init({_target_id(path, i, t): _target_box(path, i, t)
-                        for i, t in enumerate(targets)}, size, path, len(targets))
+                        for i, t in enumerate(targets)}, size, path, len(targets)), False
 
 
 def _target_id(path: Path, i: int, target: Any) -> int:
@@ -245,7 +251,7 @@ def read_dataset(path: str | os.PathLike) -> Sequence:
         raise DatasetError(f"{calib_path}: {err}") from None
 
     init_path = root / "init.yaml"
-    init = _read_init(init_path, size) if init_path.exists() else {}
+    init, detect = _read_init(init_path, size) if init_path.exists() else ({}, False)
 
     meta_path = root / "meta.yaml"
     meta = {}
@@ -260,7 +266,7 @@ def read_dataset(path: str | os.PathLike) -> Sequence:
     if (root / "gt").is_dir():
         truth_files, states = _read_truth(root, num_frames, size, left)
     return Sequence(root, calib, [left[t] for t in range(num_frames)],
-                    [right[t] for t in range(num_frames)], size, init, meta, truth_files, states)
+                    [right[t] for t in range(num_frames)], size, init, meta, truth_files, states, detect=detect)
 
 
 def find_datasets(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> list[Path]:

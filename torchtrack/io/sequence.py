@@ -56,6 +56,8 @@ class Sequence:
         num_frames: number of stereo frames ``T``.
         size: ``(W, H)`` in pixels.
         init: target id -> ``(x0, y0, x1, y1)`` first-frame box (empty without init.yaml).
+        detect: ``init.yaml`` says ``init: detect``: the targets are the persons found in the
+            first frames (:mod:`torchtrack.detection`; ``init`` is empty).
         meta: the ``meta.yaml`` mapping (empty without it).
         has_truth: whether ``gt/`` is present.
         left_paths, right_paths: the frame files, index ``t``.
@@ -64,13 +66,14 @@ class Sequence:
     def __init__(self, path: Path, calib: Calibration, left_paths: list[Path],
                  right_paths: list[Path], size: tuple[int, int], init: dict[int, tuple],
                  meta: dict, truth_files: dict[str, dict[int, Path]] | None,
-                 states: dict[int, dict[int, np.ndarray]] | None):
+                 states: dict[int, dict[int, np.ndarray]] | None, *, detect: bool = False):
         self.path = path
         self.calib = calib
         self.left_paths = left_paths
         self.right_paths = right_paths
         self.size = size
         self.init = init
+        self.detect = detect
         self.meta = meta
         self._truth_files = truth_files
         self._states = states
@@ -152,7 +155,7 @@ class Sequence:
         """What identifies the sequence's source, as SHA-256 digests (16 hex digits).
 
         ``calib``: the calibration's values (``Calibration.to_dict``, exact floats), so a
-        reformatted ``calib.yaml`` keeps it; ``init``: the targets' boxes; ``frames``: the image
+        reformatted ``calib.yaml`` keeps it; ``init``: the targets' boxes (or ``init: detect``); ``frames``: the image
         size and the names and byte sizes of every ``left/`` and ``right/`` frame (a frame
         rewritten with other content but the same size is not noticed); ``all``: the three.
         """
@@ -166,7 +169,8 @@ class Sequence:
         except OSError as err:
             raise DatasetError(f"{self.path}: cannot read a frame's size ({err})") from None
         parts = {"calib": digest(self.calib.to_dict()),
-                 "init": digest({str(k): list(v) for k, v in sorted(self.init.items())}),
+                 "init": digest({"init": "detect"} if self.detect else
+                                {str(k): list(v) for k, v in sorted(self.init.items())}),
                  "frames": digest({"size": list(self.size), "files": frames})}
         parts["all"] = digest(parts)
         return parts
