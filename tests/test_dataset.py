@@ -445,6 +445,12 @@ BAD = {
                        r"init\.yaml: duplicate target ids"),
     "init short box": (lambda d: (d / "init.yaml").write_text(_init((1, [0, 0, 5]))),
                        r"init\.yaml: targets\[0\]\.box must be"),
+    "init detect misspelt": (lambda d: (d / "init.yaml").write_text("init: detected\n"),
+                             r"init\.yaml: 'init' takes the value 'detect' alone .*, got \{'init': 'detected'\}"),
+    "init detect and targets": (lambda d: (d / "init.yaml").write_text("init: detect\n" + _init((1, [0, 0, 5, 5]))),
+                                r"init\.yaml: 'init' takes the value 'detect' alone \(the persons found"),
+    "init neither": (lambda d: (d / "init.yaml").write_text("boxes: []\n"),
+                     r"init\.yaml: expected a mapping with a 'targets' list, or 'init: detect'"),
     "meta not mapping": (lambda d: (d / "meta.yaml").write_text("- a\n- b\n"),
                          r"meta\.yaml: expected a mapping"),
     "gt no states": (lambda d: _rm(d / "gt/states.csv"), r"gt/states\.csv: missing"),
@@ -536,6 +542,17 @@ def test_e_notation_numbers_in_calib_and_init(good):
     seq = read_dataset(good)
     assert seq.calib == Calibration.from_height_tilt(40.0, 15.5, 11.5, 0.12, 1.3, math.radians(5.0))
     assert seq.init == {1: (2.0, 3.0, 20.0, 22.0)}
+
+
+def test_init_detect(good):
+    """``init: detect``: no boxes, the persons are to be found; the fingerprint tells it from no init.yaml."""
+    (good / "init.yaml").unlink(missing_ok=True)
+    without = read_dataset(good)
+    (good / "init.yaml").write_text("init: detect\n")
+    seq = read_dataset(good)
+    assert (seq.init, seq.detect, without.detect) == ({}, True, False)
+    assert seq.fingerprint()["init"] != without.fingerprint()["init"]
+    assert seq.fingerprint()["frames"] == without.fingerprint()["frames"]
 
 
 def test_8bit_mask_is_read_as_person_ids(good):

@@ -58,7 +58,7 @@ from torch import Tensor
 
 from torchtrack.camera import Camera, back_project, project, transform_points
 from torchtrack.config import Config
-from torchtrack.initialisation import connected_to, depth_mode, first_row
+from torchtrack.initialisation import depth_mode, first_row
 from torchtrack.matching import disparity
 
 __all__ = ["Proposals", "Measurement", "Person", "Detections", "REASONS", "MARGIN", "SAME_PERSON",
@@ -209,6 +209,16 @@ def _world(cam: Camera, uv: Tensor, depth: Tensor) -> Tensor:
     return transform_points(cam.Q_cw.reshape((-1,) + (1,) * (depth.dim() - 1) + (4, 4)), back_project(cam, uv, depth))
 
 
+def _height_at(cam: Camera, uv: Tensor, axis: Tensor) -> Tensor:
+    """``(P, K)`` heights above the floor where the rays of the pixels ``uv (P, K, 2)`` pass (horizontally)
+    nearest to the vertical lines through ``axis (P, 3)`` (world points)."""
+    centre = cam.Q_cw[:, None, :3, 3]                                                          # (P, 1, 3)
+    ray = _world(cam, uv, torch.ones_like(uv[..., 0])) - centre                                 # (P, K, 3)
+    flat = torch.tensor([1.0, 0.0, 1.0], dtype=ray.dtype, device=ray.device)
+    lam = ((axis[:, None] - centre) * ray * flat).sum(-1) / (ray * ray * flat).sum(-1).clamp_min(1e-12)
+    return centre[..., 1] + lam * ray[..., 1]
+
+
 def _row_of(cam: Camera, p_w: Tensor) -> Tensor:
     """``(P,)`` the image row of the world points ``p_w (P, 3)`` (``inf`` behind the camera)."""
     p_c = transform_points(cam.Q_wc, p_w)
@@ -222,6 +232,20 @@ def _window(boxes: Tensor, shares: tuple[tuple[float, float], tuple[float, float
     w, h = b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]
     (c0, c1), (r0, r1) = shares
     return (u >= b[:, 0] + c0 * w) & (u < b[:, 0] + c1 * w) & (v >= b[:, 1] + r0 * h) & (v < b[:, 1] + r1 * h)
+
+
+def _connected(seed: Tensor, allowed: Tensor) -> Tensor:
+    """The pixels of ``allowed (P, h, w)`` 8-connected within it to a pixel of ``seed``
+    (:func:`~torchtrack.initialisation.connected_to`'s region, labelled by OpenCV: a wall that fills a
+    window takes hundreds of dilations)."""
+    import cv2
+
+    out = torch.zeros_like(allowed)
+    for i, (s, a) in enumerate(zip(seed.cpu().numpy(), allowed.cpu().numpy())):
+        _, labels = cv2.connectedComponents(a.astype(np.uint8), connectivity=8)
+        keep = np.unique(labels[s & a])
+        out[i] = torch.from_numpy(np.isin(labels, keep[keep > 0])).to(out.device)
+    return out
 
 
 def _extent(mask: Tensor, n: int) -> tuple[Tensor, Tensor, Tensor]:
@@ -274,18 +298,20 @@ def measure(cam: Camera, disp: Tensor, disp_valid: Tensor, prop: Proposals, cfg:
     w = win.to(dtype)[:, :, None, None]
     search = (u >= w[:, 0]) & (u < w[:, 2]) & (v >= w[:, 1]) & (v < w[:, 3])
     layer = above & search & ((z - z_m[:, None, None]).abs() < dc.depth_tol)
-    person = connected_to(torso & layer, layer)
+    person = _connected(torso & layer, layer)
     y0, y1, rows_ok = _extent(person, _MIN_ROW_PX)
     x0, x1, cols_ok = _extent(person.transpose(-1, -2), _MIN_ROW_PX)
     y0, y1, x0, x1 = (c.to(dtype) + o for c, o in ((y0, y_lo), (y1, y_lo), (x0, x_lo), (x1, x_lo)))
     found = rows_ok & cols_ok & torso.flatten(1).any(-1)
-    # A standing person's feet are on the floor: the box reaches down to the floor below the
-    # person's lowest point seen (legs without texture have no disparity; the floor clearance).
+    # The person's vertical axis: through the box's middle at the dominant depth. The heights of the
+    # top and bottom rows are where their rays pass it (a tilted camera sees a standing person's head
+    # nearer than the feet); the feet stand on the floor there, and the box reaches down to that row
+    # (legs without texture have no disparity; the floor clearance).
     centre = 0.5 * (x0 + x1)
-    ends = torch.stack([torch.stack([centre, y0], -1), torch.stack([centre, y1], -1)], 1)     # (P, 2, 2)
-    p_w = _world(cam, ends, z_m[:, None].expand(P, 2))                                          # (P, 2, 3)
-    top, bottom = p_w[..., 1].unbind(-1)
-    floor_row = _row_of(cam, p_w[:, 1] * torch.tensor([1.0, 0.0, 1.0], dtype=dtype, device=dev))
+    axis = _world(cam, torch.stack([centre, 0.5 * (y0 + y1)], -1), z_m)                           # (P, 3)
+    top, bottom = _height_at(cam, torch.stack([torch.stack([centre, y0], -1), torch.stack([centre, y1], -1)], 1),
+                             axis).unbind(-1)
+    floor_row = _row_of(cam, axis * torch.tensor([1.0, 0.0, 1.0], dtype=dtype, device=dev))
     y1 = torch.maximum(y1, torch.where(torch.isfinite(floor_row), floor_row.ceil() - 1, y1))
     # A person stands inside the window; a layer that reaches its top or a side (where that is not
     # the image's edge) is a wall or the floor.
@@ -334,17 +360,14 @@ def box_overlap(a: Tensor, b: Tensor) -> Tensor:
 def _persons(prop: Proposals, m: Measurement, standing: Tensor) -> list[Person]:
     """Step 4: the standing measurements grouped into persons, left to right."""
     idx = standing.nonzero()[:, 0]
-    idx = idx[torch.argsort(-prop.score[idx], stable=True)].tolist()
-    groups: list[list[int]] = []
-    for i in idx:
-        same = [g for g in groups if float(box_overlap(m.box[i:i + 1], m.box[g[0]:g[0] + 1])) >= SAME_PERSON]
-        if same:
-            same[0].append(i)
-        else:
-            groups.append([i])
+    same = box_overlap(m.box[idx], m.box[idx]) >= SAME_PERSON
+    for _ in range(len(idx).bit_length()):   # directly or through others: the transitive closure
+        same = (same.float() @ same.float()) > 0
+    groups = {tuple(row.nonzero()[:, 0].tolist()) for row in same}
     persons = []
     for g in groups:
-        first = min(g, key=lambda i: (int(prop.frame[i]), -float(prop.score[i])))
+        g = [int(idx[i]) for i in g]
+        first = min(g, key=lambda i: (int(prop.frame[i]), -float(m.top[i])))
         persons.append(Person(tuple(float(c) for c in m.box[first].tolist()), int(prop.frame[first]),
                               float(prop.score[first]), float(m.depth[first]), float(m.top[first]),
                               float(m.width[first]), len({int(prop.frame[i]) for i in g})))

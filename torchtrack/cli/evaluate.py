@@ -160,9 +160,31 @@ def match_sequences(results: dict[str, Result], datasets: dict[str, Sequence],
     return list(datasets)
 
 
-def person_of(seq: Sequence, target: int, truth: dict[int, np.ndarray]) -> int:
-    """The ``gt/`` person id of a target: the same id, or ``meta.yaml``'s ``target`` for a
-    target initialised from motion."""
+def _detected_person(seq: Sequence, target: int, box: Seq[float]) -> int:
+    """The ``gt/`` person whose frame-0 mask box the box of a target found by detection overlaps most
+    (intersection over union, at least 0.5)."""
+    import torch
+
+    from torchtrack.detection import box_overlap
+    from torchtrack.synth.sequence import init_box
+
+    mask = torch.from_numpy(seq.frame_truth(0).mask.astype(np.int64))
+    persons = [int(p) for p in torch.unique(mask).tolist() if p > 0]
+    boxes = [init_box(mask, p) for p in persons]
+    ov = box_overlap(torch.tensor([list(box)], dtype=torch.float32), torch.tensor(boxes, dtype=torch.float32)
+                     .reshape(-1, 4))[0] if persons else torch.zeros(0)
+    if not persons or float(ov.max()) < 0.5:
+        raise EvaluationError(f"{seq.path}: target {target} was found by detection at {list(box)}, which matches no "
+                              f"person of gt/mask/000000 (best overlap {float(ov.max()) if persons else 0:.2f})")
+    return persons[int(ov.argmax())]
+
+
+def person_of(seq: Sequence, target: int, truth: dict[int, np.ndarray], started: dict | None = None) -> int:
+    """The ``gt/`` person id of a target: the same id, ``meta.yaml``'s ``target`` for a target
+    initialised from motion, or for a target found by detection (``started``, its ``summary.json``
+    record, says ``init: detect``) the person its box matches in frame 0."""
+    if started is not None and started.get("init") == "detect":
+        return _detected_person(seq, target, started["box"])
     if target in truth:
         return target
     meta_target = seq.meta.get("target") if isinstance(seq.meta, dict) else None
@@ -184,6 +206,7 @@ def results_runs(result: Result, seq: Sequence) -> list[TargetRun]:
     if t["frame"].max() >= seq.num_frames:
         raise EvaluationError(f"{path}: frame {t['frame'].max()} beyond the {seq.num_frames} frames of {seq.path}")
     truth = seq.truth_states()
+    started = {t.get("id"): t for t in result.summary.get("targets", []) if isinstance(t, dict)}
     runs = []
     for tid in t.targets:
         sel = t["target"] == tid
@@ -198,7 +221,7 @@ def results_runs(result: Result, seq: Sequence) -> list[TargetRun]:
         rep_rows = t["reported"][sel] == 1
         reported = np.zeros(len(frames), dtype=np.int64)
         reported[fi[rep_rows]] = k[rep_rows]
-        person = person_of(seq, tid, truth)
+        person = person_of(seq, tid, truth, started.get(tid))
         runs.append(TargetRun(result.name, tid, person, frames, cand[np.arange(len(frames)), reported], cand,
                               alive, reported, truth[person][frames]))
     return runs

@@ -5,8 +5,11 @@
   frames (:func:`torchtrack.detection.detect`), target ids 1, 2, ... from left to right, each
   started from its box (``init`` "detect").
 - No ``init.yaml``: one target from motion (id 0, ``init`` "motion") where the first frame pair
-  shows motion, by the tracker's own rule (:func:`torchtrack.initialisation.shows_motion`); where
-  it does not, the persons found, as with ``init: detect``.
+  starts one: it shows motion by the tracker's own rule
+  (:func:`torchtrack.initialisation.shows_motion`) and the initialisation measures a person in it
+  (``Initialisation.ok``; the same matching and initialisation as the tracker's first frame, done
+  once more here). Where it does not (no motion; or a few pixels of sensor noise that pass for
+  motion, from which the target would fail to start), the persons found, as with ``init: detect``.
 
 Where no standing person is found, the sequence fails with :class:`NoStandingPerson`, whose
 message says what detection saw. The persons found become rectangles exactly as if given in
@@ -21,15 +24,16 @@ import torch
 
 from torchtrack.config import Config
 from torchtrack.detection import Person, detect
-from torchtrack.initialisation import shows_motion
+from torchtrack.initialisation import initialise, shows_motion
 from torchtrack.io import BatchReader, DatasetError, Sequence, group_by_size
-from torchtrack.matching import optical_flow
+from torchtrack.matching import match
 
 __all__ = ["MOTION_TARGET", "Start", "NoStandingPerson", "given_start", "settle_starts"]
 
 MOTION_TARGET = 0  # target id of a sequence started from motion (no init.yaml)
 BECAUSE_ASKED = "init.yaml: init: detect"
 BECAUSE_STILL = "no init.yaml and no motion in the first frame pair"
+BECAUSE_UNSTARTED = "no init.yaml, and the motion of the first frame pair starts no target"
 
 
 class NoStandingPerson(Exception):
@@ -57,18 +61,26 @@ def given_start(seq: Sequence) -> Start | None:
     return None
 
 
-def _motion(seqs: list[Sequence], cfg: Config, device: torch.device, batch_size: int) -> list[bool | Exception]:
-    """Per sequence, whether its first frame pair shows motion (or the error reading it), in batches."""
-    out: dict[int, bool | Exception] = {}
+def _motion(seqs: list[Sequence], cfg: Config, device: torch.device, batch_size: int) -> list[str | Exception]:
+    """Per sequence, in batches: ``""`` where its first frame pair starts a target from motion, else why
+    not (:data:`BECAUSE_STILL`, :data:`BECAUSE_UNSTARTED`), or the error reading it. The same matching
+    and initialisation as the tracker's first frame (:func:`torchtrack.tracker.start`)."""
+    out: dict[int, str | Exception] = {}
     for group in group_by_size(seqs):
         for i in range(0, len(group), batch_size):
             batch = group[i:i + batch_size]
             reader = BatchReader(batch, device=device, on_error="stop")
             first, second = reader.frame(0), reader.frame(1)
-            flow = optical_flow(first.left, second.left, cfg)
-            moving = shows_motion(flow.flow, flow.flow_valid, cfg).tolist()
+            m = match(first.left, second.left, second.right, cfg)
+            moving = shows_motion(m.flow, m.flow_valid, cfg)
+            started = torch.zeros_like(moving)
+            if bool(moving.any()):
+                k = moving.nonzero()[:, 0]
+                started[k] = initialise(reader.cameras.index(k), m.flow[k], m.flow_valid[k], m.disp[k],
+                                        m.disp_valid[k], cfg).ok
             for b, seq in enumerate(batch):
-                out[id(seq)] = reader.failures.get(b, moving[b])
+                why = "" if bool(started[b]) else BECAUSE_UNSTARTED if bool(moving[b]) else BECAUSE_STILL
+                out[id(seq)] = reader.failures.get(b, why)
     return [out[id(s)] for s in seqs]
 
 
@@ -80,7 +92,7 @@ def _found(seq: Sequence, frames: int, cfg: Config, device: torch.device, becaus
     left, right = torch.cat([p.left for p in pairs]), torch.cat([p.right for p in pairs])
     det = detect(left, right, reader.cameras, cfg)
     if not det.persons:
-        hint = "; give the targets' rectangles in init.yaml" if because == BECAUSE_STILL else ""
+        hint = "" if because == BECAUSE_ASKED else "; give the targets' rectangles in init.yaml"
         raise NoStandingPerson(f"{seq.path}: {because}, and {det.describe()}{hint}")
     record = {"because": because, "frames": det.frames, "proposals": det.proposals, "rejected": det.rejected,
               "found": len(det.persons)}
@@ -101,16 +113,19 @@ def settle_starts(seqs: Seq[Sequence], frames: Seq[int], cfg: Config, device: to
     """
     seqs = list(seqs)
     starts: list[Start | Exception | None] = [given_start(s) for s in seqs]
-    still = [i for i, s in enumerate(seqs) if starts[i] is None and not s.detect]
-    for i, moving in zip(still, _motion([seqs[i] for i in still], cfg, device, batch_size)):
-        if isinstance(moving, Exception):
-            starts[i] = moving
-        elif moving:
+    open_ = [i for i, s in enumerate(seqs) if starts[i] is None and not s.detect]
+    because = {i: BECAUSE_ASKED for i, s in enumerate(seqs) if s.detect}
+    for i, why in zip(open_, _motion([seqs[i] for i in open_], cfg, device, batch_size)):
+        if isinstance(why, Exception):
+            starts[i] = why
+        elif not why:
             starts[i] = Start("motion", [MOTION_TARGET], [None])
+        else:
+            because[i] = why
     for i, seq in enumerate(seqs):
         if starts[i] is None:
             try:
-                starts[i] = _found(seq, frames[i], cfg, device, BECAUSE_ASKED if seq.detect else BECAUSE_STILL)
+                starts[i] = _found(seq, frames[i], cfg, device, because[i])
             except (NoStandingPerson, DatasetError) as e:
                 starts[i] = e
             except Exception as e:  # whatever else detection raises: that sequence fails, not the run
