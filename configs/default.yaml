@@ -116,7 +116,7 @@ init:                  # docs/method.md section 12
 detect:                # init: detect (torchtrack.detection; not in the paper, docs/shape_and_init.md)
   frames: 3            # the first frames HOG searches for upright persons
   min_height: 0.2      # smallest person found, share of the image height (sets HOG's upscaling: 2x at 240 rows)
-  hit_threshold: -0.5  # HOG's SVM margin for a proposal (low: the stereo check is the stricter test)
+  hit_threshold: -0.75 # HOG's SVM margin for a proposal (low: the stereo check is the stricter test)
   floor_clearance: 0.1 # m; points lower above the floor are floor
   depth_tol: 0.4       # m; the person: within this of the proposal's dominant depth, connected to its torso
   lowest_max: 0.5      # the lowest point seen is at most this share of the head-top height above the floor

@@ -255,7 +255,7 @@ class DetectConfig:
     min_height: float = _f(0.2, lo=0, hi=1, lo_open=True,
                            doc="the smallest person HOG finds, as a share of the image height (sets the "
                                "upscaling: 2x for 240 rows)")
-    hit_threshold: float = _f(-0.5, doc="HOG's SVM margin over which a window proposes a person (lower: more "
+    hit_threshold: float = _f(-0.75, doc="HOG's SVM margin over which a window proposes a person (lower: more "
                                         "proposals for the stereo check)")
     floor_clearance: float = _f(0.1, lo=0, doc="m; points lower above the floor are floor, not person")
     depth_tol: float = _f(0.4, lo=0, lo_open=True, doc="m; the person is the pixels within this depth of the "
