@@ -34,6 +34,7 @@ from tqdm import tqdm
 
 from torchtrack.cli import run_tool
 from torchtrack.cli.batch_track import MOTION_TARGET, SUMMARY, output_names, source_differs
+from torchtrack.cli.inputs import as_recorded
 from torchtrack.cli.eval_scenarios import VARIANTS
 from torchtrack.cli.outputs import TracksError, atomic_write_json, atomic_write_text, read_json, read_tracks
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
@@ -151,6 +152,7 @@ def match_sequences(results: dict[str, Result], datasets: dict[str, Sequence],
     for n, seq in datasets.items():
         summary = results[n].summary
         try:
+            seq = datasets[n] = as_recorded(seq, summary)   # the layout and frame range it was tracked with
             why = source_differs(summary.get("source"), seq, summary)
         except DatasetError as e:
             raise EvaluationError(str(e)) from None
@@ -322,6 +324,16 @@ class _Item:
     frames: int
     targets: list[int]
     persons: list[int]
+    boxes: list[tuple | None]   # what each target started from: its box (init.yaml's, or found), None: motion
+
+
+def _start_box(result: Result, seq: Sequence, target: int) -> tuple | None:
+    """The box a target of ``result`` started from: the one its ``summary.json`` records (a person found
+    by detection has no box in ``init.yaml``), else ``init.yaml``'s; ``None``: from motion."""
+    for t in result.summary.get("targets", []):
+        if isinstance(t, dict) and t.get("id") == target and t.get("box") is not None:
+            return tuple(t["box"])
+    return seq.init.get(target)
 
 
 def track_sequences(items: Seq[_Item], cfg: Config, device: torch.device, *, batch_size: int = 8,
@@ -349,8 +361,7 @@ def track_sequences(items: Seq[_Item], cfg: Config, device: torch.device, *, bat
 def _track_batch(batch: list[_Item], cfg: Config, device: torch.device, thresholds, counts,
                  progress: bool, desc: str) -> list[TargetRun]:
     reader = BatchReader([it.seq for it in batch], device=device)
-    targets = Targets.of([len(it.targets) for it in batch],
-                         [it.seq.init.get(tid) for it in batch for tid in it.targets])
+    targets = Targets.of([len(it.targets) for it in batch], [box for it in batch for box in it.boxes])
     trk = Tracker(cfg, reader.cameras, seq=torch.tensor(targets.seq, device=device),
                   boxes=None if targets.boxes is None else targets.boxes.to(device))
     W, H = reader.size
@@ -418,7 +429,8 @@ def _retrack(names, results, datasets, runs_by_seq, change: dict, device_name: s
         except ConfigError as e:
             raise EvaluationError(str(e)) from None
         items = [_Item(n, datasets[n], int(results[n].summary["frames"]["used"]),
-                       [r.target for r in runs_by_seq[n]], [r.person for r in runs_by_seq[n]]) for n in group]
+                       [r.target for r in runs_by_seq[n]], [r.person for r in runs_by_seq[n]],
+                       [_start_box(results[n], datasets[n], r.target) for r in runs_by_seq[n]]) for n in group]
         got, c = track_sequences(items, cfg, device, batch_size=batch_size, thresholds=thresholds,
                                  progress=progress, desc=desc)
         runs.extend(got)
