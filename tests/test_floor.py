@@ -116,7 +116,11 @@ def test_no_floor_in_view(tmp_path, capsys):
     message = r"calib\.yaml: no floor found in frames 0-3: .*camera_height .*camera_tilt_deg .*or Q_cw"
     with pytest.raises(DatasetError, match=message):
         read_dataset(d).estimate_floor(Config())
-    given = write_dataset(tmp_path / "given", frames, calibration(scenario))
+    # the same frames with the pose given, and a rectangle to start from (the person is behind the
+    # wall: without one, no target would start, which is not what this test is about)
+    w, h = s.width, s.height
+    given = write_dataset(tmp_path / "given", frames, calibration(scenario),
+                          init={1: (w // 3, h // 4, 2 * w // 3, 3 * h // 4)})
     assert main([str(d), str(given), "--out", str(tmp_path / "out"), "--quiet"]) == 1
     failures = json.loads((tmp_path / "out/failures.json").read_text())["failures"]
     assert [f["sequence"] for f in failures] == ["wall"] and re.search(message, failures[0]["error"])

@@ -32,7 +32,7 @@ Example:
     >>> g = torch.tensor([0.0, 0.99619, 0.08716], dtype=torch.float64)   # tilt 5 deg, no roll
     >>> d = (b / 1.3) * (g[0] * (u - cx) + g[1] * (v - cy) + g[2] * f)
     >>> est = fit_floor(d, d > 0.5, f, cx, cy, b)
-    >>> round(est.height, 3), round(math.degrees(est.tilt), 2), round(math.degrees(est.roll), 2)
+    >>> round(est.height, 3), round(math.degrees(est.tilt), 2), abs(round(math.degrees(est.roll), 2))
     (1.3, 5.0, 0.0)
 """
 from __future__ import annotations
