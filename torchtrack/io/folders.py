@@ -117,10 +117,16 @@ def is_dataset_folder(path: str | os.PathLike) -> bool:
             or any(_video_files(path).values()))
 
 
-def _read_init(path: Path, size: tuple[int, int]) -> dict[int, tuple]:
+def _read_init(path: Path, size: tuple[int, int]) -> tuple[dict[int, tuple], bool]:
+    """``init.yaml``: the targets' boxes, and whether it asks for the persons to be found (``init: detect``)."""
     data = _load_yaml(path)
+    if isinstance(data, dict) and "init" in data:
+        if data != {"init": "detect"}:
+            raise DatasetError(f"{path}: 'init' takes the value 'detect' alone (the persons found in the first "
+                               f"frames) instead of a 'targets' list, got {data!r}")
+        return {}, True
     if not isinstance(data, dict) or "targets" not in data:
-        raise DatasetError(f"{path}: expected a mapping with a 'targets' list")
+        raise DatasetError(f"{path}: expected a mapping with a 'targets' list, or 'init: detect'")
     unknown = sorted(set(map(str, data)) - {"targets"})
     if unknown:
         raise DatasetError(f"{path}: unknown key(s) {unknown}; the only key is 'targets'")
@@ -128,7 +134,7 @@ def _read_init(path: Path, size: tuple[int, int]) -> dict[int, tuple]:
     if not isinstance(targets, list) or not targets:
         raise DatasetError(f"{path}: 'targets' must be a non-empty list of {{id, box}}")
     return _check_init({_target_id(path, i, t): _target_box(path, i, t)
-                        for i, t in enumerate(targets)}, size, path, len(targets))
+                        for i, t in enumerate(targets)}, size, path, len(targets)), False
 
 
 def _target_id(path: Path, i: int, target: Any) -> int:
@@ -344,7 +350,7 @@ def read_dataset(path: str | os.PathLike, stereo_layout: str | None = None) -> S
         raise DatasetError(f"{calib_path}: {err}") from None
 
     init_path = root / "init.yaml"
-    init = _read_init(init_path, size) if init_path.exists() else {}
+    init, detect = _read_init(init_path, size) if init_path.exists() else ({}, False)
     if rect is not None and init:  # boxes drawn on the recorded frames: into the rectified image
         init = _check_init({tid: rect.rectify_box(box) for tid, box in init.items()}, size,
                            f"{init_path} (rectified)")
@@ -358,7 +364,7 @@ def read_dataset(path: str | os.PathLike, stereo_layout: str | None = None) -> S
             frames, name = {t: Path(f"{t:06d}") for t in range(source.num_frames)}, source.paths[0].name
         truth_files, states = _read_truth(root, source.num_frames, size, frames, name)
     return Sequence(root, calib, source, init, meta, truth_files, states, rectification=rect,
-                    calib_record=parsed.record)
+                    calib_record=parsed.record, detect=detect)
 
 
 def find_datasets(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> list[Path]:

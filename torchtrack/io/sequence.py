@@ -62,6 +62,8 @@ class Sequence:
         num_frames: number of stereo frames ``T`` (of the :meth:`select`-ed range).
         size: ``(W, H)`` in pixels.
         init: target id -> ``(x0, y0, x1, y1)`` first-frame box (empty without init.yaml).
+        detect: ``init.yaml`` says ``init: detect``: the targets are the persons found in the
+            first frames (:mod:`torchtrack.detection`; ``init`` is empty).
         meta: the ``meta.yaml`` mapping (empty without it).
         has_truth: whether ``gt/`` is present.
         source: where the frames come from (:mod:`torchtrack.io.sources`).
@@ -74,12 +76,13 @@ class Sequence:
 
     def __init__(self, path: Path, calib: Calibration, source, init: dict[int, tuple], meta: dict,
                  truth_files: dict[str, dict[int, Path]] | None, states: dict[int, dict[int, np.ndarray]] | None,
-                 *, rectification=None, calib_record: dict | None = None):
+                 *, rectification=None, calib_record: dict | None = None, detect: bool = False):
         self.path = path
         self.calib = calib
         self.source = source
         self.size = source.size
         self.init = init
+        self.detect = detect
         self.meta = meta
         self.rectification = rectification
         self.frame_range = (0, source.num_frames, 1)
@@ -184,8 +187,8 @@ class Sequence:
 
         ``calib``: the values of ``calib.yaml`` (``Calibration.to_dict``, or the raw calibration,
         exact floats; never an estimated floor), so a reformatted ``calib.yaml`` keeps it;
-        ``init``: the targets' boxes; ``frames``: the image size and the names and byte sizes
-        of every ``left/`` and ``right/`` frame or of the video file(s), with the frame range
+        ``init``: the targets' boxes (or ``init: detect``); ``frames``: the image size and the names
+        and byte sizes of every ``left/`` and ``right/`` frame or of the video file(s), with the frame range
         when it is not the whole source (a frame rewritten with other content but the same size
         is not noticed); ``all``: the three.
         """
@@ -197,7 +200,8 @@ class Sequence:
         if self.frame_range != (0, self.source.num_frames, 1):
             frames["range"] = list(self.frame_range)
         parts = {"calib": digest(self._calib_record),
-                 "init": digest({str(k): list(v) for k, v in sorted(self.init.items())}),
+                 "init": digest({"init": "detect"} if self.detect else
+                                {str(k): list(v) for k, v in sorted(self.init.items())}),
                  "frames": digest(frames)}
         parts["all"] = digest(parts)
         return parts
