@@ -31,7 +31,7 @@ ekf:                   # docs/method.md sections 6 and 10, (9)-(13)
   obs_stride: 2        # every n-th pixel in x and y
   use_shape: true      # W_s and p_B in (11)
   gate_sigma: 3.0      # validation gate, innovation stds (0: off)
-  gate_passes: 1       # [choice] 2: the gate again at the posterior, the update redone (docs/method.md section 10)
+  gate_passes: 2       # [choice] 2: the gate again at the posterior, the update redone (docs/method.md section 10; 1: the gate of the prediction alone)
   facing_std: 10.0     # [choice] deg; the walking direction observes r_y (0: off, the paper's (11))
   facing_speed: 0.012  # m/frame; slower hypotheses are not observed by their walking direction
   consistency_max: 0.8 # occluded: pixel observations with a mean r^2/(HXH^T+W) above this: no update (0: off)

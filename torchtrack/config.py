@@ -115,7 +115,7 @@ class EKFConfig:
     obs_stride: int = _f(2, lo=1, hi=64, doc="use every n-th pixel in x and y")
     use_shape: bool = _f(True, doc="use W_s and p_B in (11) (False: the paper's Fig. 10 ablation)")
     gate_sigma: float = _f(3.0, lo=0, doc="validation gate in innovation stds (0: off)")
-    gate_passes: int = _f(1, lo=1, hi=3, doc="validation gates: 1 the prediction's; 2 also a second gate of the "
+    gate_passes: int = _f(2, lo=1, hi=3, doc="validation gates: 1 the prediction's; 2 also a second gate of the "
                                               "residuals at the first posterior, and the update redone (10)")
     facing_std: float = _f(10.0, lo=0, hi=180, doc="deg; the direction of a walking hypothesis' velocity observes its "
                                                   "heading r_y with this std (0: off, the paper's (11))")
