@@ -82,10 +82,12 @@ def test_summary_says_how_the_camera_and_the_target_came_about(run):
     q[:3, :3] = rendered[:3, :3] @ RL @ read_dataset(seq).rectification.R1.T
     want = Calibration(cam["f"], cam["cx"], cam["cy"], cam["baseline"], Q_cw=q)
     # Through mp4v the estimate is biased: 3.8 cm high and 0.7 deg more tilt here, where the same
-    # raw frames as PNG give 0.3 cm and 0.15 deg (the codec's loss of the floor's fine texture;
+    # raw frames as PNG give 0.3 cm and 0.15 deg (the codec's error on the floor, frozen over a static
+    # scene's frames, so not averaged out; as two mp4v files 0.5 cm;
     # docs/notes/2026-12-17-own-camera.md). A wrong rectification or a swapped pair is metres off.
-    assert cam["height_m"] == pytest.approx(scenario.scene.camera_height, abs=0.05)
-    assert cam["tilt_deg"] == pytest.approx(want.tilt_deg, abs=1.0)
+    # The codec's error is one draw (another encoder build may draw another): 6 cm and 1.2 deg.
+    assert cam["height_m"] == pytest.approx(scenario.scene.camera_height, abs=0.06)
+    assert cam["tilt_deg"] == pytest.approx(want.tilt_deg, abs=1.2)
     assert cam["roll_deg"] == pytest.approx(want.roll_deg, abs=0.5)
     assert cam["baseline"] == pytest.approx(scenario.scene.baseline, rel=1e-6)
     assert s["targets"] and all(t["init"] in ("motion", "detect") and t["status"] == "tracked"
