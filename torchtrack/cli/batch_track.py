@@ -49,7 +49,7 @@ from torchtrack.cli.starts import MOTION_TARGET, Start, given_start, settle_star
 from torchtrack.cli.outputs import (TracksWriter, atomic_write_json, flag_counts, free_names, read_json)
 from torchtrack.cli.status import FAILED_TO_START, LOST, TRACKED, LossMonitor, TargetStatus, worst
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
-from torchtrack.io import BatchReader, DatasetError, Sequence, find_datasets, group_by_size, read_dataset
+from torchtrack.io import BatchReader, DatasetError, Sequence, batches_by_size, find_datasets, read_dataset
 from torchtrack.io.atomic import move_into_place, umask
 from torchtrack.runner import Step, Targets, TrackingError, outputs_to_numpy, run
 from torchtrack.tracker import Tracker, describe_flags
@@ -359,8 +359,7 @@ def plan_batches(jobs: list["Job"], batch_size: int) -> list[list["Job"]]:
     """The batches ``jobs`` are tracked in: grouped by image size (groups in order of first
     appearance), then ``batch_size`` at a time in the order given."""
     job_of = {id(j.seq): j for j in jobs}
-    return [[job_of[id(s)] for s in group[i:i + batch_size]]
-            for group in group_by_size([j.seq for j in jobs]) for i in range(0, len(group), batch_size)]
+    return [[job_of[id(s)] for s in batch] for batch in batches_by_size([j.seq for j in jobs], batch_size)]
 
 
 def output_names(sequences: Seq[Path]) -> list[str]:
@@ -979,22 +978,24 @@ def track_isolating(batch: list[Job], cfg: Config, device: torch.device, opts: O
     """Track one batch (:func:`track_batch`), its failures added to ``failures``; when the tracker
     raises, the batch's unfinished sequences are tracked again one at a time, so that only the
     one at fault fails. ``frames`` as in :func:`track_batch`."""
+    def tracker_failed(job: Job, e: BatchFailed) -> None:
+        failures.extend(e.failures)   # the batch-mates that had failed on their own (reported then)
+        failures.append(_failure(job, e.error, e.frame))
+        report(failures[-1])
+
     try:
         failures.extend(track_batch(batch, cfg, device, opts, report, frames))
     except BatchFailed as e:
-        failures.extend(e.failures)
         if len(batch) == 1:
-            failures.append(_failure(batch[0], e.error, e.frame))
-            report(failures[-1])
+            tracker_failed(batch[0], e)
             return
+        failures.extend(e.failures)
         for j in e.unfinished:  # again one by one, so that only the sequence at fault fails
             single = _make_job(j.seq, j.name, opts, j.start)
             try:
                 failures.extend(track_batch([single], cfg, device, opts, report, frames))
             except BatchFailed as e1:
-                failures.extend(e1.failures)
-                failures.append(_failure(single, e1.error, e1.frame))
-                report(failures[-1])
+                tracker_failed(single, e1)
 
 
 class LocalEngine:

@@ -39,7 +39,7 @@ from torchtrack.cli.eval_scenarios import VARIANTS
 from torchtrack.cli.outputs import TracksError, atomic_write_json, atomic_write_text, read_json, read_tracks
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
 from torchtrack.metrics import LOST_M, heading_error_deg, pool_metrics, position_error_m, track_metrics
-from torchtrack.io import BatchReader, DatasetError, Sequence, find_datasets, group_by_size, read_dataset
+from torchtrack.io import BatchReader, DatasetError, Sequence, batches_by_size, find_datasets, read_dataset
 from torchtrack.runner import Targets, run
 from torchtrack.tracker import FrameOutput, Tracker
 
@@ -351,10 +351,8 @@ def track_sequences(items: Seq[_Item], cfg: Config, device: torch.device, *, bat
     runs: list[TargetRun] = []
     counts: dict[str, dict[str, np.ndarray]] = {}
     by_seq = {id(it.seq): it for it in items}
-    for group in group_by_size([it.seq for it in items]):
-        for start in range(0, len(group), batch_size):
-            batch = [by_seq[id(s)] for s in group[start:start + batch_size]]
-            runs.extend(_track_batch(batch, cfg, device, thresholds, counts, progress, desc))
+    for batch in batches_by_size([it.seq for it in items], batch_size):
+        runs.extend(_track_batch([by_seq[id(s)] for s in batch], cfg, device, thresholds, counts, progress, desc))
     return runs, counts
 
 

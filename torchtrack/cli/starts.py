@@ -25,7 +25,7 @@ import torch
 from torchtrack.config import Config
 from torchtrack.detection import Person, detect
 from torchtrack.initialisation import initialise, shows_motion
-from torchtrack.io import BatchReader, DatasetError, Sequence, group_by_size
+from torchtrack.io import BatchReader, DatasetError, Sequence, batches_by_size
 from torchtrack.matching import match
 
 __all__ = ["MOTION_TARGET", "Start", "NoStandingPerson", "given_start", "settle_starts"]
@@ -66,21 +66,19 @@ def _motion(seqs: list[Sequence], cfg: Config, device: torch.device, batch_size:
     not (:data:`BECAUSE_STILL`, :data:`BECAUSE_UNSTARTED`), or the error reading it. The same matching
     and initialisation as the tracker's first frame (:func:`torchtrack.tracker.start`)."""
     out: dict[int, str | Exception] = {}
-    for group in group_by_size(seqs):
-        for i in range(0, len(group), batch_size):
-            batch = group[i:i + batch_size]
-            reader = BatchReader(batch, device=device, on_error="stop")
-            first, second = reader.frame(0), reader.frame(1)
-            m = match(first.left, second.left, second.right, cfg)
-            moving = shows_motion(m.flow, m.flow_valid, cfg)
-            started = torch.zeros_like(moving)
-            if bool(moving.any()):
-                k = moving.nonzero()[:, 0]
-                started[k] = initialise(reader.cameras.index(k), m.flow[k], m.flow_valid[k], m.disp[k],
-                                        m.disp_valid[k], cfg).ok
-            for b, seq in enumerate(batch):
-                why = "" if bool(started[b]) else BECAUSE_UNSTARTED if bool(moving[b]) else BECAUSE_STILL
-                out[id(seq)] = reader.failures.get(b, why)
+    for batch in batches_by_size(seqs, batch_size):
+        reader = BatchReader(batch, device=device, on_error="stop")
+        first, second = reader.frame(0), reader.frame(1)
+        m = match(first.left, second.left, second.right, cfg)
+        moving = shows_motion(m.flow, m.flow_valid, cfg)
+        started = torch.zeros_like(moving)
+        if bool(moving.any()):
+            k = moving.nonzero()[:, 0]
+            started[k] = initialise(reader.cameras.index(k), m.flow[k], m.flow_valid[k], m.disp[k],
+                                    m.disp_valid[k], cfg).ok
+        for b, seq in enumerate(batch):
+            why = "" if bool(started[b]) else BECAUSE_UNSTARTED if bool(moving[b]) else BECAUSE_STILL
+            out[id(seq)] = reader.failures.get(b, why)
     return [out[id(s)] for s in seqs]
 
 

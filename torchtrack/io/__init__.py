@@ -48,7 +48,7 @@ from __future__ import annotations
 
 from torchtrack.io.calibration import PRINCIPAL_POINT_MARGIN, TILT_RANGE_DEG, Calibration
 from torchtrack.io.errors import DatasetError
-from torchtrack.io.folders import STATE_COLUMNS, find_datasets, group_by_size, is_dataset_folder, read_dataset
+from torchtrack.io.folders import STATE_COLUMNS, batches_by_size, find_datasets, group_by_size, is_dataset_folder, read_dataset
 from torchtrack.io.images import read_flo, write_flo
 from torchtrack.io.reader import BatchFrame, BatchReader
 from torchtrack.io.sequence import Frame, FrameTruth, Sequence
@@ -68,6 +68,7 @@ __all__ = [
     "read_dataset",
     "find_datasets",
     "group_by_size",
+    "batches_by_size",
     "is_dataset_folder",
     "read_flo",
     "write_flo",

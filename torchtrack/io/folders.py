@@ -412,3 +412,17 @@ def group_by_size(sequences: Iterable[Sequence]) -> list[list[Sequence]]:
     for seq in sequences:
         groups.setdefault(tuple(seq.size), []).append(seq)
     return list(groups.values())
+
+
+def batches_by_size(sequences: Iterable[Sequence], batch_size: int) -> list[list[Sequence]]:
+    """Batches of at most ``batch_size`` sequences of one image size: :func:`group_by_size`'s groups
+    in turn, each cut in order.
+
+    Example:
+        >>> class S:
+        ...     def __init__(self, size): self.size = size
+        >>> seqs = [S((320, 240)), S((640, 480)), S((320, 240)), S((320, 240))]
+        >>> [[seqs.index(s) for s in b] for b in batches_by_size(seqs, 2)]
+        [[0, 2], [3], [1]]
+    """
+    return [group[i:i + batch_size] for group in group_by_size(sequences) for i in range(0, len(group), batch_size)]
