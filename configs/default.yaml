@@ -34,6 +34,8 @@ ekf:                   # docs/method.md sections 6 and 10, (9)-(13)
   gate_passes: 2       # [choice] 2: the gate again at the posterior, the update redone (docs/method.md section 10; 1: the gate of the prediction alone)
   facing_std: 10.0     # [choice] deg; the walking direction observes r_y (0: off, the paper's (11))
   facing_speed: 0.012  # m/frame; slower hypotheses are not observed by their walking direction
+  pixel_heading_std: 0.0  # [choice] deg; the pixels of (11) share a one-frame offset of r_y (0: off, the paper's (11))
+  pixel_turn_std: 0.0  # [choice] deg/frame; the same for the rate of r_y (0: off)
   consistency_max: 0.8 # occluded: pixel observations with a mean r^2/(HXH^T+W) above this: no update (0: off)
 
 matching:              # docs/method.md section 5, (16)-(18)

@@ -8,7 +8,8 @@ from hypothesis import strategies as st
 
 from torchtrack.config import Config
 from torchtrack.state import free_pose_names
-from torchtrack.ekf import (GaussianState, innovation, motion_model, regate, stride_mask, within_gate,
+from torchtrack.ekf import (GaussianState, innovation, marginal, motion_model, regate, stride_mask, within_gate,
+                            with_nuisance,
                             predict, return_to_level, update_information, update_level, update_restricted)
 
 try:
@@ -528,3 +529,43 @@ class TestRegate:
         valid = torch.ones_like(wrong)
         post = update_information(prior, H, W, r, valid).state
         assert torch.equal(regate(prior, post, H, W, r, valid, 3.0), valid)
+
+
+class TestNuisance:
+    """A one-frame offset shared by some observations (``ekf.pixel_heading_std``): the augmented
+    update, marginalised, against the gain form (12)-(13) with the full covariance
+    ``W + std^2 h h^T`` in NumPy."""
+
+    @pytest.mark.parametrize("std", [0.05, 0.3, 3.0])
+    def test_equals_the_correlated_gain_form(self, std):
+        g = torch.Generator().manual_seed(11)
+        n, m, col = 5, 40, 1
+        prior = GaussianState(torch.randn(n, generator=g, dtype=F64), random_spd(g, (), n))
+        H = torch.randn(m, n, generator=g, dtype=F64)
+        W = torch.rand(m, generator=g, dtype=F64) + 0.1
+        r = torch.randn(m, generator=g, dtype=F64)
+        rows = torch.arange(m) < 30                           # the last 10 (the "shape") do not see it
+        valid = torch.rand(m, generator=g) < 0.8
+        aug, Ha = with_nuisance(prior, H, rows, col, std)
+        got = marginal(update_information(aug, Ha, W, r, valid).state, n)
+        # oracle: the valid rows, R = diag(W) + std^2 h h^T, K = X H^T (H X H^T + R)^-1
+        Hn, Wn, rn, v = H.numpy(), W.numpy(), r.numpy(), valid.numpy()
+        h = np.where(rows.numpy(), Hn[:, col], 0.0)[v]
+        Hv = Hn[v]
+        R = np.diag(Wn[v]) + std ** 2 * np.outer(h, h)
+        X = prior.cov.numpy()
+        K = X @ Hv.T @ np.linalg.inv(Hv @ X @ Hv.T + R)
+        np.testing.assert_allclose(got.mean.numpy(), prior.mean.numpy() + K @ rn[v], rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(got.cov.numpy(), (np.eye(n) - K @ Hv) @ X, rtol=1e-9, atol=1e-10)
+
+    def test_many_observations_say_no_more_than_the_std(self):
+        # 10,000 observations of x alone: without the offset the posterior std is 0.01; with it
+        # it stays near the offset's std however many there are
+        s = GaussianState(torch.zeros(1, dtype=F64), torch.eye(1, dtype=F64))
+        H = torch.ones(10_000, 1, dtype=F64)
+        W, r, v = torch.ones(10_000, dtype=F64), torch.zeros(10_000, dtype=F64), torch.ones(10_000, dtype=torch.bool)
+        plain = update_information(s, H, W, r, v).state.cov.item()
+        aug, Ha = with_nuisance(s, H, v, 0, 0.2)
+        shared = marginal(update_information(aug, Ha, W, r, v).state, 1).cov.item()
+        assert plain == pytest.approx(1 / 10_001)
+        assert 0.19 ** 2 < shared < 0.2 ** 2       # 1 / (1 + 1 / (0.04 + 1e-4))

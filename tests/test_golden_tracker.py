@@ -51,15 +51,20 @@ def _numpy_match(m):
 # the demo's first frames, one of them predicted as if its slots had been hidden for a while; and
 # occlude at the pillar's edge, where hypotheses are behind the occluder (updated from the pixels
 # agreeing with the target, or prediction only once too little of them is seen).
-CASES = {"demo": ("demo", SIZE, (2, 3), (3,)), "occluder": ("occlude", (160, 120), (34, 35), ())}
+# "offsets": the demo again with the pixels' shared one-frame offsets of r_y and its rate
+# (ekf.pixel_heading_std, ekf.pixel_turn_std) on.
+CASES = {"demo": ("demo", SIZE, (2, 3), (3,)), "occluder": ("occlude", (160, 120), (34, 35), ()),
+         "offsets": ("demo", SIZE, (2, 3), ())}
+OVERRIDES = {"offsets": {"ekf.pixel_heading_std": 15.0, "ekf.pixel_turn_std": 1.0}}
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_tracker_frame_agrees_with_the_golden(case):
     name, size, compare, unobserved = CASES[case]
+    cfg = CFG.replace(**OVERRIDES.get(case, {}))
     cam_t, left, right, box = _frames(name, size, max(compare) + 1)
-    trk = Tracker(CFG, cam_t, boxes=box[None])
+    trk = Tracker(cfg, cam_t, boxes=box[None])
     for t in range(compare[0]):
         trk.update(left[t][None], right[t][None])
     # The tracker's own camera: that of the world in which the model has the person's size (init.body_size).
@@ -70,11 +75,11 @@ def test_tracker_frame_agrees_with_the_golden(case):
     for t in compare:
         if t in unobserved:  # as if the last frames had no observation: the unobserved motion model
             # and the height's return towards its mean (5 cm below, so that the return shows)
-            blind = torch.full_like(trk.state.unobserved, CFG.ekf.height_return_after)
+            blind = torch.full_like(trk.state.unobserved, cfg.ekf.height_return_after)
             trk.state = trk.state._replace(unobserved=blind, height=trk.state.height - 0.05)
         state = _golden_state(trk)
-        m = _numpy_match(match(left[t - 1][None], left[t][None], right[t][None], CFG))
-        g_state, g_out = golden.step(state, cam, m, H, W, CFG)
+        m = _numpy_match(match(left[t - 1][None], left[t][None], right[t][None], cfg))
+        g_state, g_out = golden.step(state, cam, m, H, W, cfg)
         out = trk.update(left[t][None], right[t][None])
         alive = out.alive[0].tolist()
         assert alive == g_state["alive"]

@@ -119,6 +119,13 @@ class EKFConfig:
                                               "residuals at the first posterior, and the update redone (10)")
     facing_std: float = _f(10.0, lo=0, hi=180, doc="deg; the direction of a walking hypothesis' velocity observes its "
                                                   "heading r_y with this std (0: off, the paper's (11))")
+    pixel_heading_std: float = _f(0.0, lo=0, hi=180,
+                                  doc="deg; the pixel observations of (11) share an offset of r_y with this "
+                                      "prior std, one per frame (the body's twist and swing seen as heading), "
+                                      "so that they say at most about this much about r_y (0: off, the paper's (11))")
+    pixel_turn_std: float = _f(0.0, lo=0, hi=180,
+                               doc="deg/frame; the same for r_y's rate: a one-frame offset of the turn rate "
+                                   "that the pixels share (0: off, the paper's (11))")
     facing_speed: float = _f(0.012, lo=0, doc="m/frame; slower hypotheses are not observed by their walking direction")
     consistency_max: float = _f(0.8, lo=0, doc="an occluded hypothesis whose pixel observations have a mean "
                                                "r^2 / (H X H^T + W) above this is not updated (0: off)")

@@ -59,6 +59,8 @@ __all__ = [
     "return_to_level",
     "update_level",
     "update_information",
+    "with_nuisance",
+    "marginal",
     "within_gate",
     "stride_mask",
 ]
@@ -380,6 +382,53 @@ def update_information(state: GaussianState, H: Tensor, W_diag: Tensor, residual
     mean = torch.where(observed.unsqueeze(-1), mean_post, state.mean)
     cov = torch.where(observed.unsqueeze(-1).unsqueeze(-1), cov_post, state.cov)
     return UpdateResult(GaussianState(mean, cov), criterion, n_obs)
+
+
+def with_nuisance(state: GaussianState, H: Tensor, rows: Tensor, column: int, std: float
+                  ) -> tuple[GaussianState, Tensor]:
+    """The state and ``H`` with one more component ``w ~ N(0, std^2)`` that the observations ``rows``
+    see as they see component ``column`` **[choice]** (docs/method.md section 10).
+
+    ``w`` is an offset of ``column`` that these observations share on this frame only: the model's
+    mismatch to the real body (a torso that twists as the person walks, arms that swing) seen as
+    the body's heading. Updating the augmented state and keeping its first ``n`` components (the
+    marginal) is the update with the observation covariance ``W + std^2 h h^T`` (``h`` the rows'
+    ``column`` of ``H``): the rows then say at most about ``std`` about ``column``'s absolute value,
+    whatever their number, while a shift of all of them together still moves the other components.
+
+    Args:
+        state: ``mean (..., n)``, ``cov (..., n, n)``.
+        H: ``(..., M, n)``.
+        rows: ``(M,)`` bool, the observations that see ``w``.
+        column: the component ``w`` is an offset of.
+        std: ``w``'s prior std (> 0).
+
+    Returns:
+        ``(state (..., n + 1), H (..., M, n + 1))``; :func:`marginal` of the posterior is the update.
+
+    Example:
+        >>> s = GaussianState(torch.zeros(1, dtype=torch.float64), torch.eye(1, dtype=torch.float64))
+        >>> H = torch.ones(100, 1, dtype=torch.float64)          # 100 observations of x, W = 1
+        >>> aug, Ha = with_nuisance(s, H, torch.ones(100, dtype=torch.bool), 0, 0.5)
+        >>> out = update_information(aug, Ha, torch.ones(100, dtype=torch.float64),
+        ...                          torch.ones(100, dtype=torch.float64), torch.ones(100, dtype=torch.bool))
+        >>> round(marginal(out.state, 1).cov.item(), 3)        # 0.26 / 1.26, not 1 / 101: w is not averaged away
+        0.206
+    """
+    n = state.dim
+    batch = state.batch_shape
+    mean = torch.cat([state.mean.expand(batch + (n,)), state.mean.new_zeros(batch + (1,))], -1)
+    cov = state.cov.new_zeros(batch + (n + 1, n + 1))
+    cov[..., :n, :n] = state.cov
+    cov[..., n, n] = float(std) ** 2
+    zero = torch.zeros((), dtype=H.dtype, device=H.device)
+    extra = torch.where(rows, H[..., column], zero)
+    return GaussianState(mean, cov), torch.cat([H, extra.unsqueeze(-1)], -1)
+
+
+def marginal(state: GaussianState, n: int) -> GaussianState:
+    """The first ``n`` components of ``state`` (the augmented state of :func:`with_nuisance` back)."""
+    return GaussianState(state.mean[..., :n], state.cov[..., :n, :n])
 
 
 def update_restricted(state: GaussianState, H: Tensor, W: Tensor, residual: Tensor, valid: Tensor,

@@ -511,10 +511,11 @@ def _update(pred, blind, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) ->
     inconsistent = occlusion.inconsistent(r2, innov, v_all, so.reason == shape.REASON_OCCLUDED, blind,
                                           pix_valid.shape[-1], cfg)
     v_all = v_all & ~inconsistent.unsqueeze(-1)
-    upd = ekf.update_information(pred, H_all, W_all, r_all, v_all)
+    solve = _solver(pred, H_all, W_all, r_all, pix_valid.shape[-1], cfg)
+    upd = solve(v_all)
     for _ in range(cfg.ekf.gate_passes - 1):
         v_all = ekf.regate(pred, upd.state, H_all, W_all, r_all, v_all, cfg.ekf.gate_sigma)
-        upd = ekf.update_information(pred, H_all, W_all, r_all, v_all)
+        upd = solve(v_all)
     # The walking direction observes r_y, after (11) and outside criterion (15).
     # Its gain moves r_y and its rate only (the translation is the pixels' to say).
     fo = observation.observe_facing(upd.state.mean, upd.state.cov, cfg)
@@ -527,6 +528,30 @@ def _update(pred, blind, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) ->
         est = ekf.GaussianState(wrapped, est.cov)
     return _Observed(est, upd.criterion, upd.n_obs, reg, win.x0, win.y0, so.reason, so.y, shape_used,
                      win.inside.flatten(2).any(-1), inconsistent=inconsistent)
+
+
+def _solver(pred: ekf.GaussianState, H: Tensor, W: Tensor, r: Tensor, n_pixels: int,
+            cfg: Config) -> Callable[[Tensor], ekf.UpdateResult]:
+    """The update (11)-(13) of ``pred`` from the observations ``valid``, as a function of ``valid``.
+
+    With ``ekf.pixel_heading_std`` (``ekf.pixel_turn_std``) the first ``n_pixels`` rows (the pixels,
+    not the shape) share a one-frame offset of ``r_y`` (of its rate)
+    (:func:`torchtrack.ekf.with_nuisance`), marginalised out."""
+    ry, rate = pose_slot(cfg.state.free, "ry"), rate_slot(cfg.state.free, "ry")
+    offsets = [(i, std) for i, std in ((ry, cfg.ekf.pixel_heading_std), (rate, cfg.ekf.pixel_turn_std))
+               if i is not None and std > 0]
+    if not offsets:
+        return lambda valid: ekf.update_information(pred, H, W, r, valid)
+    n = pred.dim
+    rows = torch.arange(H.shape[-2], device=H.device) < n_pixels
+    aug, H_aug = pred, H
+    for i, std in offsets:
+        aug, H_aug = ekf.with_nuisance(aug, H_aug, rows, i, math.radians(std))
+
+    def solve(valid: Tensor) -> ekf.UpdateResult:
+        u = ekf.update_information(aug, H_aug, W, r, valid)
+        return ekf.UpdateResult(ekf.marginal(u.state, n), u.criterion, u.n_obs)
+    return solve
 
 
 def _rotation_components(cfg: Config, like: Tensor) -> Tensor:

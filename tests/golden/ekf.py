@@ -43,28 +43,30 @@ def predict(x, X, F, U):
     return F @ x, F @ X @ F.T + U
 
 
-def update_gain(x, X, H, W_diag, residual, valid):
+def update_gain(x, X, H, W_diag, residual, valid, shared=()):
     """Eqs. (12)-(13) literally, over the valid rows; criterion (15); n_t.
 
-    H (M, n), W_diag (M,), residual (M,) = y - h(x~), valid (M,) bool.
+    H (M, n), W_diag (M,), residual (M,) = y - h(x~), valid (M,) bool. ``shared``: pairs
+    ``(s (M,), std)``, the rows' sensitivity to an offset they all share and its std; their
+    covariance is then ``diag(W) + sum std^2 s s^T`` (``ekf.pixel_heading_std``,
+    ``ekf.pixel_turn_std``); (15) keeps ``diag(W)``.
     """
-    rows, w, r = [], [], []
-    for i in range(len(valid)):
-        if valid[i]:
-            rows.append(H[i])
-            w.append(W_diag[i])
-            r.append(residual[i])
-    if not rows:
+    idx = [i for i in range(len(valid)) if valid[i]]
+    if not idx:
         return x.copy(), X.copy(), 0.0, 0
-    Hv = np.array(rows)
+    Hv = np.array([H[i] for i in idx])
+    w = [W_diag[i] for i in idx]
     Wv = np.diag(w)
-    rv = np.array(r)
+    rv = np.array([residual[i] for i in idx])
     S = Hv @ X @ Hv.T + Wv
+    for sens, std in shared:
+        sv = np.array([sens[i] for i in idx])
+        S = S + std ** 2 * np.outer(sv, sv)
     K = X @ Hv.T @ np.linalg.inv(S)
     x_new = x + K @ rv
     X_new = (np.eye(len(x)) - K @ Hv) @ X
-    C = float(rv @ np.linalg.inv(Wv) @ rv) / len(rows)
-    return x_new, X_new, C, len(rows)
+    C = float(rv @ np.linalg.inv(Wv) @ rv) / len(idx)
+    return x_new, X_new, C, len(idx)
 
 
 def wrap(a):

@@ -199,14 +199,24 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
     for r_i, H_i, W_i in zip(resid, rows, w_diag):
         keep.append(sigma <= 0 or r_i * r_i <= sigma * sigma * (H_i @ cov @ H_i + W_i))
     Hm = np.array(rows).reshape(-1, n)
-    x_new, X_new, C, n_obs = gekf.update_gain(mean, cov, Hm, np.array(w_diag), np.array(resid), keep)
+    # ekf.pixel_heading_std / pixel_turn_std: the pixel rows (not the shape's) share a one-frame
+    # offset of r_y / of its rate
+    pix = np.arange(len(rows)) < len(rows) - (3 if shape_used else 0)
+    shared = [(np.where(pix, Hm[:, i], 0.0), math.radians(std))
+              for i, std in ((_slot(cfg, "ry"), cfg.ekf.pixel_heading_std),
+                             (_rate_slot(cfg, "ry"), cfg.ekf.pixel_turn_std))
+              if i is not None and std > 0]
+
+    def update(keep):
+        return gekf.update_gain(mean, cov, Hm, np.array(w_diag), np.array(resid), keep, shared)
+    x_new, X_new, C, n_obs = update(keep)
     for _ in range(cfg.ekf.gate_passes - 1):
         # the gate again at the posterior (residuals there, its covariance); redone where half pass
         again = [k and (sigma <= 0 or (r_i - H_i @ (x_new - mean)) ** 2 <= sigma * sigma * (H_i @ X_new @ H_i + W_i))
                  for k, r_i, H_i, W_i in zip(keep, resid, rows, w_diag)]
         if sum(again) >= 0.5 * sum(keep):
             keep = again
-            x_new, X_new, C, n_obs = gekf.update_gain(mean, cov, Hm, np.array(w_diag), np.array(resid), keep)
+            x_new, X_new, C, n_obs = update(keep)
     if n_obs:
         x_new, X_new = facing_update(x_new, X_new, cfg)
         i_ry = _slot(cfg, "ry")
@@ -222,6 +232,12 @@ def _slot(cfg, component):
     """Index of a pose component in the free state, or None when it is not free."""
     names = gekf.free_names(cfg.state.free)
     return names.index(component) if component in names else None
+
+
+def _rate_slot(cfg, component):
+    """Index of a pose component's rate in the free state, or None when it is not free."""
+    i = _slot(cfg, component)
+    return None if i is None else i + len(gekf.free_names(cfg.state.free))
 
 
 def facing_update(x, X, cfg):
