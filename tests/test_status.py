@@ -95,3 +95,13 @@ def test_worst():
 def test_doctests():
     assert doctest.testmod(status).failed == 0
     np.testing.assert_allclose(Q[1, 3], 1.2)
+
+
+def test_sinking_under_half_the_starting_height_for_good_is_lost():
+    low = (0.0, 0.45, 4.0)     # torso centre 0.45 m: under half of the 1 m it started at
+    r = run([0] * 9, lost_after=50, positions=[AHEAD] * 5 + [low] * 4)
+    assert (r.status, r.frame) == (LOST, 7) and "sank to 0.45 m" in r.reason and "1.00 m" in r.reason
+    # sitting down on a chair (0.65 of the height) is not; sinking for a while and back is not
+    seated = (0.0, 0.65, 4.0)
+    assert run([0] * 9, lost_after=50, positions=[AHEAD] * 5 + [seated] * 4).status == TRACKED
+    assert run([0] * 9, lost_after=50, positions=[AHEAD] * 5 + [low] * 3 + [AHEAD]).status == TRACKED

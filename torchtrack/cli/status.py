@@ -15,7 +15,11 @@ state is a result.
   is the first frame over the limit. Or its state left the image (``out_of_image``)
   or the floor area (the torso centre :data:`FLOOR_HEIGHT_M` above the floor, in
   front of the camera) and did not come back before the sequence ended; ``k`` is
-  the first frame outside. The earlier of the two counts.
+  the first frame outside. Or its torso centre sank under :data:`SINK_SHARE` of the
+  height it had at the start (the median of its first :data:`START_FRAMES` frames)
+  and stayed there: a person standing, walking or sitting down on a chair keeps
+  more than half that height, a hypothesis that slid onto the floor does not.
+  The earliest of these counts.
 - **Tracked**: neither.
 
 Example:
@@ -38,8 +42,8 @@ import numpy as np
 
 from torchtrack.tracker import FLAG_ENDED, FLAG_INCONSISTENT, FLAG_NO_OBSERVATION, FLAG_OUT_OF_IMAGE
 
-__all__ = ["TRACKED", "LOST", "FAILED_TO_START", "UNOBSERVED", "FLOOR_HEIGHT_M", "TargetStatus", "LossMonitor",
-           "worst"]
+__all__ = ["TRACKED", "LOST", "FAILED_TO_START", "UNOBSERVED", "FLOOR_HEIGHT_M", "SINK_SHARE", "START_FRAMES",
+           "TargetStatus", "LossMonitor", "worst"]
 
 TRACKED, LOST, FAILED_TO_START = "tracked", "lost", "failed_to_start"
 #: Flags of a frame on which the reported candidate had no observation (prediction only).
@@ -47,6 +51,12 @@ UNOBSERVED = FLAG_NO_OBSERVATION | FLAG_OUT_OF_IMAGE | FLAG_INCONSISTENT
 #: Heights of the body origin (torso centre) above the floor, m, that a person standing, walking
 #: or sitting on it can have; outside them the state has left the floor area.
 FLOOR_HEIGHT_M = (0.0, 3.0)
+#: Share of its starting height (torso centre above the floor) under which a target's state has
+#: left the person: chosen on the suite's tuning seeds 0-29 (0.5 to 0.8 declare the same failure
+#: there and raise no false alarm; the lowest of them), docs/evaluation.md.
+SINK_SHARE = 0.5
+#: Frames whose median torso height is the starting height of :data:`SINK_SHARE`.
+START_FRAMES = 5
 _ORDER = {TRACKED: 0, LOST: 1, FAILED_TO_START: 2}
 
 
@@ -91,6 +101,7 @@ class LossMonitor:
         self.lost: TargetStatus | None = None
         self.outside_since: int | None = None
         self.outside_reason = ""
+        self.start_heights: list[float] = []
 
     def update(self, t: int, flags: int, alive: bool, position, q_cw: np.ndarray) -> None:
         """Frame ``t``: the reported candidate's ``flags`` (``FLAG_*`` bits), whether the target has
@@ -119,8 +130,8 @@ class LossMonitor:
                     f"(from frame {self.unobserved_since}; candidates.lost_after = {self.lost_after})")
         else:
             self.unobserved_since = None
-        # Out of the image or off the floor area (decided at the end: for good).
-        outside = self._outside(flags, position, q_cw)
+        # Out of the image, off the floor area or sunk (decided at the end: for good).
+        outside = self._outside(flags, position, q_cw) or self._sunk(position)
         if outside:
             if self.outside_since is None:
                 self.outside_since, self.outside_reason = t, outside
@@ -141,6 +152,17 @@ class LossMonitor:
         q = np.asarray(q_cw, dtype=np.float64)
         if float(q[:3, 2] @ (p - q[:3, 3])) <= 0:
             return "its state left the floor area (behind the camera)"
+        return ""
+
+    def _sunk(self, position) -> str:
+        y = float(np.asarray(position, dtype=np.float64)[1])
+        if len(self.start_heights) < START_FRAMES:
+            self.start_heights.append(y)
+            return ""
+        start = float(np.median(self.start_heights))
+        if start > 0 and y < SINK_SHARE * start:
+            return (f"its torso centre sank to {y:.2f} m above the floor, under {SINK_SHARE:g} of the "
+                    f"{start:.2f} m it had at the start")
         return ""
 
     def result(self, last_frame: int | None = None) -> TargetStatus:
