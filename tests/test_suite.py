@@ -162,6 +162,9 @@ def test_eval_suite_on_two_tiny_scenes(tmp_path, capsys):
             assert key in e
         assert e["size"] == [128, 96] and e["scene_frames"] == 6 and e["render_seconds"] > 0
         assert len(e["positions_m"]) == len(e["errors_m"]) == len(e["flags"]) and len(e["positions_m"][0]) == 3
+        assert len(e["headings_deg"]) == len(e["true_headings_deg"]) == len(e["errors_m"])
+        head = np.abs((np.subtract(e["headings_deg"], e["true_headings_deg"]) + 180) % 360 - 180)
+        assert np.median(head[-e["scored_frames"]:]) == pytest.approx(e["heading_median_deg"], abs=0.02)
     assert {t["target"] for t in a["targets"]} == {t[0] for t in eval_suite.TARGETS}
     assert len(list((tmp_path / "cache").glob("*.npz"))) == 2
     assert len(list((tmp_path / "yaml").glob("*.yaml"))) == 2

@@ -157,6 +157,8 @@ def run_suite(scenes: Sequence[dict], cfg: Config, *, cache: Path | None = DEFAU
             err = np.linalg.norm(run["state"][:, 3:6] - run["truth"][:, 3:6], axis=-1)
             entry["errors_m"] = np.round(err, 4).tolist()
             entry["positions_m"] = np.round(run["state"][:, 3:6], 4).tolist()   # the reported body origin
+            entry["headings_deg"] = np.round(np.degrees(run["state"][:, 1]), 2).tolist()   # its r_y
+            entry["true_headings_deg"] = np.round(np.degrees(run["truth"][:, 1]), 2).tolist()
             entry["flags"] = [int(f) for f in run["flags"]]
             results[i] = entry
         del rendered, runs
