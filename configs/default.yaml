@@ -34,8 +34,8 @@ ekf:                   # docs/method.md sections 6 and 10, (9)-(13)
   gate_passes: 2       # [choice] 2: the gate again at the posterior, the update redone (docs/method.md section 10; 1: the gate of the prediction alone)
   facing_std: 10.0     # [choice] deg; the walking direction observes r_y (0: off, the paper's (11))
   facing_speed: 0.012  # m/frame; slower hypotheses are not observed by their walking direction
-  pixel_heading_std: 0.0  # [choice] deg; the pixels of (11) share a one-frame offset of r_y (0: off, the paper's (11))
-  pixel_turn_std: 0.0  # [choice] deg/frame; the same for the rate of r_y (0: off)
+  pixel_heading_std: 15.0  # [choice] deg; the pixels of (11) share a one-frame offset of r_y (0: off, the paper's (11))
+  pixel_turn_std: 1.0  # [choice] deg/frame; the same for the rate of r_y (0: off)
   consistency_max: 0.8 # occluded: pixel observations with a mean r^2/(HXH^T+W) above this: no update (0: off)
 
 matching:              # docs/method.md section 5, (16)-(18)
@@ -98,6 +98,8 @@ candidates:            # docs/method.md section 11, (14)-(15)
   walk_smoothing: 0.2  # weight of this frame's velocity in the smoothed walking direction (0: report by criterion only)
   facing_position: 0.1 # m; near-tied candidates this close to the best: report the one facing the walking direction
   keep_reported: true  # no candidate observed this frame (or none over elim_frames): keep the reported one
+  heading_doubt: 45.0  # [choice] deg; reported heading this far from its walking direction ...
+  heading_doubt_frames: 5  # ... for this many frames in a row: declared lost (0: off)
   lost_after: 50       # frames in a row without an observation of the reported candidate: the target is lost (batch_track)
 
 init:                  # docs/method.md section 12

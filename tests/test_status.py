@@ -105,3 +105,32 @@ def test_sinking_under_half_the_starting_height_for_good_is_lost():
     seated = (0.0, 0.65, 4.0)
     assert run([0] * 9, lost_after=50, positions=[AHEAD] * 5 + [seated] * 4).status == TRACKED
     assert run([0] * 9, lost_after=50, positions=[AHEAD] * 5 + [low] * 3 + [AHEAD]).status == TRACKED
+
+
+def _walk(headings, speed=0.04, doubt=45.0, frames=5):
+    """A target walking straight away from the camera (+z) at ``speed`` m/frame with the given reported
+    headings (degrees) from frame 2 on."""
+    m = LossMonitor(50, doubt, frames)
+    m.update(1, 0, True, AHEAD, Q, heading=0.0)
+    for i, h in enumerate(headings):
+        p = (AHEAD[0], AHEAD[1], AHEAD[2] + speed * (i + 1))
+        m.update(2 + i, 0, True, p, Q, heading=np.radians(h))
+    return m.result(1 + len(headings))
+
+
+def test_a_heading_away_from_the_walking_direction_is_lost():
+    assert _walk([5.0] * 20).status == TRACKED                     # facing the way it walks
+    r = _walk([5.0] * 8 + [80.0] * 6 + [5.0] * 6)                  # sideways on frames 10-15
+    assert (r.status, r.since, r.frame) == (LOST, 10, 14) and "45 deg" in r.reason
+    assert _walk([5.0] * 8 + [80.0] * 4 + [5.0] * 8).status == TRACKED   # 4 frames: not enough
+    assert _walk([-170.0] * 20).status == LOST                     # walking backwards throughout
+    # standing (slower than WALK_SPEED): the heading may be anything; the test off
+    assert _walk([90.0] * 20, speed=0.01).status == TRACKED
+    assert _walk([90.0] * 20, doubt=0.0).status == TRACKED
+
+
+def test_from_config_takes_the_candidates_limits():
+    from torchtrack.config import Config
+    m = LossMonitor.from_config(Config().replace(**{"candidates.heading_doubt": 30.0,
+                                                    "candidates.heading_doubt_frames": 7}))
+    assert (m.lost_after, m.heading_doubt, m.heading_doubt_frames) == (50, 30.0, 7)

@@ -119,11 +119,11 @@ class EKFConfig:
                                               "residuals at the first posterior, and the update redone (10)")
     facing_std: float = _f(10.0, lo=0, hi=180, doc="deg; the direction of a walking hypothesis' velocity observes its "
                                                   "heading r_y with this std (0: off, the paper's (11))")
-    pixel_heading_std: float = _f(0.0, lo=0, hi=180,
+    pixel_heading_std: float = _f(15.0, lo=0, hi=180,
                                   doc="deg; the pixel observations of (11) share an offset of r_y with this "
                                       "prior std, one per frame (the body's twist and swing seen as heading), "
                                       "so that they say at most about this much about r_y (0: off, the paper's (11))")
-    pixel_turn_std: float = _f(0.0, lo=0, hi=180,
+    pixel_turn_std: float = _f(1.0, lo=0, hi=180,
                                doc="deg/frame; the same for r_y's rate: a one-frame offset of the turn rate "
                                    "that the pixels share (0: off, the paper's (11))")
     facing_speed: float = _f(0.012, lo=0, doc="m/frame; slower hypotheses are not observed by their walking direction")
@@ -226,6 +226,11 @@ class CandidateConfig:
                                     "walking direction is reported")
     keep_reported: bool = _f(True, doc="no candidate observed this frame (or none with a criterion over "
                                        "elim_frames): keep the reported one")
+    heading_doubt: float = _f(45.0, lo=0, hi=180,
+                              doc="deg; a target whose reported heading is this far from the direction its reported "
+                                  "position walks in (over 5 frames, faster than 0.02 m/frame) for heading_doubt_frames "
+                                  "frames in a row is declared lost (batch_track; 0: off)")
+    heading_doubt_frames: int = _f(5, lo=1, hi=100_000, doc="frames in a row of heading_doubt")
     lost_after: int = _f(50, lo=1, hi=100_000,
                          doc="a target whose reported candidate goes more than this many frames in a row "
                              "without an observation (no_observation, out_of_image or inconsistent) is "

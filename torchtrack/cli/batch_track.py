@@ -512,7 +512,7 @@ def _open(job: Job, opts: Options, cfg: Config) -> None:
     job.writer = TracksWriter(job.tmp / "tracks.csv", cfg.state.free)
     if "overlay" in opts.pictures:
         (job.tmp / "overlay").mkdir()
-    job.monitors = [LossMonitor(cfg.candidates.lost_after) for _ in job.targets]
+    job.monitors = [LossMonitor.from_config(cfg) for _ in job.targets]
 
 
 def _discard(job: Job) -> None:
@@ -796,7 +796,8 @@ def _write_outputs(jobs: list[Job], step: Step, trk: Tracker, targets: Targets, 
         for i, m in enumerate(j.monitors):
             g = targets.first[b] + i
             rep = int(arrays["rep"][g])
-            m.update(t, int(a["flags"][g]), bool(arrays["alive"][g].any()), arrays["state"][g, rep, 3:6], q_cw[b])
+            m.update(t, int(a["flags"][g]), bool(arrays["alive"][g].any()), arrays["state"][g, rep, 3:6], q_cw[b],
+                     heading=float(arrays["state"][g, rep, 1]))
         try:
             overlay = None if scale is None else (out, step.frame, b, cams, regions, cfg, scale)
             _write_frame(j, t, sl, arrays, overlay)

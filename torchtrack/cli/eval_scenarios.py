@@ -120,7 +120,7 @@ def track_batch(seqs: Sequence[Rendered], cfg: Config, desc: str = "track",
     trk = Tracker(cfg, cams, boxes=torch.stack([s.box for s in seqs]))
     S, dev = len(seqs), cams.f.device
     rec = [{"state": [], "cand": [], "alive": [], "reported": [], "flags": [], "frame": []} for _ in seqs]
-    monitors = [LossMonitor(cfg.candidates.lost_after) for _ in seqs]   # the verdict batch_track would give
+    monitors = [LossMonitor.from_config(cfg) for _ in seqs]   # the verdict batch_track would give
     q_cw = cams.Q_cw.cpu().double().numpy()
     everyone = torch.ones(S, dtype=torch.bool, device=dev)
 
@@ -143,7 +143,8 @@ def track_batch(seqs: Sequence[Rendered], cfg: Config, desc: str = "track",
             r["alive"].append(a["alive"][i])
             r["reported"].append(int(a["reported"][i]))
             r["flags"].append(int(a["flags"][i]))
-            monitors[i].update(step.t, int(a["flags"][i]), bool(a["alive"][i].any()), rep[i][3:6], q_cw[i])
+            monitors[i].update(step.t, int(a["flags"][i]), bool(a["alive"][i].any()), rep[i][3:6], q_cw[i],
+                               heading=float(rep[i][1]))
     elapsed = time.perf_counter() - start
     bar.close()
     result = []

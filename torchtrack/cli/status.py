@@ -19,7 +19,12 @@ state is a result.
   height it had at the start (the median of its first :data:`START_FRAMES` frames)
   and stayed there: a person standing, walking or sitting down on a chair keeps
   more than half that height, a hypothesis that slid onto the floor does not.
-  The earliest of these counts.
+  Or, on ``candidates.heading_doubt_frames`` frames in a row, its reported
+  heading was more than ``candidates.heading_doubt`` degrees from the direction
+  its reported position walked in over the last :data:`WALK_FRAMES` frames, at
+  more than :data:`WALK_SPEED`: a person walks the way they face, a track whose
+  heading has gone does not; ``k`` is the last frame of the run. The earliest of
+  these counts.
 - **Tracked**: neither.
 
 Example:
@@ -35,6 +40,7 @@ Example:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,7 +49,7 @@ import numpy as np
 from torchtrack.tracker import FLAG_ENDED, FLAG_INCONSISTENT, FLAG_NO_OBSERVATION, FLAG_OUT_OF_IMAGE
 
 __all__ = ["TRACKED", "LOST", "FAILED_TO_START", "UNOBSERVED", "FLOOR_HEIGHT_M", "SINK_SHARE", "START_FRAMES",
-           "TargetStatus", "LossMonitor", "worst"]
+           "WALK_FRAMES", "WALK_SPEED", "TargetStatus", "LossMonitor", "worst"]
 
 TRACKED, LOST, FAILED_TO_START = "tracked", "lost", "failed_to_start"
 #: Flags of a frame on which the reported candidate had no observation (prediction only).
@@ -57,6 +63,10 @@ FLOOR_HEIGHT_M = (0.0, 3.0)
 SINK_SHARE = 0.5
 #: Frames whose median torso height is the starting height of :data:`SINK_SHARE`.
 START_FRAMES = 5
+#: The walking direction of the heading test: the reported position's displacement over this many
+#: frames, where it is faster than :data:`WALK_SPEED` (m/frame; 0.5 m/s at 25 frames/s).
+WALK_FRAMES = 5
+WALK_SPEED = 0.02
 _ORDER = {TRACKED: 0, LOST: 1, FAILED_TO_START: 2}
 
 
@@ -91,10 +101,16 @@ class LossMonitor:
 
     Args:
         lost_after: ``candidates.lost_after``.
+        heading_doubt: ``candidates.heading_doubt`` (degrees; 0: off).
+        heading_doubt_frames: ``candidates.heading_doubt_frames``.
     """
 
-    def __init__(self, lost_after: int) -> None:
+    def __init__(self, lost_after: int, heading_doubt: float = 0.0, heading_doubt_frames: int = 5) -> None:
         self.lost_after = int(lost_after)
+        self.heading_doubt = float(heading_doubt)
+        self.heading_doubt_frames = int(heading_doubt_frames)
+        self.recent: list[np.ndarray] = []     # the last WALK_FRAMES + 1 positions
+        self.doubt_since: int | None = None
         self.first_frame: int | None = None
         self.not_started: TargetStatus | None = None
         self.unobserved_since: int | None = None
@@ -103,10 +119,18 @@ class LossMonitor:
         self.outside_reason = ""
         self.start_heights: list[float] = []
 
-    def update(self, t: int, flags: int, alive: bool, position, q_cw: np.ndarray) -> None:
+    @classmethod
+    def from_config(cls, cfg) -> "LossMonitor":
+        """The monitor of ``cfg.candidates``' limits."""
+        c = cfg.candidates
+        return cls(c.lost_after, c.heading_doubt, c.heading_doubt_frames)
+
+    def update(self, t: int, flags: int, alive: bool, position, q_cw: np.ndarray,
+               heading: float | None = None) -> None:
         """Frame ``t``: the reported candidate's ``flags`` (``FLAG_*`` bits), whether the target has
-        an alive candidate, the reported body origin ``position`` (world ``tx, ty, tz``, m) and the
-        camera's ``q_cw`` (4x4 camera to world)."""
+        an alive candidate, the reported body origin ``position`` (world ``tx, ty, tz``, m), the
+        camera's ``q_cw`` (4x4 camera to world) and the reported heading ``r_y`` (rad; ``None``:
+        no heading test)."""
         flags = int(flags)
         if self.first_frame is None:
             self.first_frame = t
@@ -130,6 +154,7 @@ class LossMonitor:
                     f"(from frame {self.unobserved_since}; candidates.lost_after = {self.lost_after})")
         else:
             self.unobserved_since = None
+        self._doubt(t, position, heading)
         # Out of the image, off the floor area or sunk (decided at the end: for good).
         outside = self._outside(flags, position, q_cw) or self._sunk(position)
         if outside:
@@ -153,6 +178,28 @@ class LossMonitor:
         if float(q[:3, 2] @ (p - q[:3, 3])) <= 0:
             return "its state left the floor area (behind the camera)"
         return ""
+
+    def _doubt(self, t: int, position, heading: float | None) -> None:
+        p = np.asarray(position, dtype=np.float64)
+        self.recent = (self.recent + [p])[-(WALK_FRAMES + 1):]
+        if self.heading_doubt <= 0 or heading is None or len(self.recent) <= WALK_FRAMES:
+            return
+        d = self.recent[-1] - self.recent[0]
+        if not np.isfinite(d).all() or math.hypot(d[0], d[2]) / WALK_FRAMES <= WALK_SPEED:
+            self.doubt_since = None
+            return
+        off = abs((math.degrees(float(heading) - math.atan2(d[0], d[2])) + 180.0) % 360.0 - 180.0)
+        if off <= self.heading_doubt:
+            self.doubt_since = None
+            return
+        if self.doubt_since is None:
+            self.doubt_since = t
+        if self.lost is None and t - self.doubt_since + 1 >= self.heading_doubt_frames:
+            self.lost = TargetStatus(
+                LOST, t, self.doubt_since,
+                f"its heading was more than {self.heading_doubt:g} deg from the direction it walked in for "
+                f"{self.heading_doubt_frames} frames in a row (from frame {self.doubt_since}, {off:.0f} deg at "
+                f"frame {t}; candidates.heading_doubt)")
 
     def _sunk(self, position) -> str:
         y = float(np.asarray(position, dtype=np.float64)[1])
