@@ -134,6 +134,7 @@ class LossMonitor:
         flags = int(flags)
         if self.first_frame is None:
             self.first_frame = t
+            self.recent = [np.asarray(position, dtype=np.float64)]
             if not alive:
                 why = ("no valid observation of the target at initialisation (its depth, vertex or shoulder "
                        "width could not be measured in the first frame pair)" if flags & FLAG_NO_OBSERVATION
