@@ -127,10 +127,13 @@ def test_follows_the_target(demo_full):
     err = position_error_m(est, truth)
     # The first frame's depth rests on one disparity map (at the demo's 4-5 m, 0.3 px of
     # disparity is 15 cm): 12 cm from the moving pixels alone, 15 cm from the rectangle's
-    # depth layer (initialisation), 5 cm once the velocity is learnt.
-    assert err.max() < 0.2, err
-    # After a few frames the velocity is learnt: the error stays small.
-    assert err[3:].mean() < 0.08, err
+    # depth layer (initialisation), 5 cm once the velocity is learnt. With the pixels' shared
+    # heading offsets (ekf.pixel_heading_std, pixel_turn_std) the heading is freer on the first
+    # updates and the error reaches 21 cm on frame 3 (15-19 cm on frames 2-6), 4 cm from frame 7.
+    assert err.max() < 0.25, err
+    # After a few frames the velocity is learnt: the error stays small (from frame 5 on without
+    # the offsets, from frame 7 with them).
+    assert err[5:].max() < 0.06, err
     # A reported candidate's heading is within reach of the truth (the model is front/back
     # symmetric, so this also checks that the walking direction picked the right twin, which
     # would be 180 degrees off). In these first frames the heading is still converging
