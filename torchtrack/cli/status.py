@@ -58,8 +58,9 @@ UNOBSERVED = FLAG_NO_OBSERVATION | FLAG_OUT_OF_IMAGE | FLAG_INCONSISTENT
 #: or sitting on it can have; outside them the state has left the floor area.
 FLOOR_HEIGHT_M = (0.0, 3.0)
 #: Share of its starting height (torso centre above the floor) under which a target's state has
-#: left the person: chosen on the suite's tuning seeds 0-29 (0.5 to 0.8 declare the same failure
-#: there and raise no false alarm; the lowest of them), docs/evaluation.md.
+#: left the person: a seated person keeps about 0.65 of it. On the suite's tuning seeds 0-29, 0.5 to
+#: 0.8 declare the same failure and raise no false alarm; the lowest of them is kept. The rule came
+#: from an evaluation scene (docs/notes/2026-12-17-pixel-offsets.md).
 SINK_SHARE = 0.5
 #: Frames whose median torso height is the starting height of :data:`SINK_SHARE`.
 START_FRAMES = 5
