@@ -178,5 +178,28 @@ def test_eval_suite_on_two_tiny_scenes(tmp_path, capsys):
             e["correct_share"] is None and a["scenes"][name]["correct_share"] is None)
 
 
+def test_cache_file_written_under_a_name_of_its_own(tmp_path, monkeypatch):
+    # Two runs that share a cache may render the same scene at once: each writes a temporary file
+    # named after its process, so neither replaces or deletes the other's half-written one.
+    import os
+
+    import torch
+
+    from torchtrack.cli.eval_scenarios import Rendered
+
+    sc = load_scenario(eval_suite.suite_scenes(3, 1, frames=3, size=(128, 96))[0])
+    r = Rendered(sc, "cpu", progress=False)
+    written, real = [], np.savez_compressed
+    monkeypatch.setattr(np, "savez_compressed", lambda f, **kw: (written.append(f), real(f, **kw)))
+    other = tmp_path / f"scene.npz.{os.getpid() + 1}.tmp.npz"
+    other.write_bytes(b"another run, half-way")
+    r.save(tmp_path / "scene.npz")
+    assert str(os.getpid()) in written[0].name and written[0] != other
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["scene.npz", other.name])
+    assert other.read_bytes() == b"another run, half-way"
+    back = Rendered.load(tmp_path / "scene.npz", sc, "cpu")
+    assert torch.equal(back.left, r.left) and torch.equal(back.right, r.right)
+
+
 def test_bad_arguments():
     assert eval_suite.main(["--n", "0"]) == 2

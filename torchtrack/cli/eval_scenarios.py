@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -81,10 +82,15 @@ class Rendered:
                      and left.min() >= 0 and right.min() >= 0 and left.max() <= 255 and right.max() <= 255)
         if whole:
             left, right = left.astype(np.uint8), right.astype(np.uint8)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(tmp, left=left, right=right, truth=self.truth, box=self.box.cpu().numpy(),
-                            name=np.array(self.name))
-        tmp.replace(path)
+        # A name of this process' own: two runs that share a cache may render the same scene at once,
+        # and each then replaces the file with a whole one of its own (the same frames).
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp.npz")
+        try:
+            np.savez_compressed(tmp, left=left, right=right, truth=self.truth, box=self.box.cpu().numpy(),
+                                name=np.array(self.name))
+            tmp.replace(path)
+        finally:
+            tmp.unlink(missing_ok=True)
         return path
 
     @classmethod
