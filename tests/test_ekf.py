@@ -558,6 +558,30 @@ class TestNuisance:
         np.testing.assert_allclose(got.mean.numpy(), prior.mean.numpy() + K @ rn[v], rtol=1e-9, atol=1e-10)
         np.testing.assert_allclose(got.cov.numpy(), (np.eye(n) - K @ Hv) @ X, rtol=1e-9, atol=1e-10)
 
+    def test_weight_scales_the_std_per_element(self):
+        # ekf.pixel_offset_speed: per element of the batch the rows see weight * w. Weight 0 is the
+        # plain update (a body at rest), weight 0.5 with std is weight 1 with std / 2.
+        g = torch.Generator().manual_seed(5)
+        n, m = 4, 30
+        prior = GaussianState(torch.randn(3, n, generator=g, dtype=F64), random_spd(g, (3,), n))
+        H = torch.randn(3, m, n, generator=g, dtype=F64)
+        W = torch.rand(3, m, generator=g, dtype=F64) + 0.1
+        r = torch.randn(3, m, generator=g, dtype=F64)
+        valid, rows = torch.ones(3, m, dtype=torch.bool), torch.arange(m) < 20
+        weight = torch.tensor([0.0, 0.5, 1.0], dtype=F64)
+        aug, Ha = with_nuisance(prior, H, rows, 0, 0.4, weight)
+        got = marginal(update_information(aug, Ha, W, r, valid).state, n)
+        plain = update_information(prior, H, W, r, valid).state
+        torch.testing.assert_close(got.mean[0], plain.mean[0], rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(got.cov[0], plain.cov[0], rtol=1e-10, atol=1e-12)
+        for i, std in ((1, 0.2), (2, 0.4)):
+            one = GaussianState(prior.mean[i], prior.cov[i])
+            a1, H1 = with_nuisance(one, H[i], rows, 0, std)
+            ref = marginal(update_information(a1, H1, W[i], r[i], valid[i]).state, n)
+            torch.testing.assert_close(got.mean[i], ref.mean, rtol=1e-9, atol=1e-11)
+            torch.testing.assert_close(got.cov[i], ref.cov, rtol=1e-9, atol=1e-11)
+        assert not torch.allclose(got.mean[1], plain.mean[1])     # the offset did something there
+
     def test_many_observations_say_no_more_than_the_std(self):
         # 10,000 observations of x alone: without the offset the posterior std is 0.01; with it
         # it stays near the offset's std however many there are

@@ -52,10 +52,12 @@ def _numpy_match(m):
 # occlude at the pillar's edge, where hypotheses are behind the occluder (updated from the pixels
 # agreeing with the target, or prediction only once too little of them is seen).
 # "offsets": the demo again with the pixels' shared one-frame offsets of r_y and its rate
-# (ekf.pixel_heading_std, ekf.pixel_turn_std) on.
+# (ekf.pixel_heading_std, ekf.pixel_turn_std) on, scaled by the walking share of each hypothesis'
+# speed: with ekf.pixel_offset_speed 0.1 m/frame every hypothesis of the demo (walking at
+# 0.02-0.06 m/frame) has a share strictly between 0 and 1.
 CASES = {"demo": ("demo", SIZE, (2, 3), (3,)), "occluder": ("occlude", (160, 120), (34, 35), ()),
          "offsets": ("demo", SIZE, (2, 3), ())}
-OVERRIDES = {"offsets": {"ekf.pixel_heading_std": 15.0, "ekf.pixel_turn_std": 1.0}}
+OVERRIDES = {"offsets": {"ekf.pixel_heading_std": 15.0, "ekf.pixel_turn_std": 1.0, "ekf.pixel_offset_speed": 0.1}}
 
 
 @pytest.mark.slow

@@ -126,6 +126,10 @@ class EKFConfig:
     pixel_turn_std: float = _f(1.0, lo=0, hi=180,
                                doc="deg/frame; the same for r_y's rate: a one-frame offset of the turn rate "
                                    "that the pixels share (0: off, the paper's (11))")
+    pixel_offset_speed: float = _f(0.0, lo=0,
+                                   doc="m/frame; both offsets' stds scale with the hypothesis' predicted horizontal "
+                                       "speed over this, up to 1, for a body that twists only as it walks "
+                                       "(0, the default: the full offsets at any speed)")
     facing_speed: float = _f(0.012, lo=0, doc="m/frame; slower hypotheses are not observed by their walking direction")
     consistency_max: float = _f(0.8, lo=0, doc="an occluded hypothesis whose pixel observations have a mean "
                                                "r^2 / (H X H^T + W) above this is not updated (0: off)")

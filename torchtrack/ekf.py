@@ -384,8 +384,8 @@ def update_information(state: GaussianState, H: Tensor, W_diag: Tensor, residual
     return UpdateResult(GaussianState(mean, cov), criterion, n_obs)
 
 
-def with_nuisance(state: GaussianState, H: Tensor, rows: Tensor, column: int, std: float
-                  ) -> tuple[GaussianState, Tensor]:
+def with_nuisance(state: GaussianState, H: Tensor, rows: Tensor, column: int, std: float,
+                  weight: Tensor | None = None) -> tuple[GaussianState, Tensor]:
     """The state and ``H`` with one more component ``w ~ N(0, std^2)`` that the observations ``rows``
     see as they see component ``column`` **[choice]** (docs/method.md section 10).
 
@@ -402,6 +402,8 @@ def with_nuisance(state: GaussianState, H: Tensor, rows: Tensor, column: int, st
         rows: ``(M,)`` bool, the observations that see ``w``.
         column: the component ``w`` is an offset of.
         std: ``w``'s prior std (> 0).
+        weight: optional ``(...)`` factors in ``[0, 1]`` of ``std`` per element of the batch (the
+            rows see ``weight * w``, so the covariance is ``W + (weight std)^2 h h^T``; 0 is no offset).
 
     Returns:
         ``(state (..., n + 1), H (..., M, n + 1))``; :func:`marginal` of the posterior is the update.
@@ -423,6 +425,8 @@ def with_nuisance(state: GaussianState, H: Tensor, rows: Tensor, column: int, st
     cov[..., n, n] = float(std) ** 2
     zero = torch.zeros((), dtype=H.dtype, device=H.device)
     extra = torch.where(rows, H[..., column], zero)
+    if weight is not None:
+        extra = extra * weight.to(H.dtype).unsqueeze(-1)
     return GaussianState(mean, cov), torch.cat([H, extra.unsqueeze(-1)], -1)
 
 

@@ -536,7 +536,8 @@ def _solver(pred: ekf.GaussianState, H: Tensor, W: Tensor, r: Tensor, n_pixels: 
 
     With ``ekf.pixel_heading_std`` (``ekf.pixel_turn_std``) the first ``n_pixels`` rows (the pixels,
     not the shape) share a one-frame offset of ``r_y`` (of its rate)
-    (:func:`torchtrack.ekf.with_nuisance`), marginalised out."""
+    (:func:`torchtrack.ekf.with_nuisance`), marginalised out; their stds scale with the hypothesis'
+    walking speed (:func:`_walking_share`)."""
     ry, rate = pose_slot(cfg.state.free, "ry"), rate_slot(cfg.state.free, "ry")
     offsets = [(i, std) for i, std in ((ry, cfg.ekf.pixel_heading_std), (rate, cfg.ekf.pixel_turn_std))
                if i is not None and std > 0]
@@ -544,14 +545,26 @@ def _solver(pred: ekf.GaussianState, H: Tensor, W: Tensor, r: Tensor, n_pixels: 
         return lambda valid: ekf.update_information(pred, H, W, r, valid)
     n = pred.dim
     rows = torch.arange(H.shape[-2], device=H.device) < n_pixels
+    weight = _walking_share(pred.mean, cfg)
     aug, H_aug = pred, H
     for i, std in offsets:
-        aug, H_aug = ekf.with_nuisance(aug, H_aug, rows, i, math.radians(std))
+        aug, H_aug = ekf.with_nuisance(aug, H_aug, rows, i, math.radians(std), weight)
 
     def solve(valid: Tensor) -> ekf.UpdateResult:
         u = ekf.update_information(aug, H_aug, W, r, valid)
         return ekf.UpdateResult(ekf.marginal(u.state, n), u.criterion, u.n_obs)
     return solve
+
+
+def _walking_share(mean: Tensor, cfg: Config) -> Tensor | None:
+    """``(B, K)`` ``min(1, |(t'_x, t'_z)| / ekf.pixel_offset_speed)`` of the free states ``mean (B, K, n)``
+    (docs/method.md section 10): how much of the pixels' shared offsets a hypothesis walking this fast
+    has. ``None`` (the full offsets) where the key is 0 or the translation is not free."""
+    ix, iz = rate_slot(cfg.state.free, "tx"), rate_slot(cfg.state.free, "tz")
+    if cfg.ekf.pixel_offset_speed <= 0 or ix is None or iz is None:
+        return None
+    speed = torch.hypot(mean[..., ix], mean[..., iz])
+    return (speed / cfg.ekf.pixel_offset_speed).clamp(max=1.0)
 
 
 def _rotation_components(cfg: Config, like: Tensor) -> Tensor:

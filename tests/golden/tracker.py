@@ -202,7 +202,12 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
     # ekf.pixel_heading_std / pixel_turn_std: the pixel rows (not the shape's) share a one-frame
     # offset of r_y / of its rate
     pix = np.arange(len(rows)) < len(rows) - (3 if shape_used else 0)
-    shared = [(np.where(pix, Hm[:, i], 0.0), math.radians(std))
+    # ... their stds times the walking share min(1, horizontal speed / ekf.pixel_offset_speed)
+    share = 1.0
+    ix, iz = _rate_slot(cfg, "tx"), _rate_slot(cfg, "tz")
+    if cfg.ekf.pixel_offset_speed > 0 and ix is not None and iz is not None:
+        share = min(1.0, math.hypot(mean[ix], mean[iz]) / cfg.ekf.pixel_offset_speed)
+    shared = [(np.where(pix, Hm[:, i], 0.0), share * math.radians(std))
               for i, std in ((_slot(cfg, "ry"), cfg.ekf.pixel_heading_std),
                              (_rate_slot(cfg, "ry"), cfg.ekf.pixel_turn_std))
               if i is not None and std > 0]
