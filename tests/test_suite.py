@@ -176,6 +176,32 @@ def test_eval_suite_on_two_tiny_scenes(tmp_path, capsys):
         assert e["rmse_m"] == pytest.approx(a["scenes"][name]["rmse_m"], abs=1e-9)
         assert e["correct_share"] == a["scenes"][name]["correct_share"] or (
             e["correct_share"] is None and a["scenes"][name]["correct_share"] is None)
+    # The same two scenes as two runs side by side (one scene each), merged: the report of both.
+    parts = []
+    for seed in ("3", "4"):
+        part = [*args, "--json", str(tmp_path / f"part{seed}.json")]
+        part[1], part[3] = "1", seed
+        assert eval_suite.main(part) == 0
+        parts.append(str(tmp_path / f"part{seed}.json"))
+    capsys.readouterr()
+    assert eval_suite.main(["--merge", *parts, "--json", str(tmp_path / "m.json"),
+                            "--markdown", str(tmp_path / "m.md")]) == 0
+    assert "## Suite: seeds 3-4 (2 scenes)" in capsys.readouterr().out
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert m["seeds"] == [3, 4] and list(m["scenes"]) == list(a["scenes"]) and len(m["commands"]) == 2
+    # (the parts' scenes, each tracked alone, need not equal the batch of two to the bit: the merge is
+    # checked against the figures of the parts' own scenes)
+    both = [json.loads(open(p).read())["scenes"] for p in parts]
+    assert m["scenes"] == {**both[0], **both[1]}
+    ref = json.loads(json.dumps(eval_suite.plain_json(eval_suite.distribution([*both[0].values(), *both[1].values()]))))
+    assert m["distribution"] == ref
+    assert "| scene |" in (tmp_path / "m.md").read_text()
+    # A scene in two parts, or a file that is not a report, is refused with the file's name.
+    assert eval_suite.main(["--merge", parts[0], parts[0]]) == 2
+    assert f"{parts[0]}: scene" in capsys.readouterr().err
+    (tmp_path / "x.json").write_text("[1, 2]")
+    assert eval_suite.main(["--merge", str(tmp_path / "x.json")]) == 2
+    assert "x.json: not a report" in capsys.readouterr().err
 
 
 def test_cache_file_written_under_a_name_of_its_own(tmp_path, monkeypatch):

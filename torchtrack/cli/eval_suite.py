@@ -315,14 +315,70 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--worst", type=int, default=10, help="how many worst scenes to list (default: %(default)s)")
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--merge", type=Path, nargs="+", metavar="JSON",
+                   help="track nothing: one report of the scenes of these --json files (parts of one suite run "
+                        "side by side, e.g. --seed 1000 and --seed 1050), written to --json / --markdown")
     add_config_options(p)
     return p
+
+
+def merge_reports(paths: Sequence[Path]) -> dict[str, Any]:
+    """One report of the scenes of several ``--json`` files; ``ValueError`` naming the file for one that is
+    not such a report, holds a scene another one holds, or ran with other config overrides."""
+    scenes: dict[str, dict] = {}
+    commands, overrides, seconds = [], None, {"total": 0.0, "render": 0.0, "track": 0.0}
+    for path in paths:
+        try:
+            part = json.loads(Path(path).read_text())
+            part_scenes, part_over = part["scenes"], list(part.get("config_overrides", []))
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{path}: not a report of eval_suite.py --json ({e})") from None
+        if overrides is not None and part_over != overrides:
+            raise ValueError(f"{path}: config overrides {part_over} differ from {overrides} of {paths[0]}")
+        overrides = part_over
+        for name, e in part_scenes.items():
+            if name in scenes:
+                raise ValueError(f"{path}: scene {name} is in an earlier file too")
+            scenes[name] = e
+        commands += part["commands"] if "commands" in part else [part.get("command")]
+        for k in seconds:
+            seconds[k] += float((part.get("seconds") or {}).get(k) or 0.0)
+    seeds = sorted(e["seed"] for e in scenes.values())
+    ordered = dict(sorted(scenes.items(), key=lambda kv: kv[1]["seed"]))
+    entries = list(ordered.values())
+    return {"seeds": [seeds[0], seeds[-1]], "commands": commands, "config_overrides": overrides,
+            "distribution": distribution(entries), "targets": check_targets(entries),
+            "seconds": {**seconds, "parts": len(paths)}, "scenes": ordered}
+
+
+def write_outputs(report: dict[str, Any], json_path: Path | None, markdown_path: Path | None) -> None:
+    """The report as JSON (written whole, then moved into place) and as Markdown tables."""
+    if json_path:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = json_path.with_suffix(json_path.suffix + ".tmp")
+        tmp.write_text(json.dumps(plain_json(report), indent=1))
+        tmp.replace(json_path)
+    if markdown_path:
+        markdown_path.parent.mkdir(parents=True, exist_ok=True)
+        markdown_path.write_text("\n\n".join([distribution_table(report["distribution"]),
+                                               "\n".join(f"- {s}" for s in targets_lines(report["targets"])),
+                                               scene_table(list(report["scenes"].values()))]) + "\n")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from torchtrack.synth.random_scenes import write_yaml
 
+    if args.merge:
+        try:
+            report = merge_reports(args.merge)
+        except ValueError as e:
+            print(f"eval_suite: {e}", file=sys.stderr)
+            return 2
+        print(format_report(report, n_worst=args.worst))
+        print(f"\n{len(report['scenes'])} scenes from {len(args.merge)} files")
+        write_outputs(report, args.json, args.markdown)
+        return 0
     try:
         if args.n < 1 or args.seed < 0 or args.batch_size < 1:
             raise ValueError("--n and --batch-size must be >= 1, --seed >= 0")
@@ -361,16 +417,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(format_report(report, n_worst=args.worst, yaml_dir=args.dump_yaml, extra=extra))
     sec = report["seconds"]
     print(f"\n{len(entries)} scenes in {sec['total']:.0f} s (render {sec['render']:.0f} s, track {sec['track']:.0f} s)")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_suffix(args.json.suffix + ".tmp")
-        tmp.write_text(json.dumps(plain_json(report), indent=1))
-        tmp.replace(args.json)
-    if args.markdown:
-        args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text("\n\n".join([distribution_table(report["distribution"]),
-                                              "\n".join(f"- {s}" for s in targets_lines(report["targets"])),
-                                              scene_table(entries)]) + "\n")
+    write_outputs(report, args.json, args.markdown)
     return 0
 
 
