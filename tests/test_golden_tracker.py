@@ -54,10 +54,12 @@ def _numpy_match(m):
 # "offsets": the demo again with the pixels' shared one-frame offsets of r_y and its rate
 # (ekf.pixel_heading_std, ekf.pixel_turn_std) on, scaled by the walking share of each hypothesis'
 # speed: with ekf.pixel_offset_speed 0.1 m/frame every hypothesis of the demo (walking at
-# 0.02-0.06 m/frame) has a share strictly between 0 and 1.
+# 0.02-0.06 m/frame) has a share strictly between 0 and 1; and the velocity's offsets
+# (ekf.pixel_velocity_std) on too.
 CASES = {"demo": ("demo", SIZE, (2, 3), (3,)), "occluder": ("occlude", (160, 120), (34, 35), ()),
          "offsets": ("demo", SIZE, (2, 3), ())}
-OVERRIDES = {"offsets": {"ekf.pixel_heading_std": 15.0, "ekf.pixel_turn_std": 1.0, "ekf.pixel_offset_speed": 0.1}}
+OVERRIDES = {"offsets": {"ekf.pixel_heading_std": 15.0, "ekf.pixel_turn_std": 1.0, "ekf.pixel_offset_speed": 0.1,
+                         "ekf.pixel_velocity_std": 0.01}}
 
 
 @pytest.mark.slow

@@ -126,6 +126,10 @@ class EKFConfig:
     pixel_turn_std: float = _f(1.0, lo=0, hi=180,
                                doc="deg/frame; the same for r_y's rate: a one-frame offset of the turn rate "
                                    "that the pixels share (0: off, the paper's (11))")
+    pixel_velocity_std: float = _f(0.0, lo=0,
+                                   doc="m/frame; the same for the horizontal translation rates t'_x and t'_z: "
+                                       "one-frame offsets of the velocity that the pixels share (limbs that "
+                                       "swing, a torso that turns on the spot, seen as translation; 0: off)")
     pixel_offset_speed: float = _f(0.0, lo=0,
                                    doc="m/frame; both offsets' stds scale with the hypothesis' predicted horizontal "
                                        "speed over this, up to 1, for a body that twists only as it walks "

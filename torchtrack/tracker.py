@@ -536,11 +536,15 @@ def _solver(pred: ekf.GaussianState, H: Tensor, W: Tensor, r: Tensor, n_pixels: 
 
     With ``ekf.pixel_heading_std`` (``ekf.pixel_turn_std``) the first ``n_pixels`` rows (the pixels,
     not the shape) share a one-frame offset of ``r_y`` (of its rate)
-    (:func:`torchtrack.ekf.with_nuisance`), marginalised out; their stds scale with the hypothesis'
-    walking speed (:func:`_walking_share`)."""
-    ry, rate = pose_slot(cfg.state.free, "ry"), rate_slot(cfg.state.free, "ry")
-    offsets = [(i, std) for i, std in ((ry, cfg.ekf.pixel_heading_std), (rate, cfg.ekf.pixel_turn_std))
+    (:func:`torchtrack.ekf.with_nuisance`), marginalised out; with ``ekf.pixel_velocity_std`` also
+    one of each horizontal translation rate; their stds scale with the hypothesis' walking speed
+    (:func:`_walking_share`) where ``ekf.pixel_offset_speed`` > 0."""
+    free = cfg.state.free
+    offsets = [(i, math.radians(std)) for i, std in ((pose_slot(free, "ry"), cfg.ekf.pixel_heading_std),
+                                                      (rate_slot(free, "ry"), cfg.ekf.pixel_turn_std))
                if i is not None and std > 0]
+    offsets += [(i, cfg.ekf.pixel_velocity_std) for i in (rate_slot(free, "tx"), rate_slot(free, "tz"))
+                if i is not None and cfg.ekf.pixel_velocity_std > 0]
     if not offsets:
         return lambda valid: ekf.update_information(pred, H, W, r, valid)
     n = pred.dim
@@ -548,7 +552,7 @@ def _solver(pred: ekf.GaussianState, H: Tensor, W: Tensor, r: Tensor, n_pixels: 
     weight = _walking_share(pred.mean, cfg)
     aug, H_aug = pred, H
     for i, std in offsets:
-        aug, H_aug = ekf.with_nuisance(aug, H_aug, rows, i, math.radians(std), weight)
+        aug, H_aug = ekf.with_nuisance(aug, H_aug, rows, i, std, weight)
 
     def solve(valid: Tensor) -> ekf.UpdateResult:
         u = ekf.update_information(aug, H_aug, W, r, valid)

@@ -207,10 +207,10 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
     ix, iz = _rate_slot(cfg, "tx"), _rate_slot(cfg, "tz")
     if cfg.ekf.pixel_offset_speed > 0 and ix is not None and iz is not None:
         share = min(1.0, math.hypot(mean[ix], mean[iz]) / cfg.ekf.pixel_offset_speed)
-    shared = [(np.where(pix, Hm[:, i], 0.0), share * math.radians(std))
-              for i, std in ((_slot(cfg, "ry"), cfg.ekf.pixel_heading_std),
-                             (_rate_slot(cfg, "ry"), cfg.ekf.pixel_turn_std))
-              if i is not None and std > 0]
+    stds = [(_slot(cfg, "ry"), math.radians(cfg.ekf.pixel_heading_std)),
+            (_rate_slot(cfg, "ry"), math.radians(cfg.ekf.pixel_turn_std)),
+            (ix, cfg.ekf.pixel_velocity_std), (iz, cfg.ekf.pixel_velocity_std)]   # ... and of the velocity
+    shared = [(np.where(pix, Hm[:, i], 0.0), share * std) for i, std in stds if i is not None and std > 0]
 
     def update(keep):
         return gekf.update_gain(mean, cov, Hm, np.array(w_diag), np.array(resid), keep, shared)
