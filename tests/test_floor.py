@@ -224,11 +224,12 @@ def test_camera_grid(height, tilt, roll):
 
 
 # A figure of a scenario that moves by more than its margin to the target when the camera changes by
-# the estimate's error (under 0.4 cm and 0.12 deg here): with the second gate (the default since
-# 2026-12-17), occlude's heading median is 5.9 deg with the true camera and 12.4 with the estimated
-# one, where rotate's moves the other way (11.4 -> 9.4); with one gate rotate's moved 9.6 -> 12.0.
-# Such a scene's heading moves as much with its batch-mates (docs/notes/2026-12-17-second-gate.md).
-CAMERA_SENSITIVE = {("occlude", "heading")}
+# the estimate's error (under 0.4 cm and 0.12 deg here) would be listed here. With the second gate
+# alone occlude's heading median was 5.9 deg with the true camera and 12.4 with the estimated one;
+# with the pixels' heading offsets (the defaults since 2026-12-17) it is 5.5 and 5.8 (rotate 11.1 and
+# 11.1, the RMSE of every scenario within 0.4 cm), so none is listed. Such a scene's heading moves as
+# much with its batch-mates (docs/notes/2026-12-17-second-gate.md).
+CAMERA_SENSITIVE: set[tuple[str, str]] = set()
 
 
 @pytest.mark.slow
