@@ -23,9 +23,10 @@ cv2 = pytest.importorskip("cv2")
 
 FRAMES = 20
 BOX = (120.0, 40.0, 290.0, 239.0)      # head and torso, 320x240 pixels
-# Not reached on 2026-12-17: the shape is "occluded" from frame 3 on (the region shrinks to about
-# half of S_0), the reported heading is 37-43 degrees from facing the camera, the reported slot
-# switches (frames 11-13) and the position drifts by 1.4 cm.
+# Not reached on 2026-12-23 (today's defaults, with the pixels' heading offsets): the region is empty
+# by the last frame and the reported heading 122 degrees from facing the camera (36 degrees and two
+# thirds of S_0 kept without the offsets). Which of the two front/back twins is reported can flip with
+# the number of CPU threads (docs/notes/2026-12-23-offsets-and-speed.md).
 NOT_YET = {"still", "region", "facing"}
 
 
