@@ -37,7 +37,7 @@ ekf:                   # docs/method.md sections 6 and 10, (9)-(13)
   pixel_heading_std: 15.0  # [choice] deg; the pixels of (11) share a one-frame offset of r_y (0: off, the paper's (11))
   pixel_turn_std: 1.0  # [choice] deg/frame; the same for the rate of r_y (0: off)
   pixel_velocity_std: 0.0  # [choice] m/frame; the same for the horizontal velocity (0: off)
-  pixel_offset_speed: 0.0  # m/frame; > 0: both offsets' stds scale with the hypothesis' speed over this, up to 1 (0: full at any speed)
+  pixel_offset_speed: 0.0  # m/frame; > 0: the pixels' offsets' stds scale with the hypothesis' speed over this, up to 1 (0: full at any speed)
   consistency_max: 0.8 # occluded: pixel observations with a mean r^2/(HXH^T+W) above this: no update (0: off)
 
 matching:              # docs/method.md section 5, (16)-(18)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -191,7 +192,7 @@ def test_eval_suite_on_two_tiny_scenes(tmp_path, capsys):
     assert m["seeds"] == [3, 4] and list(m["scenes"]) == list(a["scenes"]) and len(m["commands"]) == 2
     # (the parts' scenes, each tracked alone, need not equal the batch of two to the bit: the merge is
     # checked against the figures of the parts' own scenes)
-    both = [json.loads(open(p).read())["scenes"] for p in parts]
+    both = [json.loads(Path(p).read_text())["scenes"] for p in parts]
     assert m["scenes"] == {**both[0], **both[1]}
     ref = json.loads(json.dumps(eval_suite.plain_json(eval_suite.distribution([*both[0].values(), *both[1].values()]))))
     assert m["distribution"] == ref
@@ -202,6 +203,9 @@ def test_eval_suite_on_two_tiny_scenes(tmp_path, capsys):
     (tmp_path / "x.json").write_text("[1, 2]")
     assert eval_suite.main(["--merge", str(tmp_path / "x.json")]) == 2
     assert "x.json: not a report" in capsys.readouterr().err
+    (tmp_path / "empty.json").write_text('{"scenes": {}}')
+    assert eval_suite.main(["--merge", str(tmp_path / "empty.json")]) == 2
+    assert "empty.json: not a report" in capsys.readouterr().err
 
 
 def test_cache_file_written_under_a_name_of_its_own(tmp_path, monkeypatch):

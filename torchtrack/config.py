@@ -131,9 +131,9 @@ class EKFConfig:
                                        "one-frame offsets of the velocity that the pixels share (limbs that "
                                        "swing, a torso that turns on the spot, seen as translation; 0: off)")
     pixel_offset_speed: float = _f(0.0, lo=0,
-                                   doc="m/frame; both offsets' stds scale with the hypothesis' predicted horizontal "
-                                       "speed over this, up to 1, for a body that twists only as it walks "
-                                       "(0, the default: the full offsets at any speed)")
+                                   doc="m/frame; the stds of all the pixels' offsets scale with the hypothesis' "
+                                       "predicted horizontal speed over this, up to 1, for a body that twists "
+                                       "only as it walks (0, the default: the full offsets at any speed)")
     facing_speed: float = _f(0.012, lo=0, doc="m/frame; slower hypotheses are not observed by their walking direction")
     consistency_max: float = _f(0.8, lo=0, doc="an occluded hypothesis whose pixel observations have a mean "
                                                "r^2 / (H X H^T + W) above this is not updated (0: off)")

@@ -336,6 +336,9 @@ def merge_reports(paths: Sequence[Path]) -> dict[str, Any]:
         if overrides is not None and part_over != overrides:
             raise ValueError(f"{path}: config overrides {part_over} differ from {overrides} of {paths[0]}")
         overrides = part_over
+        if not isinstance(part_scenes, dict) or not part_scenes or not all(
+                isinstance(e, dict) and isinstance(e.get("seed"), int) for e in part_scenes.values()):
+            raise ValueError(f"{path}: not a report of eval_suite.py --json (no scenes with their seeds)")
         for name, e in part_scenes.items():
             if name in scenes:
                 raise ValueError(f"{path}: scene {name} is in an earlier file too")
@@ -356,8 +359,11 @@ def write_outputs(report: dict[str, Any], json_path: Path | None, markdown_path:
     if json_path:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         tmp = json_path.with_suffix(json_path.suffix + ".tmp")
-        tmp.write_text(json.dumps(plain_json(report), indent=1))
-        tmp.replace(json_path)
+        try:
+            tmp.write_text(json.dumps(plain_json(report), indent=1))
+            tmp.replace(json_path)
+        finally:
+            tmp.unlink(missing_ok=True)   # nothing half-written left where the write failed
     if markdown_path:
         markdown_path.parent.mkdir(parents=True, exist_ok=True)
         markdown_path.write_text("\n\n".join([distribution_table(report["distribution"]),
