@@ -8,7 +8,7 @@ import torch
 from torchtrack.camera import Camera
 from torchtrack.state import wrap_angle
 from torchtrack.config import Config
-from torchtrack.initialisation import (FirstFrame, body_scale, first_frame, heading_solutions,
+from torchtrack.initialisation import (FirstFrame, body_scale, connected_to, first_frame, heading_solutions,
                                        initial_covariance, initialise)
 from torchtrack.person import render_person, scaled_model as _scaled, shoulder_width_curve
 
@@ -54,7 +54,7 @@ def golden_params(cfg):
     ic, sc = cfg.init, cfg.shape
     return dict(init_flow=ic.init_flow, init_disp=ic.init_disp, min_pixels=ic.min_pixels,
                 depth_estimate=ic.depth_estimate, n_top=sc.n_top,
-                gap=sc.gap, n_rows=sc.n_shoulder_rows)
+                gap=sc.gap, n_rows=sc.n_shoulder_rows, reach=cfg.matching.sad_window // 2 + 1)
 
 
 def person_box(q, pad=8):
@@ -205,6 +205,67 @@ class TestInitialise:
         strip[:, int(box[0, 2]) - 4:int(box[0, 2]) + 1] = True
         assert not (got.s_0[0] & strip).any()                    # same depth, not connected: left out
         assert float(got.width[0]) == pytest.approx(want["width"], abs=1e-9)
+
+    @pytest.mark.parametrize("gap, joined", [(3, True), (4, False)])
+    def test_head_above_a_mixed_neck_stays_in_the_layer(self, gap, joined):
+        # A torso block and a head block at the person's disparity, ``gap`` rows of background disparity
+        # between them, as where the SAD windows mixed a thin neck with the wall behind it. With the
+        # 7-pixel SAD window, gaps of up to 3 rows are bridged, wider ones part the layer.
+        cfg = BASE_CFG
+        assert cfg.matching.sad_window == 7
+        person = F * BASE / 3.0
+        disp = torch.full((1, H, W), BACKGROUND_DISP, dtype=F64)
+        head_rows = slice(20, 32)
+        torso_top = 32 + gap
+        disp[0, head_rows, 74:86] = person
+        disp[0, torso_top:110, 66:94] = person
+        dv = torch.ones(1, H, W, dtype=torch.bool)
+        flow = torch.zeros(1, H, W, 2, dtype=F64)
+        fv = torch.ones(1, H, W, dtype=torch.bool)
+        box = torch.tensor([[60.0, 16.0, 100.0, 112.0]], dtype=F64)
+        got = first_frame(Camera.create(f=F, cx=CX, cy=CY, baseline=BASE, height=CAM_H, dtype=F64),
+                          flow, fv, disp, dv, cfg, cfg.model, box, torch.ones(1, dtype=torch.bool))
+        want = golden.first_frame(flow[0].numpy(), fv[0].numpy(), disp[0].numpy(), dv[0].numpy(),
+                                  F, CX, CY, BASE, CAM_H, box[0].tolist(), model_dict(cfg), golden_params(cfg))
+        assert np.array_equal(got.s_0[0].numpy(), want["s_0"])
+        assert bool(got.s_0[0, head_rows].any()) == joined
+        assert bool(got.s_0[0, torso_top:110, 66:94].all())
+        top = int(got.s_0[0].any(-1).to(torch.uint8).argmax())
+        assert top == (20 if joined else torso_top)
+
+    def test_stray_patch_of_the_layer_is_not_the_head(self):
+        # Background at the person's depth touches the torso's shoulder and rises to the rectangle's top
+        # corner, above the head: the vertex is measured near the layer's median column, on the head.
+        cfg = BASE_CFG
+        person = F * BASE / 3.0
+        disp = torch.full((1, H, W), BACKGROUND_DISP, dtype=F64)
+        disp[0, 24:36, 74:86] = person                   # head, a head width (8 px at 3 m) wide
+        disp[0, 38:110, 66:94] = person                  # torso and legs
+        disp[0, 12:40, 94:98] = person                   # the stray patch, joined at the shoulder
+        dv = torch.ones(1, H, W, dtype=torch.bool)
+        flow = torch.zeros(1, H, W, 2, dtype=F64)
+        fv = torch.ones(1, H, W, dtype=torch.bool)
+        box = torch.tensor([[60.0, 12.0, 100.0, 112.0]], dtype=F64)
+        got = first_frame(Camera.create(f=F, cx=CX, cy=CY, baseline=BASE, height=CAM_H, dtype=F64),
+                          flow, fv, disp, dv, cfg, cfg.model, box, torch.ones(1, dtype=torch.bool))
+        want = golden.first_frame(flow[0].numpy(), fv[0].numpy(), disp[0].numpy(), dv[0].numpy(),
+                                  F, CX, CY, BASE, CAM_H, box[0].tolist(), model_dict(cfg), golden_params(cfg))
+        assert bool(got.s_0[0, 12:24, 94:98].all())      # in the layer ...
+        assert float(got.vertex[0, 1]) == pytest.approx(24.0, abs=1.0)   # ... but the vertex is the head's
+        assert 74.0 <= float(got.vertex[0, 0]) <= 86.0
+        assert float(got.width[0]) == pytest.approx(want["width"], abs=1e-9)
+        assert float(got.p_b[0, 1]) == pytest.approx(want["p_b"][1], abs=1e-9)
+
+    def test_connected_to_reach(self):
+        m = torch.zeros(1, 1, 9, dtype=torch.bool)
+        m[0, 0, [0, 3, 8]] = True                     # gaps of 2 and 4 pixels
+        seed = torch.zeros_like(m)
+        seed[0, 0, 0] = True
+        assert connected_to(seed, m).nonzero()[:, -1].tolist() == [0]
+        assert connected_to(seed, m, reach=3).nonzero()[:, -1].tolist() == [0, 3]
+        assert connected_to(seed, m, reach=5).nonzero()[:, -1].tolist() == [0, 3, 8]
+        with pytest.raises(ValueError, match="reach"):
+            connected_to(seed, m, reach=0)
 
     def test_start_outside_the_rectangle_is_not_a_start(self):
         # A rectangle around a small flat patch: the model's body origin falls below the rectangle.

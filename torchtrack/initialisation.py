@@ -12,7 +12,10 @@ persons. Per target ``b``:
    person walking towards the camera are only the swinging limbs (a share of
    moving pixels decided the rectangle case before, and the limbs alone gave a
    shoulder width of 0). ``S_0`` is then the part of the depth layer that is
-   8-connected to the central half: the dominant connected depth layer.
+   connected to the central half: the dominant connected depth layer. Pixels
+   up to half a SAD window apart count as connected (:func:`layer_reach`), so
+   that the head stays in the layer above a neck whose disparity the SAD
+   windows mixed with the background's.
 2. ``Z_m`` = the disparity of ``S_v``; ``S_0 = {i in S_v : |d_i - Z_m| < init_disp}``.
    **[choice]** (``depth_estimate``) ``mode``: the ``Z_m`` gathering the most
    pixels of ``S_v`` within ``init_disp`` (the mean of those pixels), robust to
@@ -91,7 +94,8 @@ from torchtrack.shape import measure_shoulder, measure_vertex
 from torchtrack.window import image_boxes
 
 __all__ = ["Initialisation", "FirstFrame", "MAX_SOLUTIONS", "initialise", "first_frame", "body_scale",
-           "heading_solutions", "initial_covariance", "shows_motion", "depth_mode", "connected_to", "first_row"]
+           "heading_solutions", "initial_covariance", "shows_motion", "depth_mode", "connected_to", "layer_reach",
+           "median_column", "first_row"]
 
 MAX_SOLUTIONS = 4
 _BISECTION_STEPS = 30
@@ -210,26 +214,57 @@ def depth_mode(disp: Tensor, mask: Tensor, width: float, depth_estimate: str) ->
     return (disp * wn).sum(-1) / wn.sum(-1).clamp_min(1)
 
 
-def connected_to(seed: Tensor, allowed: Tensor, check_every: int = 8) -> Tensor:
-    """Pixels of ``allowed (B, H, W)`` 8-connected within ``allowed`` to a pixel of ``seed``.
+def connected_to(seed: Tensor, allowed: Tensor, check_every: int = 8, reach: int = 1) -> Tensor:
+    """Pixels of ``allowed (B, H, W)`` connected within ``allowed`` to a pixel of ``seed``.
 
-    Grown by 3x3 dilations until nothing changes (checked every ``check_every`` steps).
+    Two pixels are neighbours when they are at most ``reach`` apart along each
+    axis (``reach`` 1: 8-connected; ``reach`` r bridges gaps of up to ``r - 1``
+    pixels). Grown by ``(2 reach + 1)``-square dilations until nothing changes
+    (checked every ``check_every`` steps).
 
     Example:
         >>> m = torch.tensor([[[1, 1, 0, 1], [0, 1, 0, 1]]], dtype=torch.bool)
         >>> s = torch.zeros_like(m); s[0, 0, 0] = True
         >>> connected_to(s, m).int().tolist()
         [[[1, 1, 0, 0], [0, 1, 0, 0]]]
+        >>> connected_to(s, m, reach=2).int().tolist()   # the one-pixel gap bridged
+        [[[1, 1, 0, 1], [0, 1, 0, 1]]]
     """
+    if reach < 1:
+        raise ValueError(f"reach must be at least 1, got {reach}")
     cur = seed & allowed
     H, W = allowed.shape[-2:]
     for step in range(H * W):
-        grown = torch.nn.functional.max_pool2d(cur[:, None].to(torch.float32), 3, 1, 1)[:, 0] > 0
+        grown = torch.nn.functional.max_pool2d(cur[:, None].to(torch.float32), 2 * reach + 1, 1, reach)[:, 0] > 0
         grown = grown & allowed
         if step % check_every == check_every - 1 and bool((grown == cur).all()):
             break
         cur = grown
     return cur
+
+
+def layer_reach(cfg: Config) -> int:
+    """How far apart two pixels of the first frame's depth layer may be and still be connected.
+
+    ``matching.sad_window // 2 + 1``: gaps of up to half a SAD window are bridged.
+    A window that straddles a thin part in front of the background (the neck)
+    mixes the two depths, so the disparity there belongs to neither, and an
+    8-connected layer would lose the head above it (docs/method.md section 12).
+    """
+    return cfg.matching.sad_window // 2 + 1
+
+
+def median_column(mask: Tensor) -> Tensor:
+    """``(B,)`` the lower median of the columns of the pixels of ``mask (B, H, W)`` (0 for an empty mask).
+
+    Example:
+        >>> m = torch.zeros(1, 2, 5, dtype=torch.bool); m[0, 0, [0, 3, 4]] = True; m[0, 1, 3] = True
+        >>> median_column(m).tolist()
+        [3]
+    """
+    counts = mask.sum(-2).cumsum(-1)                                     # (B, W)
+    half = (counts[:, -1:] + 1) // 2                                     # ceil(n / 2)
+    return (counts < half.clamp_min(1)).sum(-1).clamp_max(mask.shape[-1] - 1)
 
 
 def first_row(mask: Tensor, n_top: int) -> tuple[Tensor, Tensor]:
@@ -598,16 +633,19 @@ def first_frame(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, dis
     z_m = depth_mode(disp.reshape(B, -1), source, ic.init_disp, ic.depth_estimate)
     s_0 = s_v & disp_valid & ((disp - z_m[:, None, None]).abs() < ic.init_disp)
     if boxes is not None:   # the depth layer's part connected to the rectangle's centre
-        s_0 = torch.where(rect, connected_to(s_0 & centre, s_0), s_0)
+        s_0 = torch.where(rect, connected_to(s_0 & centre, s_0, reach=layer_reach(cfg)), s_0)
     depth_ok = with_disp.any(-1) & (z_m > 0)
     z_s = fb / torch.where(depth_ok, z_m, torch.ones_like(z_m))          # visible-surface depth
 
-    # Vertex row and head column of S_0.
-    top, top_ok = first_row(s_0, cfg.shape.n_top)
+    # Vertex row and head column of S_0, within a head width either side of the layer's median column
+    # (a stray patch of the layer at the rectangle's edge is not the head).
+    axis = median_column(s_0).to(dtype)
+    near_axis = (u_img - axis[:, None, None]).abs() <= (f * model.head_w / z_s)[:, None, None]
+    top, top_ok = first_row(s_0 & near_axis, cfg.shape.n_top)
     topf = top.to(dtype)
     head_px = f * model.head_h / z_s
     rows = v_img.expand(B, H, W)
-    in_head = s_0 & (rows >= topf[:, None, None]) & (rows <= (topf + head_px)[:, None, None])
+    in_head = s_0 & near_axis & (rows >= topf[:, None, None]) & (rows <= (topf + head_px)[:, None, None])
     wh = in_head.to(dtype)
     head_col = (u_img * wh).sum((-2, -1)) / wh.sum((-2, -1)).clamp_min(1)
 

@@ -42,8 +42,9 @@ def depth_of(disp, s_v, disp_valid, init_disp, mode):
     return sum(near) / len(near)
 
 
-def connected(mask, seed):
-    """Pixels of ``mask`` 8-connected within it to a pixel of ``seed`` (breadth-first search)."""
+def connected(mask, seed, reach=1):
+    """Pixels of ``mask`` connected within it to a pixel of ``seed`` (breadth-first search); neighbours are
+    at most ``reach`` apart along each axis (1: 8-connected)."""
     H, W = mask.shape
     out = np.zeros_like(mask)
     queue = [(v, u) for v in range(H) for u in range(W) if seed[v, u] and mask[v, u]]
@@ -51,8 +52,8 @@ def connected(mask, seed):
         out[v, u] = True
     while queue:
         v, u = queue.pop()
-        for dv in (-1, 0, 1):
-            for du in (-1, 0, 1):
+        for dv in range(-reach, reach + 1):
+            for du in range(-reach, reach + 1):
                 a, b = v + dv, u + du
                 if 0 <= a < H and 0 <= b < W and mask[a, b] and not out[a, b]:
                     out[a, b] = True
@@ -94,21 +95,26 @@ def first_frame(flow, flow_valid, disp, disp_valid, f, cx, cy, baseline, cam_hei
     for v in range(H):
         for u in range(W):
             s_0[v, u] = s_v[v, u] and disp_valid[v, u] and abs(disp[v, u] - z_m) < c["init_disp"]
-    if box is not None:  # the part of the layer 8-connected to the central half (breadth-first)
-        s_0 = connected(s_0, s_0 & centre)
+    if box is not None:  # the part of the layer connected to the central half (breadth-first), gaps of up
+        s_0 = connected(s_0, s_0 & centre, c["reach"])   # to half a SAD window bridged
     out = {"static": static, "s_v": s_v, "z_m": z_m, "s_0": s_0, "ok": False}
     if z_m <= 0:
         return out
     z_s = f * baseline / z_m
+    layer_cols = sorted(u for v in range(H) for u in range(W) if s_0[v, u])
+    axis = layer_cols[(len(layer_cols) + 1) // 2 - 1] if layer_cols else 0   # the lower median column
+    near = np.zeros_like(s_0)
+    for u in range(W):
+        near[:, u] = abs(u - axis) <= f * m["head_w"] / z_s    # a head width either side of it
     top = None
     for v in range(H):
-        if s_0[v].sum() > c["n_top"]:
+        if (s_0[v] & near[v]).sum() > c["n_top"]:
             top = v
             break
     if top is None:
         return out
     head_px = f * m["head_h"] / z_s
-    cols = [u for v in range(H) for u in range(W) if s_0[v, u] and top <= v <= top + head_px]
+    cols = [u for v in range(H) for u in range(W) if s_0[v, u] and near[v, u] and top <= v <= top + head_px]
     centre = sum(cols) / len(cols)
 
     vertex_row = top
