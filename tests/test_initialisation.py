@@ -65,6 +65,20 @@ def person_box(q, pad=8):
     return torch.tensor([[u.min() - pad, v.min() - pad, u.max() + pad, v.max() + pad]], dtype=torch.float32)
 
 
+def static_first_frame(disp, box, cfg):
+    """:func:`first_frame` and the golden's on a still frame of disparities ``disp (1, H, W)``, all valid,
+    with the rectangle ``box``."""
+    dv = torch.ones(1, H, W, dtype=torch.bool)
+    flow = torch.zeros(1, H, W, 2, dtype=F64)
+    fv = torch.ones(1, H, W, dtype=torch.bool)
+    box = torch.tensor([box], dtype=F64)
+    got = first_frame(Camera.create(f=F, cx=CX, cy=CY, baseline=BASE, height=CAM_H, dtype=F64),
+                      flow, fv, disp, dv, cfg, cfg.model, box, torch.ones(1, dtype=torch.bool))
+    want = golden.first_frame(flow[0].numpy(), fv[0].numpy(), disp[0].numpy(), dv[0].numpy(),
+                              F, CX, CY, BASE, CAM_H, box[0].tolist(), model_dict(cfg), golden_params(cfg))
+    return got, want
+
+
 POSES = [(1.0, 0.0, 1.0, 3.0), (2.2, 0.4, 0.95, 2.6), (-0.9, -0.3, 1.05, 3.5)]
 
 
@@ -219,14 +233,7 @@ class TestInitialise:
         torso_top = 32 + gap
         disp[0, head_rows, 74:86] = person
         disp[0, torso_top:110, 66:94] = person
-        dv = torch.ones(1, H, W, dtype=torch.bool)
-        flow = torch.zeros(1, H, W, 2, dtype=F64)
-        fv = torch.ones(1, H, W, dtype=torch.bool)
-        box = torch.tensor([[60.0, 16.0, 100.0, 112.0]], dtype=F64)
-        got = first_frame(Camera.create(f=F, cx=CX, cy=CY, baseline=BASE, height=CAM_H, dtype=F64),
-                          flow, fv, disp, dv, cfg, cfg.model, box, torch.ones(1, dtype=torch.bool))
-        want = golden.first_frame(flow[0].numpy(), fv[0].numpy(), disp[0].numpy(), dv[0].numpy(),
-                                  F, CX, CY, BASE, CAM_H, box[0].tolist(), model_dict(cfg), golden_params(cfg))
+        got, want = static_first_frame(disp, [60.0, 16.0, 100.0, 112.0], cfg)
         assert np.array_equal(got.s_0[0].numpy(), want["s_0"])
         assert bool(got.s_0[0, head_rows].any()) == joined
         assert bool(got.s_0[0, torso_top:110, 66:94].all())
@@ -242,14 +249,7 @@ class TestInitialise:
         disp[0, 24:36, 74:86] = person                   # head, a head width (8 px at 3 m) wide
         disp[0, 38:110, 66:94] = person                  # torso and legs
         disp[0, 12:40, 94:98] = person                   # the stray patch, joined at the shoulder
-        dv = torch.ones(1, H, W, dtype=torch.bool)
-        flow = torch.zeros(1, H, W, 2, dtype=F64)
-        fv = torch.ones(1, H, W, dtype=torch.bool)
-        box = torch.tensor([[60.0, 12.0, 100.0, 112.0]], dtype=F64)
-        got = first_frame(Camera.create(f=F, cx=CX, cy=CY, baseline=BASE, height=CAM_H, dtype=F64),
-                          flow, fv, disp, dv, cfg, cfg.model, box, torch.ones(1, dtype=torch.bool))
-        want = golden.first_frame(flow[0].numpy(), fv[0].numpy(), disp[0].numpy(), dv[0].numpy(),
-                                  F, CX, CY, BASE, CAM_H, box[0].tolist(), model_dict(cfg), golden_params(cfg))
+        got, want = static_first_frame(disp, [60.0, 12.0, 100.0, 112.0], cfg)
         assert bool(got.s_0[0, 12:24, 94:98].all())      # in the layer ...
         assert float(got.vertex[0, 1]) == pytest.approx(24.0, abs=1.0)   # ... but the vertex is the head's
         assert 74.0 <= float(got.vertex[0, 0]) <= 86.0
