@@ -112,7 +112,7 @@ init:                  # docs/method.md section 12
   std_rate_rot: 0.05
   std_rate_trans: 0.05
   min_pixels: 20       # fewer moving pixels: no motion
-  depth_estimate: mode # mode | mean (Z_m of S_v)
+  depth_estimate: mode # mode | median | mean (Z_m of S_v)
   ry_samples: 360      # r_y grid for W_s(r_y) = W_s
   extrema: true        # [choice] also a candidate at each extremum of W_s(r_y) in the free slots
   extrema_gap: 20.0    # deg; an extremum this close to a solution adds none

@@ -83,7 +83,7 @@ POSES = [(1.0, 0.0, 1.0, 3.0), (2.2, 0.4, 0.95, 2.6), (-0.9, -0.3, 1.05, 3.5)]
 
 
 class TestFirstFrameGolden:
-    @pytest.mark.parametrize("mode", ["mode", "mean"])
+    @pytest.mark.parametrize("mode", ["mode", "median", "mean"])
     def test_matches_golden(self, mode):
         cfg = BASE_CFG.replace(**{"init.depth_estimate": mode})
         cam, flow, fv, disp, dv, q = scene(POSES[:2], dtype=F64, holes=0.03)
@@ -320,8 +320,8 @@ class TestInitialise:
         cam, flow, fv, disp, dv, q = scene(POSES, holes=0.02, seed=2)
         together = initialise(cam, flow, fv, disp, dv, cfg)
         # The region and the candidates are exact when no decision sits on a tie. S_0 keeps
-        # |d - Z_m| < init_disp, Z_m a median (one of the disparities; the bound below is that of a
-        # mean of up to H W of them, H W roundings of values up to 16 px, and holds a fortiori); a candidate exists where W_s(r_y) - W_s changes sign on the r_y grid, W_s(r_y)
+        # |d - Z_m| < init_disp, Z_m a mean of up to H W disparities (H W roundings of values up
+        # to 16 px); a candidate exists where W_s(r_y) - W_s changes sign on the r_y grid, W_s(r_y)
         # 24 roundings deep (test_person) of up to W px: both sides stay clear of these bounds.
         ff = first_frame(cam, flow, fv, disp, dv, cfg, cfg.model, None, torch.zeros(3, dtype=torch.bool))
         gap = ((disp - ff.z_m[:, None, None]).abs() - cfg.init.init_disp).abs()[ff.s_v & dv]

@@ -256,8 +256,9 @@ class InitConfig:
     std_rate_rot: float = _f(0.05, lo=0, lo_open=True, doc="initial std of the rotation rate")
     std_rate_trans: float = _f(0.05, lo=0, lo_open=True, doc="initial std of the velocity")
     min_pixels: int = _f(20, lo=1, hi=10_000_000, doc="fewer moving pixels than this: no motion (a static target)")
-    depth_estimate: str = _f("mode", choices=("mode", "mean"),
-                             doc="Z_m: the disparity gathering most of S_v within init_disp, or the plain mean")
+    depth_estimate: str = _f("mode", choices=("mode", "mean", "median"),
+                             doc="Z_m: the mean (mode) or the median (median) of the pixels of S_v within init_disp "
+                                 "of the disparity gathering most of them, or the plain mean (mean)")
     ry_samples: int = _f(360, lo=8, hi=36_000, doc="grid of r_y over one turn for solving W_s(r_y) = W_s")
     extrema: bool = _f(True, doc="also start a candidate at each extremum of W_s(r_y) (front, back, sides) that "
                                  "is not within extrema_gap of a solution, in the free slots")

@@ -18,7 +18,7 @@ persons. Per target ``b``:
    windows mixed with the background's.
 2. ``Z_m`` = the disparity of ``S_v``; ``S_0 = {i in S_v : |d_i - Z_m| < init_disp}``.
    **[choice]** (``depth_estimate``) ``mode``: the ``Z_m`` gathering the most
-   pixels of ``S_v`` within ``init_disp`` (the median of those pixels), robust to
+   pixels of ``S_v`` within ``init_disp`` (the mean of those pixels; ``median``: their median), robust to
    the background that a rectangle or the SAD windows bring in; ``mean``: the
    plain mean over ``S_v`` (first choice).
 3. ``l_0`` = the uppermost row of ``S_0`` with more than ``N_t`` pixels. With the
@@ -194,16 +194,19 @@ def initial_covariance(cfg: Config, dtype=torch.float32, device=None) -> Tensor:
 def depth_mode(disp: Tensor, mask: Tensor, width: float, depth_estimate: str) -> Tensor:
     """``Z_m (B,)`` of the disparities ``disp (B, P)`` selected by ``mask (B, P)``.
 
-    ``mean``: their mean. ``mode``: the (lower) median of those within ``width`` of
-    the disparity that gathers most of them within ``width``; the median, not the
-    mean, since the pixels whose SAD windows took in the background behind the
-    person form a tail towards smaller disparities, which pulled a mean about
-    0.3 px (at 5 m, about 20 cm) too far.
+    ``mean``: their mean. ``mode``: the mean of those within ``width`` of the
+    disparity that gathers most of them within ``width``. ``median``: the (lower)
+    median of those same pixels; the pixels whose SAD windows took in the
+    background behind the person form a tail towards smaller disparities, which
+    pulls ``mode``'s mean about 0.3 px (at 5 m, about 20 cm) too far
+    (docs/notes/2026-12-23-first-frame-layer.md: better starts and suite
+    figures, but two of the five named scenarios lost, so not the default).
 
     Example:
         >>> d = torch.tensor([[10.0, 10.2, 9.8, 10.1, 8.0, 8.4, 20.0]])
-        >>> round(depth_mode(d, torch.ones_like(d, dtype=torch.bool), 3.0, "mode").item(), 2)
-        9.8
+        >>> on = torch.ones_like(d, dtype=torch.bool)
+        >>> [round(depth_mode(d, on, 3.0, e).item(), 2) for e in ("mode", "median")]
+        [9.26, 9.8]
     """
     w = mask.to(disp.dtype)
     mean = (disp * w).sum(-1) / w.sum(-1).clamp_min(1)
@@ -222,8 +225,11 @@ def depth_mode(disp: Tensor, mask: Tensor, width: float, depth_estimate: str) ->
     hi = (torch.arange(n_bins, device=d.device) + half + 1).clamp(0, n_bins)
     peak = ((csum[:, hi] - csum[:, lo]).argmax(-1).to(disp.dtype) + 0.5) * _HIST_BIN
     near = mask & ((disp - peak[:, None]).abs() < width)
-    med = torch.where(near, disp, torch.full_like(disp, math.nan)).nanmedian(-1).values
-    return torch.where(near.any(-1), med, torch.zeros_like(med))
+    if depth_estimate == "median":
+        med = torch.where(near, disp, torch.full_like(disp, math.nan)).nanmedian(-1).values
+        return torch.where(near.any(-1), med, torch.zeros_like(med))
+    wn = near.to(disp.dtype)
+    return (disp * wn).sum(-1) / wn.sum(-1).clamp_min(1)
 
 
 def connected_to(seed: Tensor, allowed: Tensor, check_every: int = 8, reach: int = 1) -> Tensor:

@@ -20,8 +20,8 @@ HIST_BIN = 0.25
 
 
 def depth_of(disp, s_v, disp_valid, init_disp, mode):
-    """Z_m: the plain mean over S_v, or the (lower) median of the pixels within init_disp of the disparity
-    that gathers most of S_v within init_disp."""
+    """Z_m: the plain mean over S_v, or the mean ("mode") or the (lower) median ("median") of the pixels
+    within init_disp of the disparity that gathers most of S_v within init_disp."""
     H, W = disp.shape
     vals = [disp[v, u] for v in range(H) for u in range(W) if s_v[v, u] and disp_valid[v, u]]
     if not vals:
@@ -40,7 +40,9 @@ def depth_of(disp, s_v, disp_valid, init_disp, mode):
             best, best_count = j, count
     peak = (best + 0.5) * HIST_BIN
     near = sorted(d for d in vals if abs(d - peak) < init_disp)
-    return near[(len(near) - 1) // 2]
+    if mode == "median":
+        return near[(len(near) - 1) // 2]
+    return sum(near) / len(near)
 
 
 def connected(mask, seed, reach=1):
