@@ -23,11 +23,11 @@ cv2 = pytest.importorskip("cv2")
 
 FRAMES = 20
 BOX = (120.0, 40.0, 290.0, 239.0)      # head and torso, 320x240 pixels
-# Not reached on 2026-12-23 (today's defaults, with the first frame's layer connected across the neck
-# and its median depth): S_t keeps 6,152 of S_0's 8,639 px by the last frame (empty before), the reported
-# heading is 146 degrees from facing the camera (122 before), and the report moves 1.7 cm and flips
-# between the two front/back twins (176 degrees) after frame 3. Which twin is reported can flip with
-# the number of CPU threads (docs/notes/2026-12-23-offsets-and-speed.md).
+# Not reached on 2026-12-23 (today's defaults, the first frame's layer connected across the neck): the
+# region is empty by the last frame and the reported heading 122 degrees from facing the camera, the
+# estimate 20 cm from where it was at frame 3. With init.depth_estimate=median S_t keeps 6,152 of S_0's
+# 8,639 px and the heading is 146 degrees off. Which of the two front/back twins is reported can flip
+# with the number of CPU threads (docs/notes/2026-12-23-offsets-and-speed.md).
 NOT_YET = {"still", "region", "facing"}
 
 
