@@ -277,12 +277,12 @@ def median_column(mask: Tensor) -> Tensor:
 
     Example:
         >>> m = torch.zeros(1, 2, 5, dtype=torch.bool); m[0, 0, [0, 3, 4]] = True; m[0, 1, 3] = True
-        >>> median_column(m).tolist()
-        [3]
+        >>> median_column(m).tolist(), median_column(torch.zeros_like(m)).tolist()
+        ([3], [0])
     """
     counts = mask.sum(-2).cumsum(-1)                                     # (B, W)
     half = (counts[:, -1:] + 1) // 2                                     # ceil(n / 2)
-    return (counts < half.clamp_min(1)).sum(-1).clamp_max(mask.shape[-1] - 1)
+    return (counts < half).sum(-1).clamp_max(mask.shape[-1] - 1)
 
 
 def first_row(mask: Tensor, n_top: int) -> tuple[Tensor, Tensor]:
