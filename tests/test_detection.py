@@ -124,6 +124,10 @@ class TestNotAPerson:
     def test_too_wide(self):        # a cupboard
         assert self._reason([(0.0, 4.0, 1.6, 1.8, 0.0)]) == REASONS[WIDTH]
 
+    def test_wide_for_its_height(self):   # a crate 1.1 m tall, 0.9 m wide: inside width_max, too wide for 1.1 m
+        assert self._reason([(0.0, 4.0, 0.9, 1.1, 0.0)]) == REASONS[WIDTH]
+        assert self._reason([(0.0, 4.0, 0.45, 1.1, 0.0)]) == REASONS[STANDING]   # a child of that height
+
     def test_head_above_the_image(self):
         assert self._reason([(0.0, 1.6, 0.45, 1.75, 0.0)]) == REASONS[HEAD_CUT]
 

@@ -64,6 +64,7 @@ __all__ = [
     "update_elimination",
     "reported_candidate",
     "walking_backwards",
+    "turn_around",
     "smooth_walk",
     "inherit",
     "select_candidate",
@@ -402,6 +403,44 @@ def walking_backwards(state: GaussianState, cfg: Config) -> Tensor:
     return (speed > speed_min) & (facing < 0)
 
 
+def turn_around(state: GaussianState, walk: Tensor, alive: Tensor, cfg: Config) -> tuple[GaussianState, Tensor, Tensor]:
+    """Candidates that walk backwards turned around: ``(state, turned (..., K), merged (..., K))`` **[choice]**.
+
+    A person who turns on the spot (a U-turn) turns faster than the filter's rate follows; once
+    they walk again, a candidate that lags more than 90 degrees faces away from its own walking
+    direction. The model is symmetric front to back, so ``r_y + pi`` explains every observation of
+    (11) as ``r_y`` does: such a candidate (chest direction ``(sin r_y, cos r_y)`` against its
+    smoothed velocity ``walk``, at a smoothed speed above ``candidates.turn_speed``) is turned
+    around, its rate, translation, covariance and criterion history kept (adding a constant to
+    ``r_y`` leaves the Gaussian's shape). Where another alive candidate already stands there
+    (within ``candidates.vicinity_deg`` in ``r_y`` and ``candidates.facing_position`` in
+    translation; one that is not turned, or a turned one in a lower slot) the turned one is a
+    duplicate: ``merged`` marks it for removal. ``candidates.turn_speed = 0`` turns the rule off.
+    """
+    names = free_pose_names(cfg.state.free)
+    none = torch.zeros(alive.shape, dtype=torch.bool, device=alive.device)
+    c = cfg.candidates
+    if c.turn_speed <= 0 or not {"ry", "tx", "tz"} <= set(names):
+        return state, none, none
+    iry = names.index("ry")
+    ry = state.mean[..., iry]
+    w = walk.to(ry.dtype)
+    facing = torch.sin(ry) * w[..., 0] + torch.cos(ry) * w[..., 1]
+    turned = alive & (w.norm(dim=-1) > c.turn_speed) & (facing < 0)
+    mean = state.mean.clone()
+    mean[..., iry] = torch.where(turned, wrap_angle(ry + math.pi), ry)
+    pos = mean[..., [names.index(x) for x in ("tx", "ty", "tz") if x in names]]
+    K = alive.shape[-1]
+    close = ((wrap_angle(mean[..., iry].unsqueeze(-1) - mean[..., iry].unsqueeze(-2)).abs()
+              <= math.radians(c.vicinity_deg))
+             & ((pos.unsqueeze(-2) - pos.unsqueeze(-3)).norm(dim=-1) <= c.facing_position))      # (..., K, K)
+    lower = torch.arange(K, device=alive.device).unsqueeze(-1) > torch.arange(K, device=alive.device)
+    covers = alive.unsqueeze(-2) & (~turned.unsqueeze(-2) | lower) & ~torch.eye(K, dtype=torch.bool,
+                                                                                device=alive.device)
+    merged = turned & (close & covers).any(-1)
+    return GaussianState(mean, state.cov), turned & ~merged, merged
+
+
 def _horizontal_velocity(state: GaussianState, cfg: Config) -> Tensor | None:
     """``(..., K, 2)`` velocity (world X, Z) of each candidate, ``None`` without ``tx``/``tz`` free."""
     names = free_pose_names(cfg.state.free)
@@ -567,8 +606,13 @@ def step_candidates(state: GaussianState, track: CandidateTrack, extrema: Extrem
         walk=None if track.walk is None else smooth_walk(track.walk, mir.state, mir.alive, fresh,
                                                           mir.source, cfg),
     )
-    backwards = walking_backwards(mir.state, cfg)
+    est = mir.state
+    merged = torch.zeros_like(mir.alive)
+    if cleared.walk is not None:
+        est, _, merged = turn_around(est, cleared.walk, cleared.alive, cfg)
+        cleared = cleared._replace(alive=cleared.alive & ~merged, was_inside=cleared.was_inside & ~merged)
+    backwards = walking_backwards(est, cfg)
     elim = update_elimination(cleared, criterion, observed & track.alive, cfg, backwards)
     keep = previous if cfg.candidates.keep_reported else None
-    reported, _ = reported_candidate(elim.track, backwards, keep, mir.state, cfg, observed & track.alive)
-    return CandidateStep(mir.state, elim.track, reported, mir.added, mir.dropped, elim.removed, mir.source)
+    reported, _ = reported_candidate(elim.track, backwards, keep, est, cfg, observed & track.alive)
+    return CandidateStep(est, elim.track, reported, mir.added, mir.dropped, elim.removed | merged, mir.source)

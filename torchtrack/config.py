@@ -232,6 +232,10 @@ class CandidateConfig:
                                 doc="m; candidates the criterion does not separate (within elim_ratio of the "
                                     "best) and this close to the best in translation: the one facing the "
                                     "walking direction is reported")
+    turn_speed: float = _f(0.0, lo=0,
+                           doc="m/frame; a candidate facing away from its smoothed walking direction, at a smoothed "
+                               "speed above this, is turned around (r_y + pi: the model is symmetric front to back) "
+                               "unless another candidate already stands there (0: off, it is only dropped)")
     keep_reported: bool = _f(True, doc="no candidate observed this frame (or none with a criterion over "
                                        "elim_frames): keep the reported one")
     heading_doubt: float = _f(45.0, lo=0, hi=180,
@@ -288,6 +292,9 @@ class DetectConfig:
                                                 "without texture have no disparity)")
     width_min: float = _f(0.2, lo=0, doc="m; narrowest person")
     width_max: float = _f(1.2, lo=0, lo_open=True, doc="m; widest person (arms and legs spread)")
+    width_share_max: float = _f(0.7, lo=0, lo_open=True,
+                                doc="widest person as a share of its head-top height (a crate or a bench of a "
+                                    "person's height is wider; 0.56 at most on the tuning scenes' persons)")
 
 
 @dataclass(frozen=True)

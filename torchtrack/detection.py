@@ -26,7 +26,8 @@ tracker sees boxes and nothing new.
    head top within ``[init.stature_min, init.stature_max]`` and below the
    image's top edge, the lowest point at most ``feet_max`` above the floor
    (where the image's bottom edge cuts the person, at most half the head-top
-   height), the width within ``[width_min, width_max]``.
+   height), the width within ``[width_min, width_max]`` and at most
+   ``width_share_max`` of the head-top height.
 4. **Persons.** The standing persons of all frames, the best HOG score first;
    one whose box overlaps a kept one's by at least :data:`SAME_PERSON`
    (intersection over union) is that person again. Each person's box is the one
@@ -332,7 +333,8 @@ def verdict(m: Measurement, cfg: Config) -> Tensor:
     on_floor = m.bottom <= dc.lowest_max * m.top
     checks = [(~m.found, NO_DEPTH), (m.leaves, LEAVES), (m.head_cut, HEAD_CUT),
               ((m.top < ic.stature_min) | (m.top > ic.stature_max), STATURE), (~on_floor, NOT_ON_FLOOR),
-              ((m.width < dc.width_min) | (m.width > dc.width_max), WIDTH)]
+              ((m.width < dc.width_min) | (m.width > dc.width_max)
+               | (m.width > dc.width_share_max * m.top), WIDTH)]
     reason = torch.zeros(m.found.shape, dtype=torch.int8, device=m.found.device)
     for bad, code in reversed(checks):   # the first failed check in the list names the reason
         reason = torch.where(bad, torch.tensor(code, dtype=torch.int8, device=reason.device), reason)
