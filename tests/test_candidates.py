@@ -10,7 +10,8 @@ from hypothesis import strategies as st
 
 from torchtrack.candidates import (CandidateTrack, Extrema, extrema_of_width, inherit, mirror_candidates,
                                    nearest_extremum, new_track, reported_candidate,
-                                   select_candidate, step_candidates, update_elimination)
+                                   select_candidate, step_candidates, realign, update_elimination,
+                                   walking_backwards)
 from torchtrack.state import wrap_angle
 from torchtrack.config import Config
 from torchtrack.ekf import GaussianState
@@ -568,3 +569,63 @@ def test_inherit_takes_the_source_slot_with_trailing_dims():
     expected[0, 1] = values[0, 2]
     expected[1, 2] = values[1, 0]
     assert torch.equal(got, expected)
+
+
+class TestRealign:
+    """``candidates.realign_deg``: a candidate far from its smoothed walking direction is set onto it."""
+
+    ON = CFG.replace(**{"candidates.realign_deg": 45.0})
+
+    def setup(self, ry_deg, walk=(0.0, 0.03), shift=0.0):
+        K = len(ry_deg)
+        mean = torch.zeros(1, K, N, dtype=F64)
+        mean[0, :, I_RY] = torch.tensor([math.radians(r) for r in ry_deg], dtype=F64)
+        mean[0, :, I_RATE] = 0.1
+        mean[0, :, 1] = torch.tensor([shift * k for k in range(K)], dtype=F64)       # t_x
+        a = torch.rand(N, N, dtype=F64, generator=torch.Generator().manual_seed(0))
+        cov = (a @ a.T + torch.eye(N, dtype=F64)).expand(1, K, N, N).clone()
+        return GaussianState(mean, cov), torch.tensor(walk, dtype=F64).expand(1, K, 2).clone()
+
+    def run(self, ry_deg, **kw):
+        state, walk = self.setup(ry_deg, **kw)
+        out, moved, merged = realign(state, walk, torch.ones(1, len(ry_deg), dtype=torch.bool), self.ON)
+        return state, out, moved, merged
+
+    def test_far_one_set_onto_the_walk(self):
+        state, out, moved, merged = self.run([170.0, 20.0])          # walking along +Z: heading 0
+        assert moved[0].tolist() == [True, False] and not merged.any()
+        assert [round(math.degrees(float(r)), 6) for r in out.mean[0, :, I_RY]] == [0.0, 20.0]
+        assert out.mean[0, :, I_RATE].tolist() == [0.0, 0.1]
+        keep = [i for i in range(N) if i not in (I_RY, I_RATE)]
+        assert torch.equal(out.mean[..., keep], state.mean[..., keep])
+        c0, c = out.cov[0, 0], state.cov[0, 0]
+        assert float(c0[I_RY, I_RY]) == pytest.approx(math.radians(CFG.ekf.facing_std) ** 2)
+        assert c0[I_RY, keep].abs().max() == 0 and c0[keep, I_RATE].abs().max() == 0
+        assert c0[I_RATE, I_RATE] == c[I_RATE, I_RATE] and c0[I_RY, I_RATE] == 0
+        assert torch.equal(c0[keep][:, keep], c[keep][:, keep])
+        assert torch.equal(out.cov[0, 1], state.cov[0, 1])
+        assert bool((torch.linalg.eigvalsh(c0) > 0).all())
+
+    def test_a_realigned_duplicate_is_merged(self):
+        _, _, moved, merged = self.run([3.0, 178.0, -100.0])        # both land on 0, where slot 0 stands
+        assert merged[0].tolist() == [False, True, True] and not moved.any()
+        _, _, moved, merged = self.run([178.0, -100.0])              # both moved: the lower slot stays
+        assert moved[0].tolist() == [True, False] and merged[0].tolist() == [False, True]
+        _, _, moved, merged = self.run([3.0, 178.0], shift=0.2)      # 20 cm apart: not the same candidate
+        assert moved[0].tolist() == [False, True] and not merged.any()
+
+    def test_what_turns_it_off(self):
+        assert not self.run([170.0], walk=(0.0, 0.015))[2].any()    # slower than realign_speed
+        state, walk = self.setup([170.0])
+        assert not realign(state, walk, torch.zeros(1, 1, dtype=torch.bool), self.ON)[1].any()   # dead
+        out, moved, _ = realign(state, walk, torch.ones(1, 1, dtype=torch.bool), CFG)            # off
+        assert not moved.any() and out is state
+
+    def test_step_candidates_removes_the_merged_twin(self):
+        state, walk = self.setup([3.0, 178.0])
+        track = new_track(torch.ones(1, 2, dtype=torch.bool), 5, F64)._replace(walk=walk)
+        ext = single_extremum(1.5, 2)
+        out = step_candidates(state, track, ext, torch.ones(1, 2, dtype=F64), track.alive, self.ON)
+        assert out.track.alive[0].tolist() == [True, False] and out.removed[0].tolist() == [False, True]
+        out = step_candidates(state, track, ext, torch.ones(1, 2, dtype=F64), track.alive, CFG)
+        assert out.track.alive[0].tolist() == [True, True]           # off: both alive (slot 1 is over)

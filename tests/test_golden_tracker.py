@@ -56,10 +56,13 @@ def _numpy_match(m):
 # speed: with ekf.pixel_offset_speed 0.1 m/frame every hypothesis of the demo (walking at
 # 0.02-0.06 m/frame) has a share strictly between 0 and 1; and the velocity's offsets
 # (ekf.pixel_velocity_std) on too.
+# "realign": the demo with candidates.realign_deg and realign_speed low enough that candidates of its
+# first frames are set onto their walking direction and merged.
 CASES = {"demo": ("demo", SIZE, (2, 3), (3,)), "occluder": ("occlude", (160, 120), (34, 35), ()),
-         "offsets": ("demo", SIZE, (2, 3), ())}
+         "offsets": ("demo", SIZE, (2, 3), ()), "realign": ("demo", SIZE, (2, 3), ())}
 OVERRIDES = {"offsets": {"ekf.pixel_heading_std": 15.0, "ekf.pixel_turn_std": 1.0, "ekf.pixel_offset_speed": 0.1,
-                         "ekf.pixel_velocity_std": 0.01}}
+                         "ekf.pixel_velocity_std": 0.01},
+             "realign": {"candidates.realign_deg": 20.0, "candidates.realign_speed": 0.005}}
 
 
 @pytest.mark.slow
@@ -75,7 +78,7 @@ def test_tracker_frame_agrees_with_the_golden(case):
     c = trk.cam
     cam = golden.Camera(c.f[0], c.cx[0], c.cy[0], c.baseline[0], c.Q_cw[0].double().numpy())
     H, W = size[1], size[0]
-    compared, behind = 0, []
+    compared, behind, realigned = 0, [], []
     for t in compare:
         if t in unobserved:  # as if the last frames had no observation: the unobserved motion model
             # and the height's return towards its mean (5 cm below, so that the return shows)
@@ -85,6 +88,7 @@ def test_tracker_frame_agrees_with_the_golden(case):
         m = _numpy_match(match(left[t - 1][None], left[t][None], right[t][None], cfg))
         g_state, g_out = golden.step(state, cam, m, H, W, cfg)
         out = trk.update(left[t][None], right[t][None])
+        realigned += g_out["realigned"]
         alive = out.alive[0].tolist()
         assert alive == g_state["alive"]
         assert trk.state.unobserved[0].tolist() == g_state["unobserved"]
@@ -113,5 +117,7 @@ def test_tracker_frame_agrees_with_the_golden(case):
             np.testing.assert_allclose(mean_t, g_state["mean"][k], atol=2e-3, rtol=1e-2)
             np.testing.assert_allclose(cov_t, g_state["cov"][k], atol=1e-5, rtol=2e-2)
     assert compared >= 2
+    if case == "realign":
+        assert any(realigned)
     if case == "occluder":   # the case covers both outcomes behind the occluder
         assert any(not b and n > 0 for b, n in behind) and any(b for b, _ in behind), behind

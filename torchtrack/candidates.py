@@ -64,7 +64,7 @@ __all__ = [
     "update_elimination",
     "reported_candidate",
     "walking_backwards",
-    "turn_around",
+    "realign",
     "smooth_walk",
     "inherit",
     "select_candidate",
@@ -403,42 +403,56 @@ def walking_backwards(state: GaussianState, cfg: Config) -> Tensor:
     return (speed > speed_min) & (facing < 0)
 
 
-def turn_around(state: GaussianState, walk: Tensor, alive: Tensor, cfg: Config) -> tuple[GaussianState, Tensor, Tensor]:
-    """Candidates that walk backwards turned around: ``(state, turned (..., K), merged (..., K))`` **[choice]**.
+def realign(state: GaussianState, walk: Tensor, alive: Tensor, cfg: Config) -> tuple[GaussianState, Tensor, Tensor]:
+    """Candidates far from their walking direction set onto it: ``(state, realigned (..., K), merged (..., K))``
+    **[choice]**.
 
-    A person who turns on the spot (a U-turn) turns faster than the filter's rate follows; once
-    they walk again, a candidate that lags more than 90 degrees faces away from its own walking
-    direction. The model is symmetric front to back, so ``r_y + pi`` explains every observation of
-    (11) as ``r_y`` does: such a candidate (chest direction ``(sin r_y, cos r_y)`` against its
-    smoothed velocity ``walk``, at a smoothed speed above ``candidates.turn_speed``) is turned
-    around, its rate, translation, covariance and criterion history kept (adding a constant to
-    ``r_y`` leaves the Gaussian's shape). Where another alive candidate already stands there
-    (within ``candidates.vicinity_deg`` in ``r_y`` and ``candidates.facing_position`` in
-    translation; one that is not turned, or a turned one in a lower slot) the turned one is a
-    duplicate: ``merged`` marks it for removal. ``candidates.turn_speed = 0`` turns the rule off.
+    A person who turns on the spot (a U-turn) turns faster than the filter's rate follows, and once
+    they walk again the walking direction observation (``ekf.facing_std``) pulls the heading back by
+    a fifth of the difference a frame at most. A walking person faces where they go: a candidate
+    whose heading ``r_y`` is more than ``candidates.realign_deg`` from the direction of its smoothed
+    velocity ``walk``, at a smoothed speed above ``candidates.realign_speed``, gets that direction as
+    ``r_y``, a rate of 0, the variance ``ekf.facing_std^2`` for ``r_y``, no covariance of ``r_y`` with
+    anything and none of its rate with the rest (the rate's variance, the rest of the state and the
+    criterion history are kept).
+    Where another alive candidate already stands there (within ``candidates.vicinity_deg`` in ``r_y``
+    and ``candidates.facing_position`` in translation; one not realigned, or a realigned one in a
+    lower slot) the realigned one is a duplicate: ``merged`` marks it for removal.
+    ``candidates.realign_deg = 0`` turns the rule off.
     """
     names = free_pose_names(cfg.state.free)
     none = torch.zeros(alive.shape, dtype=torch.bool, device=alive.device)
     c = cfg.candidates
-    if c.turn_speed <= 0 or not {"ry", "tx", "tz"} <= set(names):
+    if c.realign_deg <= 0 or not {"ry", "tx", "tz"} <= set(names):
         return state, none, none
-    iry = names.index("ry")
+    m = len(names)
+    iry, irate = names.index("ry"), m + names.index("ry")
     ry = state.mean[..., iry]
     w = walk.to(ry.dtype)
-    facing = torch.sin(ry) * w[..., 0] + torch.cos(ry) * w[..., 1]
-    turned = alive & (w.norm(dim=-1) > c.turn_speed) & (facing < 0)
+    heading = torch.atan2(w[..., 0], w[..., 1])
+    moved = alive & (w.norm(dim=-1) > c.realign_speed) & (wrap_angle(ry - heading).abs() > math.radians(c.realign_deg))
     mean = state.mean.clone()
-    mean[..., iry] = torch.where(turned, wrap_angle(ry + math.pi), ry)
+    mean[..., iry] = torch.where(moved, heading, ry)
+    mean[..., irate] = torch.where(moved, 0, mean[..., irate])
+    n = mean.shape[-1]
+    cov = state.cov.expand(mean.shape + (n,))
+    rot = torch.zeros(n, dtype=torch.bool, device=mean.device)
+    rot[iry] = rot[irate] = True
+    cross = (rot.unsqueeze(-1) ^ rot.unsqueeze(-2))
+    cross[iry, :] = cross[:, iry] = True
+    fresh = cov.masked_fill(cross, 0)
+    fresh[..., iry, iry] = math.radians(cfg.ekf.facing_std) ** 2
+    cov = torch.where(moved[..., None, None], fresh, cov)
     pos = mean[..., [names.index(x) for x in ("tx", "ty", "tz") if x in names]]
     K = alive.shape[-1]
     close = ((wrap_angle(mean[..., iry].unsqueeze(-1) - mean[..., iry].unsqueeze(-2)).abs()
               <= math.radians(c.vicinity_deg))
              & ((pos.unsqueeze(-2) - pos.unsqueeze(-3)).norm(dim=-1) <= c.facing_position))      # (..., K, K)
-    lower = torch.arange(K, device=alive.device).unsqueeze(-1) > torch.arange(K, device=alive.device)
-    covers = alive.unsqueeze(-2) & (~turned.unsqueeze(-2) | lower) & ~torch.eye(K, dtype=torch.bool,
-                                                                                device=alive.device)
-    merged = turned & (close & covers).any(-1)
-    return GaussianState(mean, state.cov), turned & ~merged, merged
+    slot = torch.arange(K, device=alive.device)
+    covers = (alive.unsqueeze(-2) & (~moved.unsqueeze(-2) | (slot.unsqueeze(-1) > slot))
+              & (slot.unsqueeze(-1) != slot))
+    merged = moved & (close & covers).any(-1)
+    return GaussianState(mean, cov), moved & ~merged, merged
 
 
 def _horizontal_velocity(state: GaussianState, cfg: Config) -> Tensor | None:
@@ -609,7 +623,7 @@ def step_candidates(state: GaussianState, track: CandidateTrack, extrema: Extrem
     est = mir.state
     merged = torch.zeros_like(mir.alive)
     if cleared.walk is not None:
-        est, _, merged = turn_around(est, cleared.walk, cleared.alive, cfg)
+        est, _, merged = realign(est, cleared.walk, cleared.alive, cfg)
         cleared = cleared._replace(alive=cleared.alive & ~merged, was_inside=cleared.was_inside & ~merged)
     backwards = walking_backwards(est, cfg)
     elim = update_elimination(cleared, criterion, observed & track.alive, cfg, backwards)

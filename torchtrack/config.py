@@ -232,10 +232,10 @@ class CandidateConfig:
                                 doc="m; candidates the criterion does not separate (within elim_ratio of the "
                                     "best) and this close to the best in translation: the one facing the "
                                     "walking direction is reported")
-    turn_speed: float = _f(0.0, lo=0,
-                           doc="m/frame; a candidate facing away from its smoothed walking direction, at a smoothed "
-                               "speed above this, is turned around (r_y + pi: the model is symmetric front to back) "
-                               "unless another candidate already stands there (0: off, it is only dropped)")
+    realign_deg: float = _f(0.0, lo=0, hi=180,
+                            doc="deg; a candidate whose heading is further than this from its smoothed walking "
+                                "direction (faster than realign_speed) is set onto it (0: off)")
+    realign_speed: float = _f(0.02, lo=0, doc="m/frame; slower candidates are not realigned")
     keep_reported: bool = _f(True, doc="no candidate observed this frame (or none with a criterion over "
                                        "elim_frames): keep the reported one")
     heading_doubt: float = _f(45.0, lo=0, hi=180,

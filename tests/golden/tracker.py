@@ -273,6 +273,45 @@ def facing_update(x, X, cfg):
     return x + k * resid, A @ X @ A.T + var * np.outer(k, k)
 
 
+def realign(means, covs, walk, alive, cfg):
+    """``candidates.realign_deg``: an alive candidate whose ``r_y`` is further than ``realign_deg`` from the
+    direction of its smoothed walk (faster than ``realign_speed``) gets that direction, a rate of 0, the
+    variance ``facing_std^2`` of ``r_y`` alone (its covariances and those of its rate with the rest zeroed);
+    one that then stands within ``vicinity_deg`` and ``facing_position`` of an alive candidate not moved, or
+    of a moved one in a lower slot, is merged (removed). Returns the means, covariances, moved and merged
+    flags."""
+    c = cfg.candidates
+    names = gekf.free_names(cfg.state.free)
+    K = len(means)
+    if c.realign_deg <= 0 or not {"ry", "tx", "tz"} <= set(names):
+        return means, covs, [False] * K, [False] * K
+    iry, irate = names.index("ry"), len(names) + names.index("ry")
+    means, covs = [m.copy() for m in means], [x.copy() for x in covs]
+    moved = [False] * K
+    for k in range(K):
+        heading = math.atan2(walk[k][0], walk[k][1])
+        if (alive[k] and math.hypot(*walk[k]) > c.realign_speed
+                and abs(gekf.wrap(means[k][iry] - heading)) > math.radians(c.realign_deg)):
+            moved[k] = True
+            means[k][iry], means[k][irate] = heading, 0.0
+            rate_var = covs[k][irate, irate]
+            for i in range(len(means[k])):
+                if i not in (iry, irate):
+                    covs[k][irate, i] = covs[k][i, irate] = 0.0
+                covs[k][iry, i] = covs[k][i, iry] = 0.0
+            covs[k][iry, iry], covs[k][irate, irate] = math.radians(cfg.ekf.facing_std) ** 2, rate_var
+    pos = [[m[names.index(x)] for x in ("tx", "ty", "tz") if x in names] for m in means]
+    merged = [False] * K
+    for k in range(K):
+        for j in range(K):
+            if not moved[k] or j == k or not alive[j] or (moved[j] and j > k):
+                continue
+            if (abs(gekf.wrap(means[k][iry] - means[j][iry])) <= math.radians(c.vicinity_deg)
+                    and math.dist(pos[k], pos[j]) <= c.facing_position):
+                merged[k] = True
+    return means, covs, moved, merged
+
+
 def walking_backwards(mean, cfg):
     """The chest faces away from the horizontal velocity at a speed above ``facing_speed``."""
     names = gekf.free_names(cfg.state.free)
@@ -414,6 +453,10 @@ def step(state, cam, m, H, W, cfg):
         if added[k]:
             walk[k] = walk[source[k]].copy() if source[k] is not None else np.zeros(2)
         walk[k] = (1 - a) * walk[k] + a * v
+    means, covs, moved, merged = realign(means, covs, walk, alive, cfg)
+    for k in range(K):
+        if merged[k]:   # removed: not seen this frame (the torch tracker counts after the candidate rules)
+            alive[k], inside[k], unobserved[k] = False, False, count[k] + 1
     back = [walking_backwards(means[k], cfg) for k in range(K)]
     plausible_exists = any(alive[k] and not back[k] for k in range(K))
     # Elimination with the walking-direction rule: an implausible candidate counts as over the ratio.
@@ -448,7 +491,8 @@ def step(state, cam, m, H, W, cfg):
     new = {"mean": means, "cov": covs, "alive": alive, "was_inside": inside, "over_count": over, "history": hist,
            "reported": reported, "walk": walk, "unobserved": unobserved, "height": height}
     out = {"criterion": crit, "n_obs": n_obs, "reason": reason, "region": regions, "box": boxes,
-           "reported": reported, "removed": removed, "behind": behind, "blind": blind}
+           "reported": reported, "removed": [r or m for r, m in zip(removed, merged)], "behind": behind,
+           "blind": blind, "realigned": moved}
     return new, out
 
 
