@@ -99,6 +99,8 @@ candidates:            # docs/method.md section 11, (14)-(15)
   facing_speed: 0.01   # m/frame; a candidate walking backwards is dropped (0: off)
   walk_smoothing: 0.2  # weight of this frame's velocity in the smoothed walking direction (0: report by criterion only)
   facing_position: 0.1 # m; near-tied candidates this close to the best: report the one facing the walking direction
+  realign_deg: 0.0     # deg; a candidate this far from its smoothed walking direction is set onto it (0: off)
+  realign_speed: 0.02  # m/frame; slower candidates are not realigned
   keep_reported: true  # no candidate observed this frame (or none over elim_frames): keep the reported one
   heading_doubt: 45.0  # [choice] deg; reported heading this far from its walking direction ...
   heading_doubt_frames: 5  # ... for this many frames in a row: declared lost (0: off)
@@ -129,3 +131,4 @@ detect:                # init: detect (torchtrack.detection; not in the paper, d
   lowest_max: 0.5      # the lowest point seen is at most this share of the head-top height above the floor
   width_min: 0.2       # m
   width_max: 1.2       # m
+  width_share_max: 0.7 # widest person as a share of its head-top height
