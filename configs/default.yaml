@@ -39,6 +39,7 @@ ekf:                   # docs/method.md sections 6 and 10, (9)-(13)
   pixel_velocity_std: 0.0  # [choice] m/frame; the same for the horizontal velocity (0: off)
   pixel_offset_speed: 0.0  # m/frame; > 0: the pixels' offsets' stds scale with the hypothesis' speed over this, up to 1 (0: full at any speed)
   consistency_max: 0.8 # occluded: pixel observations with a mean r^2/(HXH^T+W) above this: no update (0: off)
+  consistency_behind: true # the consistency test only behind an occluder (false: any occluded hypothesis)
 
 matching:              # docs/method.md section 5, (16)-(18)
   sad_window: 7
@@ -99,6 +100,7 @@ candidates:            # docs/method.md section 11, (14)-(15)
   facing_speed: 0.01   # m/frame; a candidate walking backwards is dropped (0: off)
   walk_smoothing: 0.2  # weight of this frame's velocity in the smoothed walking direction (0: report by criterion only)
   facing_position: 0.1 # m; near-tied candidates this close to the best: report the one facing the walking direction
+  observed_share: 0.0  # fewer observations than this share of the target's best-observed candidate: not observed
   realign_deg: 0.0     # deg; a candidate this far from its smoothed walking direction is set onto it (0: off)
   realign_speed: 0.02  # m/frame; slower candidates are not realigned
   keep_reported: true  # no candidate observed this frame (or none over elim_frames): keep the reported one

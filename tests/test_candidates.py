@@ -629,3 +629,12 @@ class TestRealign:
         assert out.track.alive[0].tolist() == [True, False] and out.removed[0].tolist() == [False, True]
         out = step_candidates(state, track, ext, torch.ones(1, 2, dtype=F64), track.alive, CFG)
         assert out.track.alive[0].tolist() == [True, True]           # off: both alive (slot 1 is over)
+
+
+def test_well_observed_is_a_share_of_the_targets_best():
+    from torchtrack.candidates import well_observed
+    n = torch.tensor([[1000, 249, 250, 0], [8, 2, 1, 0]])        # two targets: each against its own best
+    assert well_observed(n, 0.25).tolist() == [[True, False, True, False], [True, True, False, False]]
+    assert well_observed(n, 0.0).tolist() == [[True, True, True, False], [True, True, True, False]]
+    assert well_observed(n, 1.0).tolist() == [[True, False, False, False], [True, False, False, False]]
+    assert not well_observed(torch.zeros(1, 4, dtype=torch.long), 0.25).any()   # nothing seen

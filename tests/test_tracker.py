@@ -398,6 +398,14 @@ def test_inconsistent_occluded_hypothesis_is_not_updated():
     assert not _inconsistent(r2, innov, torch.zeros_like(valid), reason, blind, 6, cfg).any()   # nothing observed
     off = cfg.replace(**{"ekf.consistency_max": 0.0})
     assert not _inconsistent(r2, innov, valid, reason, blind, 6, off).any()
+    # ekf.consistency_behind: with the share of the silhouette in front, only behind an occluder
+    front = cfg.shape.occl_front_ratio
+    share = torch.tensor([[front + 0.1], [front + 0.1], [0.0], [0.0], [0.0]])
+    assert _inconsistent(r2, innov, valid, reason, blind, 6, cfg, share)[:, 0].tolist() == [True] + [False] * 4
+    share[0, 0] = front - 0.1                                      # off the person, nothing in front: updated
+    assert not _inconsistent(r2, innov, valid, reason, blind, 6, cfg, share).any()
+    anyway = cfg.replace(**{"ekf.consistency_behind": False})
+    assert _inconsistent(r2, innov, valid, reason, blind, 6, anyway, share)[:, 0].tolist() == [True] + [False] * 4
     assert describe_flags(torch.tensor([FLAG_INCONSISTENT | FLAG_NO_OBSERVATION])) == ["no_observation|inconsistent"]
 
 

@@ -64,6 +64,7 @@ __all__ = [
     "update_elimination",
     "reported_candidate",
     "walking_backwards",
+    "well_observed",
     "realign",
     "smooth_walk",
     "inherit",
@@ -378,6 +379,24 @@ def update_elimination(track: CandidateTrack, criterion: Tensor, observed: Tenso
     new = CandidateTrack(alive, track.was_inside & alive, torch.where(alive, count, 0),
                          history, history_valid, walk)
     return EliminationResult(new, removed)
+
+
+def well_observed(n_obs: Tensor, share: float) -> Tensor:
+    """``(..., K)`` bool: the candidate has observations this frame, at least ``share`` as many as its
+    target's best-observed candidate **[choice]** (``candidates.observed_share``).
+
+    Criterion (15) is a mean over a candidate's own observations: one that sees a few pixels of the
+    person's edge (a prediction left beside the person, after an occlusion) can have a lower mean
+    than one that sees the whole person, and would then be reported and have the other eliminated.
+    Below the share a candidate counts as not observed: its criterion neither judges nor is judged
+    (:func:`update_elimination`, :func:`reported_candidate`), and the frame counts as one without
+    observation for it. ``share = 0``: any observation counts.
+
+    Example:
+        >>> well_observed(torch.tensor([[900, 9, 400, 0]]), 0.25).tolist()
+        [[True, False, True, False]]
+    """
+    return (n_obs > 0) & (n_obs >= share * n_obs.amax(-1, keepdim=True))
 
 
 def walking_backwards(state: GaussianState, cfg: Config) -> Tensor:

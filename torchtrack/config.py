@@ -137,6 +137,9 @@ class EKFConfig:
     facing_speed: float = _f(0.012, lo=0, doc="m/frame; slower hypotheses are not observed by their walking direction")
     consistency_max: float = _f(0.8, lo=0, doc="an occluded hypothesis whose pixel observations have a mean "
                                                "r^2 / (H X H^T + W) above this is not updated (0: off)")
+    consistency_behind: bool = _f(True, doc="the consistency test only for a hypothesis behind an occluder (more "
+                                            "than shape.occl_front_ratio of its silhouette in front); false: any "
+                                            "occluded one, also where the prediction is off the person")
 
 
 @dataclass(frozen=True)
@@ -236,6 +239,10 @@ class CandidateConfig:
                             doc="deg; a candidate whose heading is further than this from its smoothed walking "
                                 "direction (faster than realign_speed) is set onto it (0: off)")
     realign_speed: float = _f(0.02, lo=0, doc="m/frame; slower candidates are not realigned")
+    observed_share: float = _f(0.0, lo=0, hi=1,
+                               doc="a candidate with fewer observations this frame than this share of its target's "
+                                   "best-observed candidate counts as not observed (elimination, report, frames "
+                                   "without observation); 0: any observation counts")
     keep_reported: bool = _f(True, doc="no candidate observed this frame (or none with a criterion over "
                                        "elim_frames): keep the reported one")
     heading_doubt: float = _f(45.0, lo=0, hi=180,

@@ -164,7 +164,7 @@ def update_region(region: Tensor, observed: Tensor, front: Tensor, occluded: Ten
 
 
 def inconsistent(r2: Tensor, innov: Tensor, valid: Tensor, occluded: Tensor, blind: Tensor, n_pixel: int,
-                 cfg: Config) -> Tensor:
+                 cfg: Config, front_share: Tensor | None = None) -> Tensor:
     """``(N, K)`` bool: an occluded, blind hypothesis whose pixel observations contradict it as a whole.
 
     **[choice]** (docs/method.md section 10) The gate tests each observation alone. Behind an
@@ -181,10 +181,19 @@ def inconsistent(r2: Tensor, innov: Tensor, valid: Tensor, occluded: Tensor, bli
     every pixel of the person, which the occlusion test then calls occluded, and the test would keep
     the hypothesis blind for good (it did on 3 of the 30 tuning scenes of the suite,
     docs/notes/2026-12-17-stop-and-go.md).
+
+    With ``front_share`` (``(N, K)``, the share of the silhouette in front, :func:`occlusion_shares`)
+    and ``ekf.consistency_behind``, only a hypothesis *behind an occluder* (a share above
+    ``shape.occl_front_ratio``) is tested: one that the occlusion test calls occluded because its
+    prediction is off the person (after an occlusion, the person turned on) sees the person's own
+    pixels, which disagree with it as a whole too, and the test would keep it blind for good
+    (docs/notes/2026-12-24-turns.md).
     """
     limit = cfg.ekf.consistency_max
     if limit <= 0:
         return torch.zeros(occluded.shape, dtype=torch.bool, device=occluded.device)
+    if front_share is not None and cfg.ekf.consistency_behind:
+        occluded = occluded & (front_share > cfg.shape.occl_front_ratio)
     pix = valid[..., :n_pixel]
     mean = ekf.mean_ratio(r2[..., :n_pixel], innov[..., :n_pixel], pix)
     return occluded & blind & pix.any(-1) & (mean > limit)

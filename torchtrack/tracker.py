@@ -337,7 +337,7 @@ def _scatter(got: "_Observed | None", idx: Tensor, pred: ekf.GaussianState, B: i
 def _candidates(state: TrackerState, obs: "_Observed", cam: Camera, cfg: Config) -> TrackerState:
     """(14), (15): new candidates, elimination and the reported one; the slots' counts of frames
     without observation and their mean heights follow."""
-    est, observed = obs.est, obs.n_obs > 0
+    est, observed = obs.est, cand.well_observed(obs.n_obs, cfg.candidates.observed_share)
     if pose_slot(cfg.state.free, "ry") is not None:
         grid = cand.heading_grid(est.mean.dtype, est.mean.device)
         extrema = cand.extrema_of_width(observation.ry_width_curve(cam, est.mean, cfg, grid), grid)
@@ -509,7 +509,7 @@ def _update(pred, blind, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) ->
     r2, innov = ekf.innovation(pred, H_all, W_all, r_all, v_all)
     v_all = ekf.within_gate(r2, innov, v_all, cfg.ekf.gate_sigma)
     inconsistent = occlusion.inconsistent(r2, innov, v_all, so.reason == shape.REASON_OCCLUDED, blind,
-                                          pix_valid.shape[-1], cfg)
+                                          pix_valid.shape[-1], cfg, so.front_share)
     v_all = v_all & ~inconsistent.unsqueeze(-1)
     solve = _solver(pred, H_all, W_all, r_all, pix_valid.shape[-1], cfg)
     upd = solve(v_all)

@@ -408,7 +408,8 @@ def step(state, cam, m, H, W, cfg):
         crit[k], n_obs[k], reason[k], regions[k] = got["criterion"], got["n_obs"], got["reason"], got["region"]
         behind[k], blind[k] = got["behind"], got["blind"]
     # (14), (15): candidates.
-    observed = [n_obs[k] > 0 for k in range(K)]
+    most = max(n_obs)   # candidates.observed_share of the target's best-observed candidate
+    observed = [n_obs[k] > 0 and n_obs[k] >= cfg.candidates.observed_share * most for k in range(K)]
     i_ry = _slot(cfg, "ry")
     alive, over, hist = list(state["alive"]), list(state["over_count"]), [list(h) for h in state["history"]]
     inside = list(state["was_inside"])
