@@ -32,7 +32,7 @@ ekf:                   # docs/method.md sections 6 and 10, (9)-(13)
   use_shape: true      # W_s and p_B in (11)
   gate_sigma: 3.0      # validation gate, innovation stds (0: off)
   gate_passes: 2       # [choice] 2: the gate again at the posterior, the update redone (docs/method.md section 10; 1: the gate of the prediction alone)
-  facing_std: 10.0     # [choice] deg; the walking direction observes r_y (0: off, the paper's (11))
+  facing_std: 6.0      # [choice] deg; the walking direction observes r_y (0: off, the paper's (11))
   facing_speed: 0.012  # m/frame; slower hypotheses are not observed by their walking direction
   pixel_heading_std: 15.0  # [choice] deg; the pixels of (11) share a one-frame offset of r_y (0: off, the paper's (11))
   pixel_turn_std: 1.0  # [choice] deg/frame; the same for the rate of r_y (0: off)
@@ -100,6 +100,7 @@ candidates:            # docs/method.md section 11, (14)-(15)
   facing_speed: 0.01   # m/frame; a candidate walking backwards is dropped (0: off)
   walk_smoothing: 0.2  # weight of this frame's velocity in the smoothed walking direction (0: report by criterion only)
   facing_position: 0.1 # m; near-tied candidates this close to the best: report the one facing the walking direction
+  facing_ratio: 0.0    # mean criterion ratio to the best for the facing tie-break (0: every alive one within facing_position)
   observed_share: 0.0  # fewer observations than this share of the target's best-observed candidate: not observed
   realign_deg: 0.0     # deg; a candidate this far from its smoothed walking direction is set onto it (0: off)
   realign_speed: 0.02  # m/frame; slower candidates are not realigned

@@ -516,7 +516,8 @@ class TestFacing:
 
     def test_what_turns_it_off(self):
         state, track = self.setup([70.0, 95.0], [1.0, 1.6])          # separated by the criterion
-        assert reported_candidate(track, state=state, cfg=CFG)[0].tolist() == [0]
+        ratio = CFG.replace(**{"candidates.facing_ratio": 1.5})
+        assert reported_candidate(track, state=state, cfg=ratio)[0].tolist() == [0]
         state, track = self.setup([70.0, 95.0], [1.0, 1.2], shift=0.2)   # 20 cm apart: not mirrors
         assert reported_candidate(track, state=state, cfg=CFG)[0].tolist() == [0]
         state, track = self.setup([70.0, 95.0], [1.0, 1.2], walk=(0.005, 0.0))   # standing
@@ -525,6 +526,21 @@ class TestFacing:
         off = CFG.replace(**{"candidates.walk_smoothing": 0.0})
         assert reported_candidate(track, state=state, cfg=off)[0].tolist() == [0]
         assert reported_candidate(track._replace(walk=None), state=state, cfg=CFG)[0].tolist() == [0]
+
+    def test_facing_ratio_widens_the_tie(self):
+        """``candidates.facing_ratio``: the criterion ratio of the tie-break, apart from elimination's."""
+        state, track = self.setup([70.0, 95.0], [1.0, 1.6])
+        wide = CFG.replace(**{"candidates.facing_ratio": 2.0})
+        assert reported_candidate(track, state=state, cfg=wide)[0].tolist() == [1]
+        state, track = self.setup([70.0, 95.0], [1.0, 9.0])          # far apart in criterion
+        assert reported_candidate(track, state=state, cfg=wide)[0].tolist() == [0]
+        every = CFG.replace(**{"candidates.facing_ratio": 0.0})       # 0: no criterion test
+        assert reported_candidate(track, state=state, cfg=every)[0].tolist() == [1]
+        narrow = CFG.replace(**{"candidates.facing_ratio": 1.1})
+        state, track = self.setup([70.0, 95.0], [1.0, 1.2])          # tied at 1.5, not at 1.1
+        assert reported_candidate(track, state=state, cfg=CFG.replace(**{"candidates.facing_ratio": 1.5})
+                                  )[0].tolist() == [1]
+        assert reported_candidate(track, state=state, cfg=narrow)[0].tolist() == [0]
 
     def test_implausible_ones_stay_passed_over(self):
         state, track = self.setup([70.0, 95.0, -90.0], [1.0, 1.2, 0.5])

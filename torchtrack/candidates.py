@@ -534,7 +534,8 @@ def _facing_tiebreak(index: Tensor, key: Tensor, alive: Tensor, state: GaussianS
     pos = state.mean[..., [names.index(x) for x in ("tx", "ty", "tz") if x in names]]
     best_key = key.gather(-1, index.unsqueeze(-1))
     best_pos = pos.gather(-2, index[..., None, None].expand(index.shape + (1, pos.shape[-1])))
-    near = (alive & torch.isfinite(key) & (key <= c.elim_ratio * best_key)
+    tied = key <= c.facing_ratio * best_key if c.facing_ratio > 0 else torch.ones_like(alive)
+    near = (alive & torch.isfinite(key) & tied
             & ((pos - best_pos).norm(dim=-1) <= c.facing_position))
     if observed is not None:
         near = near & observed

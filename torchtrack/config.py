@@ -117,7 +117,7 @@ class EKFConfig:
     gate_sigma: float = _f(3.0, lo=0, doc="validation gate in innovation stds (0: off)")
     gate_passes: int = _f(2, lo=1, hi=3, doc="validation gates: 1 the prediction's; 2 also a second gate of the "
                                               "residuals at the first posterior, and the update redone (10)")
-    facing_std: float = _f(10.0, lo=0, hi=180, doc="deg; the direction of a walking hypothesis' velocity observes its "
+    facing_std: float = _f(6.0, lo=0, hi=180, doc="deg; the direction of a walking hypothesis' velocity observes its "
                                                   "heading r_y with this std (0: off, the paper's (11))")
     pixel_heading_std: float = _f(15.0, lo=0, hi=180,
                                   doc="deg; the pixel observations of (11) share an offset of r_y with this "
@@ -235,6 +235,9 @@ class CandidateConfig:
                                 doc="m; candidates the criterion does not separate (within elim_ratio of the "
                                     "best) and this close to the best in translation: the one facing the "
                                     "walking direction is reported")
+    facing_ratio: float = _f(0.0, lo=0,
+                             doc="mean criterion ratio to the best under which candidates take part in the facing "
+                                 "tie-break (0: every alive one within facing_position)")
     realign_deg: float = _f(0.0, lo=0, hi=180,
                             doc="deg; a candidate whose heading is further than this from its smoothed walking "
                                 "direction (faster than realign_speed) is set onto it (0: off)")

@@ -346,7 +346,7 @@ def facing_report(reported, alive, hist, means, walk, cfg, observed):
     best = sum(vals[reported]) / len(vals[reported])
     t_idx = [names.index(x) for x in ("tx", "ty", "tz") if x in names]
     near = [k for k in range(len(alive)) if alive[k] and vals[k] and observed[k]
-            and sum(vals[k]) / len(vals[k]) <= c.elim_ratio * best
+            and (c.facing_ratio <= 0 or sum(vals[k]) / len(vals[k]) <= c.facing_ratio * best)
             and np.linalg.norm(means[k][t_idx] - means[reported][t_idx]) <= c.facing_position]
     if len(near) < 2:
         return reported
