@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from torchtrack.camera import Camera
+from torchtrack.candidates import well_observed
 from torchtrack import ekf
 from torchtrack.config import Config
 from torchtrack.metrics import heading_error_deg, position_error_m
@@ -32,9 +33,10 @@ FRAMES = 8
 # the elimination's ratio test (15): with the extrema of W_s(r_y) as further initial candidates
 # (init.extrema) the demo's first frames hold 6-8 candidates, and some pair's criterion ratio
 # falls within float32 rounding of any elimination ratio tried (1.5, 1.6, 1.7); with the up to 4
-# solutions alone every ratio stays clear of 1.5. Batching does not depend on how many slots are
-# alive, so the batch comparisons run without the extra candidates.
-TIE_FREE = CFG.replace(**{"region.cubature_w0": 0.21, "init.extrema": False})
+# solutions alone the ratios stay clear of 1.6 (with the walking direction at 6 degrees one pair of
+# the demo's candidates sits at 1.528, too near the default 1.5). Batching depends neither on how many
+# slots are alive nor on the ratio, so the batch comparisons run without the extra candidates, at 1.6.
+TIE_FREE = CFG.replace(**{"region.cubature_w0": 0.21, "init.extrema": False, "candidates.elim_ratio": 1.6})
 
 
 def _render(size, name="demo"):
@@ -98,7 +100,8 @@ def _assert_same_decisions(a: FrameOutput, b: FrameOutput, key: torch.Tensor, cr
     """alive equal, the elimination ratio away from a tie, and the reported slot equal unless the
     ranking ties the two slots within ``crit_tol`` (mirror candidates of one person have nearly the
     same criterion; near a side view they differ by less than float32 rounding of (15))."""
-    obs = a.alive & (a.n_obs > 0)
+    # the candidates elimination compares: alive and well observed (candidates.observed_share)
+    obs = a.alive & well_observed(a.n_obs, TIE_FREE.candidates.observed_share)
     for i in range(a.alive.shape[0]):
         c = a.criterion[i][obs[i]]
         if c.numel() > 1:

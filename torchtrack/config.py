@@ -242,7 +242,7 @@ class CandidateConfig:
                             doc="deg; a candidate whose heading is further than this from its smoothed walking "
                                 "direction (faster than realign_speed) is set onto it (0: off)")
     realign_speed: float = _f(0.02, lo=0, doc="m/frame; slower candidates are not realigned")
-    observed_share: float = _f(0.0, lo=0, hi=1,
+    observed_share: float = _f(0.25, lo=0, hi=1,
                                doc="a candidate with fewer observations this frame than this share of its target's "
                                    "best-observed candidate counts as not observed (elimination, report, frames "
                                    "without observation); 0: any observation counts")
