@@ -14,8 +14,10 @@ from torchtrack.synth.scenarios import load_scenario
 pytestmark = pytest.mark.slow
 
 SCENARIOS = ("rotate", "cross", "overlap", "approach", "occlude")
-# Measured with today's defaults (README; docs/notes/2026-12-17-body-size.md); a target listed here
-# was not reached when last measured (2026-12-17, the five tracked as one batch, one thread):
+# Last measured 2026-12-24 (the five as one batch, one thread; README, docs/tracking.md): rotate 8.8 cm /
+# 9.9 deg / correct 0.51, a failure at frame 62; overlap correct 0.92, a failure at frame 88; occlude
+# 4.2 cm / correct 1.00 (its entries below are kept: its re-acquisition is a knife edge,
+# docs/notes/2026-12-24-facing.md). A target listed here was not reached on 2026-12-17:
 # rotate 7.1 cm / 9.6 deg / correct share 0.53, a track failure at frame 57 (the walking-direction
 # term lags the steady turn); cross correct 0.83; overlap 6.6 cm, correct 0.93, a failure at frame 88
 # (3.4 cm before the predicted vertex row became the head's silhouette top, 4.2 cm with body size and
