@@ -99,7 +99,7 @@ candidates:            # docs/method.md section 11, (14)-(15)
   max_candidates: 8
   facing_speed: 0.01   # m/frame; a candidate walking backwards is dropped (0: off)
   walk_smoothing: 0.2  # weight of this frame's velocity in the smoothed walking direction (0: report by criterion only)
-  facing_position: 0.1 # m; near-tied candidates this close to the best: report the one facing the walking direction
+  facing_position: 0.1 # m; candidates this close to the best: report the one facing the walking direction
   facing_ratio: 0.0    # mean criterion ratio to the best for the facing tie-break (0: every alive one within facing_position)
   observed_share: 0.25 # fewer observations than this share of the target's best-observed candidate: not observed
   realign_deg: 0.0     # deg; a candidate this far from its smoothed walking direction is set onto it (0: off)

@@ -561,11 +561,11 @@ def reported_candidate(track: CandidateTrack, implausible: Tensor | None = None,
     candidate (index 0).
 
     **[choice]** With ``state`` and ``cfg`` given, a track with ``walk`` and
-    ``candidates.walk_smoothing > 0``: the candidates that the criterion does not
-    separate from that one -- alive, a mean criterion within ``elim_ratio`` of its
-    (none of them would be eliminated against it) and a translation within
-    ``facing_position`` of its (mirror candidates (14) of one person, which differ
-    in ``r_y`` only) -- are told apart by the walking direction: while the
+    ``candidates.walk_smoothing > 0``: the candidates standing on that one -- alive,
+    a translation within ``facing_position`` of its (mirror candidates (14) of one
+    person, which differ in ``r_y`` only) and, with ``candidates.facing_ratio > 0``,
+    a mean criterion within that ratio of its (default 0: no criterion test, since
+    near-equal small criteria have noisy ratios) -- are told apart by the walking direction: while the
     smoothed horizontal velocity of the best one is above ``facing_speed``, the one
     whose heading ``r_y`` is nearest the direction of its smoothed velocity is
     reported. With ``observed`` (``(..., K)`` bool) only the candidates observed this

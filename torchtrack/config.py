@@ -232,8 +232,8 @@ class CandidateConfig:
                                doc="weight of this frame's velocity in the smoothed walking direction; "
                                    "0: the reported candidate is the lowest mean criterion only")
     facing_position: float = _f(0.1, lo=0,
-                                doc="m; candidates the criterion does not separate (within elim_ratio of the "
-                                    "best) and this close to the best in translation: the one facing the "
+                                doc="m; candidates this close to the best in translation (and within "
+                                    "facing_ratio of its criterion, when > 0): the one facing the "
                                     "walking direction is reported")
     facing_ratio: float = _f(0.0, lo=0,
                              doc="mean criterion ratio to the best under which candidates take part in the facing "

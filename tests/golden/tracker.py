@@ -332,8 +332,9 @@ def horizontal_velocity(mean, cfg):
 
 
 def facing_report(reported, alive, hist, means, walk, cfg, observed):
-    """The facing tie-break: among the candidates whose mean criterion is within ``elim_ratio``
-    of the reported one's and whose translation is within ``facing_position`` of its, the one
+    """The facing tie-break: among the candidates whose translation is within ``facing_position``
+    of the reported one's (and, with ``facing_ratio > 0``, whose mean criterion is within that
+    ratio of its), the one
     whose ``r_y`` is nearest the direction of its smoothed velocity, while the reported one's
     smoothed speed is above ``facing_speed``; only candidates observed this frame take part."""
     names = gekf.free_names(cfg.state.free)
