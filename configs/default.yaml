@@ -34,6 +34,7 @@ ekf:                   # docs/method.md sections 6 and 10, (9)-(13)
   gate_passes: 2       # [choice] 2: the gate again at the posterior, the update redone (docs/method.md section 10; 1: the gate of the prediction alone)
   facing_std: 6.0      # [choice] deg; the walking direction observes r_y (0: off, the paper's (11))
   facing_speed: 0.012  # m/frame; slower hypotheses are not observed by their walking direction
+  turn_velocity: false # [choice] the predicted velocity turns with the turn rate of r_y (false: (9))
   pixel_heading_std: 15.0  # [choice] deg; the pixels of (11) share a one-frame offset of r_y (0: off, the paper's (11))
   pixel_turn_std: 1.0  # [choice] deg/frame; the same for the rate of r_y (0: off)
   pixel_velocity_std: 0.0  # [choice] m/frame; the same for the horizontal velocity (0: off)
@@ -102,6 +103,7 @@ candidates:            # docs/method.md section 11, (14)-(15)
   facing_position: 0.1 # m; candidates this close to the best: report the one facing the walking direction
   facing_ratio: 0.0    # mean criterion ratio to the best for the facing tie-break (0: every alive one within facing_position)
   observed_share: 0.25 # fewer observations than this share of the target's best-observed candidate: not observed
+  max_spread: 1.0      # [choice] m; a candidate further than this from the last report is removed (0: off)
   realign_deg: 0.0     # deg; a candidate this far from its smoothed walking direction is set onto it (0: off)
   realign_speed: 0.02  # m/frame; slower candidates are not realigned
   keep_reported: true  # no candidate observed this frame (or none over elim_frames): keep the reported one

@@ -654,3 +654,44 @@ def test_well_observed_is_a_share_of_the_targets_best():
     assert well_observed(n, 0.0).tolist() == [[True, True, True, False], [True, True, True, False]]
     assert well_observed(n, 1.0).tolist() == [[True, False, False, False], [True, False, False, False]]
     assert not well_observed(torch.zeros(1, 4, dtype=torch.long), 0.25).any()   # nothing seen
+
+
+class TestStrays:
+    """``candidates.max_spread``: a candidate metres from the previous report has left the person."""
+
+    ON = CFG.replace(**{"candidates.max_spread": 1.0})
+
+    def setup(self, tz):
+        K = len(tz)
+        mean = torch.zeros(1, K, N, dtype=F64)
+        mean[0, :, 3] = torch.tensor(tz, dtype=F64)                       # t_z, m
+        mean[0, :, I_RY] = torch.tensor([math.radians(10.0 * k) for k in range(K)], dtype=F64)
+        cov = torch.eye(N, dtype=F64).expand(1, K, N, N).clone() * 1e-3
+        return GaussianState(mean, cov), new_track(torch.ones(1, K, dtype=torch.bool), 5, F64)
+
+    def test_only_beyond_the_spread_of_the_anchor(self):
+        from torchtrack.candidates import strays
+        state, track = self.setup([5.0, 5.9, 6.1, 3.8])
+        alive = track.alive
+        assert strays(state, alive, torch.tensor([0]), self.ON)[0].tolist() == [False, False, True, True]
+        assert strays(state, alive, torch.tensor([2]), self.ON)[0].tolist() == [True, False, False, True]
+        assert not strays(state, alive, torch.tensor([0]), CFG).any()                      # 0: off
+        assert not strays(state, alive, None, self.ON).any()                               # no report yet
+        dead = alive.clone()
+        dead[0, 0] = False                                                                 # anchor dead
+        assert not strays(state, dead, torch.tensor([0]), self.ON).any()
+        dead = alive.clone()
+        dead[0, 3] = False
+        assert strays(state, dead, torch.tensor([0]), self.ON)[0].tolist() == [False, False, True, False]
+
+    def test_step_candidates_never_reports_the_stray(self):
+        # Slot 1 stands 2.4 m behind the report of the last frame (slot 0) and has the lowest criterion:
+        # without the rule it is reported (a 2.4 m jump); with it, it is removed and slot 0 stays reported.
+        state, track = self.setup([5.0, 7.4])
+        ext = single_extremum(1.5, 2)
+        crit = torch.tensor([[0.5, 0.1]], dtype=F64)
+        off = step_candidates(state, track, ext, crit, track.alive, CFG, previous=torch.tensor([0]))
+        assert off.reported.tolist() == [1] and off.track.alive[0].tolist() == [True, True]
+        on = step_candidates(state, track, ext, crit, track.alive, self.ON, previous=torch.tensor([0]))
+        assert on.reported.tolist() == [0]
+        assert on.track.alive[0].tolist() == [True, False] and on.removed[0].tolist() == [False, True]

@@ -10,7 +10,7 @@ from torchtrack.config import Config
 from torchtrack.state import free_pose_names
 from torchtrack.ekf import (GaussianState, innovation, marginal, motion_model, regate, stride_mask, within_gate,
                             with_nuisance,
-                            predict, return_to_level, update_information, update_level, update_restricted)
+                            predict, return_to_level, turn_velocity, update_information, update_level, update_restricted)
 
 try:
     from tests.golden import ekf as golden
@@ -190,6 +190,36 @@ class TestPredict:
         torch.testing.assert_close(r.mean, expected, rtol=1e-14, atol=1e-15)
         assert r.cov is s.cov
         assert return_to_level(s, 2, level, 1.0, where) is s   # 1: off, exactly the prediction
+
+    def test_turn_velocity_equals_golden(self):
+        # The golden turns the direction angle and takes a central-difference Jacobian (its
+        # truncation error ~1e-12 relative for these sizes); the torch form is the closed rotation.
+        gen = torch.Generator().manual_seed(4)
+        for _ in range(5):
+            s = GaussianState(torch.randn(8, generator=gen, dtype=F64) * 0.3, random_spd(gen, (), 8, 1e-2))
+            got = turn_velocity(s, 4, 5, 7)   # free ry, tx, ty, tz: r_y's rate 4, t'_x 5, t'_z 7
+            xg, Xg = golden.turn_velocity(s.mean.numpy(), s.cov.numpy(), 4, 5, 7)
+            np.testing.assert_allclose(got.mean.numpy(), xg, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(got.cov.numpy(), Xg, rtol=1e-7, atol=1e-10)
+
+    def test_turn_velocity_turns_the_walk(self):
+        gen = torch.Generator().manual_seed(5)
+        s = GaussianState(torch.randn(6, 4, 8, generator=gen, dtype=F64) * 0.3, random_spd(gen, (6, 4), 8, 1e-2))
+        got = turn_velocity(s, 4, 5, 7)
+        v0, v1 = s.mean[..., [5, 7]], got.mean[..., [5, 7]]
+        # The speed is kept, the direction atan2(t'_x, t'_z) moves by the rate, nothing else changes.
+        torch.testing.assert_close(v1.norm(dim=-1), v0.norm(dim=-1), rtol=1e-13, atol=0)
+        turned = torch.atan2(v1[..., 0], v1[..., 1]) - torch.atan2(v0[..., 0], v0[..., 1]) - s.mean[..., 4]
+        torch.testing.assert_close(torch.remainder(turned + torch.pi, 2 * torch.pi) - torch.pi,
+                                   torch.zeros_like(turned), rtol=0, atol=1e-12)
+        rest = [0, 1, 2, 3, 4, 6]
+        assert torch.equal(got.mean[..., rest], s.mean[..., rest])
+        assert torch.linalg.eigvalsh(got.cov).min() > 0
+        still = GaussianState(s.mean.clone(), s.cov)
+        still.mean[..., 4] = 0.0       # no turn: the same mean; the rate's uncertainty enters the velocity's
+        same = turn_velocity(still, 4, 5, 7)
+        assert torch.equal(same.mean, still.mean)
+        torch.testing.assert_close(same.cov[..., rest, :][..., rest], s.cov[..., rest, :][..., rest], rtol=0, atol=0)
 
     def test_update_level(self):
         level = torch.tensor([[1.0, 2.0, 3.0]], dtype=F64)

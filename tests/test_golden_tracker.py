@@ -56,14 +56,19 @@ def _numpy_match(m):
 # speed: with ekf.pixel_offset_speed 0.1 m/frame every hypothesis of the demo (walking at
 # 0.02-0.06 m/frame) has a share strictly between 0 and 1; and the velocity's offsets
 # (ekf.pixel_velocity_std) on too.
+# "turn": the demo with the predicted velocity turned by the turn rate (ekf.turn_velocity).
+# "strays": the demo with candidates.max_spread at 1 cm, under the 2 cm its candidates stand apart on
+# frame 2, so that slots are removed as strays.
 # "realign": the demo with candidates.realign_deg and realign_speed low enough that candidates of its
 # first frames are set onto their walking direction and merged.
 CASES = {"demo": ("demo", SIZE, (2, 3), (3,)), "occluder": ("occlude", (160, 120), (34, 35), ()),
-         "offsets": ("demo", SIZE, (2, 3), ()), "realign": ("demo", SIZE, (2, 3), ())}
+         "offsets": ("demo", SIZE, (2, 3), ()), "realign": ("demo", SIZE, (2, 3), ()),
+         "turn": ("demo", SIZE, (2, 3), ()), "strays": ("demo", SIZE, (2, 3), ())}
 OVERRIDES = {"offsets": {"ekf.pixel_heading_std": 15.0, "ekf.pixel_turn_std": 1.0, "ekf.pixel_offset_speed": 0.1,
                          "ekf.pixel_velocity_std": 0.01},
              "realign": {"candidates.realign_deg": 20.0, "candidates.realign_speed": 0.005, "ekf.facing_std": 10.0},
-             "occluder": {"ekf.facing_std": 10.0}}
+             "occluder": {"ekf.facing_std": 10.0},
+             "turn": {"ekf.turn_velocity": True}, "strays": {"candidates.max_spread": 0.01}}
 # "occluder" and "realign" run with the walking direction at 10 degrees (the default until 2026-12-24):
 # at today's 6 degrees the occluder's frames 34-35 hold no hypothesis behind the occluder (the case
 # would not cover both outcomes), and in "realign" the tracker removes slot 1 where the golden keeps
@@ -83,7 +88,7 @@ def test_tracker_frame_agrees_with_the_golden(case):
     c = trk.cam
     cam = golden.Camera(c.f[0], c.cx[0], c.cy[0], c.baseline[0], c.Q_cw[0].double().numpy())
     H, W = size[1], size[0]
-    compared, behind, realigned = 0, [], []
+    compared, behind, realigned, strayed = 0, [], [], []
     for t in compare:
         if t in unobserved:  # as if the last frames had no observation: the unobserved motion model
             # and the height's return towards its mean (5 cm below, so that the return shows)
@@ -94,6 +99,7 @@ def test_tracker_frame_agrees_with_the_golden(case):
         g_state, g_out = golden.step(state, cam, m, H, W, cfg)
         out = trk.update(left[t][None], right[t][None])
         realigned += g_out["realigned"]
+        strayed += g_out["strays"]
         alive = out.alive[0].tolist()
         assert alive == g_state["alive"]
         assert trk.state.unobserved[0].tolist() == g_state["unobserved"]
@@ -124,5 +130,7 @@ def test_tracker_frame_agrees_with_the_golden(case):
     assert compared >= 2
     if case == "realign":
         assert any(realigned)
+    if case == "strays":
+        assert any(strayed)
     if case == "occluder":   # the case covers both outcomes behind the occluder
         assert any(not b and n > 0 for b, n in behind) and any(b for b, _ in behind), behind

@@ -70,6 +70,7 @@ __all__ = [
     "inherit",
     "select_candidate",
     "step_candidates",
+    "strays",
 ]
 
 
@@ -548,6 +549,37 @@ def _facing_tiebreak(index: Tensor, key: Tensor, alive: Tensor, state: GaussianS
     return torch.where(use, err.argmin(-1), index)
 
 
+def strays(state: GaussianState, alive: Tensor, previous: Tensor | None, cfg: Config) -> Tensor:
+    """``(..., K)`` bool: alive candidates whose translation is further than ``candidates.max_spread``
+    from that of the previously reported candidate.
+
+    **[choice]** beyond the paper's candidate rules (14)-(15): the candidates of one target are
+    hypotheses of one person's pose, which differ mostly in ``r_y``; one that stands metres from the
+    reported one has left the person for something else (a wall, a passer-by) and would be
+    reported there when its criterion (15) is the lowest, a jump no person makes in a frame. Only
+    where the previous report is still alive (it is the anchor); 0 turns the rule off.
+
+    Example:
+        >>> import torch
+        >>> from torchtrack.config import Config
+        >>> cfg = Config().replace(**{"state.free": ["ry", "tx", "tz"]})
+        >>> mean = torch.zeros(1, 3, 6)
+        >>> mean[0, :, 2] = torch.tensor([3.0, 3.2, 5.5])      # t_z of three candidates, m
+        >>> strays(GaussianState(mean, torch.eye(6).expand(1, 3, 6, 6)), torch.ones(1, 3, dtype=torch.bool),
+        ...        torch.tensor([0]), cfg).tolist()
+        [[False, False, True]]
+    """
+    none = torch.zeros_like(alive)
+    names = free_pose_names(cfg.state.free)
+    spread = cfg.candidates.max_spread
+    if previous is None or spread <= 0 or not {"tx", "tz"} <= set(names):
+        return none
+    pos = state.mean[..., [names.index(x) for x in ("tx", "ty", "tz") if x in names]]
+    anchor = pos.gather(-2, previous[..., None, None].expand(previous.shape + (1, pos.shape[-1])))
+    anchored = alive.gather(-1, previous.unsqueeze(-1))
+    return alive & anchored & ((pos - anchor).norm(dim=-1) > spread)
+
+
 def reported_candidate(track: CandidateTrack, implausible: Tensor | None = None,
                        previous: Tensor | None = None, state: GaussianState | None = None,
                        cfg: Config | None = None, observed: Tensor | None = None) -> tuple[Tensor, Tensor]:
@@ -647,6 +679,8 @@ def step_candidates(state: GaussianState, track: CandidateTrack, extrema: Extrem
         cleared = cleared._replace(alive=cleared.alive & ~merged, was_inside=cleared.was_inside & ~merged)
     backwards = walking_backwards(est, cfg)
     elim = update_elimination(cleared, criterion, observed & track.alive, cfg, backwards)
+    stray = strays(est, elim.track.alive, previous, cfg)
+    kept = elim.track._replace(alive=elim.track.alive & ~stray, was_inside=elim.track.was_inside & ~stray)
     keep = previous if cfg.candidates.keep_reported else None
-    reported, _ = reported_candidate(elim.track, backwards, keep, est, cfg, observed & track.alive)
-    return CandidateStep(est, elim.track, reported, mir.added, mir.dropped, elim.removed | merged, mir.source)
+    reported, _ = reported_candidate(kept, backwards, keep, est, cfg, observed & track.alive)
+    return CandidateStep(est, kept, reported, mir.added, mir.dropped, elim.removed | merged | stray, mir.source)

@@ -135,6 +135,8 @@ class EKFConfig:
                                        "predicted horizontal speed over this, up to 1, for a body that twists "
                                        "only as it walks (0, the default: the full offsets at any speed)")
     facing_speed: float = _f(0.012, lo=0, doc="m/frame; slower hypotheses are not observed by their walking direction")
+    turn_velocity: bool = _f(False, doc="the predicted horizontal velocity turns with the predicted turn rate of r_y "
+                                         "(a walker's path bends as they turn; false: (9)'s constant velocity)")
     consistency_max: float = _f(0.8, lo=0, doc="an occluded hypothesis whose pixel observations have a mean "
                                                "r^2 / (H X H^T + W) above this is not updated (0: off)")
     consistency_behind: bool = _f(True, doc="the consistency test only for a hypothesis behind an occluder (more "
@@ -246,6 +248,9 @@ class CandidateConfig:
                                doc="a candidate with fewer observations this frame than this share of its target's "
                                    "best-observed candidate counts as not observed (elimination, report, frames "
                                    "without observation); 0: any observation counts")
+    max_spread: float = _f(1.0, lo=0,
+                           doc="m; an alive candidate further than this from the previously reported one (its "
+                               "translation) is removed: it has left the person (0: off)")
     keep_reported: bool = _f(True, doc="no candidate observed this frame (or none with a criterion over "
                                        "elim_frames): keep the reported one")
     heading_doubt: float = _f(45.0, lo=0, hi=180,

@@ -54,6 +54,7 @@ __all__ = [
     "innovation",
     "mean_ratio",
     "motion_model",
+    "turn_velocity",
     "predict",
     "regate",
     "return_to_level",
@@ -202,6 +203,41 @@ def predict(state: GaussianState, F: Tensor, U: Tensor) -> GaussianState:
     mean = (F @ state.mean.unsqueeze(-1)).squeeze(-1)
     cov = _symmetrise(F @ state.cov @ F.transpose(-1, -2) + U)
     return GaussianState(mean, cov)
+
+
+def turn_velocity(state: GaussianState, i_rate: int, i_vx: int, i_vz: int) -> GaussianState:
+    """The horizontal velocity of a prediction turned by its own turn rate: a walker's path bends with them.
+
+    **[choice]** beyond Eq. (9), whose constant-velocity model keeps the direction of travel
+    while ``r_y`` turns: on a curve the velocity then lags the heading, and the walking
+    direction's observation of ``r_y`` (:func:`torchtrack.observation.observe_facing`) pulls the
+    heading back by that lag. With the rate ``w`` (rad/frame) the velocity becomes
+    ``(t'_x cos w + t'_z sin w, t'_z cos w - t'_x sin w)`` (the direction ``atan2(t'_x, t'_z)``
+    plus ``w``, the speed kept), and the covariance ``J X J^T`` with ``J`` its Jacobian in
+    ``(t'_x, t'_z, w)`` (docs/ekf.md, ``ekf.turn_velocity``).
+
+    Args:
+        state: predicted ``mean (..., n)``, ``cov (..., n, n)``.
+        i_rate: slot of ``r_y``'s rate; i_vx, i_vz: slots of ``t'_x`` and ``t'_z``.
+
+    Example:
+        >>> import math
+        >>> m = torch.tensor([0.0, 0.0, 0.0, math.radians(90.0), 0.0, 0.03], dtype=torch.float64)
+        >>> s = turn_velocity(GaussianState(m, torch.eye(6, dtype=torch.float64) * 1e-4), 3, 4, 5)
+        >>> [round(v, 4) for v in s.mean[4:].tolist()]     # heading straight on, then turned 90 deg
+        [0.03, 0.0]
+    """
+    m = state.mean
+    w, vx, vz = m[..., i_rate], m[..., i_vx], m[..., i_vz]
+    c, s = torch.cos(w), torch.sin(w)
+    nx, nz = vx * c + vz * s, vz * c - vx * s
+    mean = m.clone()
+    mean[..., i_vx], mean[..., i_vz] = nx, nz
+    n = m.shape[-1]
+    J = torch.eye(n, dtype=m.dtype, device=m.device).expand(*m.shape[:-1], n, n).clone()
+    J[..., i_vx, i_vx], J[..., i_vx, i_vz], J[..., i_vx, i_rate] = c, s, nz
+    J[..., i_vz, i_vx], J[..., i_vz, i_vz], J[..., i_vz, i_rate] = -s, c, -nx
+    return GaussianState(mean, _symmetrise(J @ state.cov @ J.transpose(-1, -2)))
 
 
 def return_to_level(state: GaussianState, index: int, level: Tensor, keep: float,

@@ -300,6 +300,9 @@ def _predict(state: TrackerState, motion: Motion, cfg: Config) -> ekf.GaussianSt
         seen = (state.unobserved == 0)[..., None, None]
         F, U = torch.where(seen, F, motion.F_unobserved), torch.where(seen, U, motion.U_unobserved)
     pred = ekf.predict(state.est, F, U)
+    slots = [rate_slot(cfg.state.free, c) for c in ("ry", "tx", "tz")]
+    if cfg.ekf.turn_velocity and None not in slots:
+        pred = ekf.turn_velocity(pred, *slots)
     iy = pose_slot(cfg.state.free, "ty")
     if state.height is not None and state.unobserved is not None and iy is not None:
         pred = ekf.return_to_level(pred, iy, state.height, cfg.ekf.height_return_unobserved,

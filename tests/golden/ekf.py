@@ -195,3 +195,22 @@ def reported(alive, history, previous=None):
                 return k
         return 0
     return best_k
+
+
+def turn_velocity(x, X, i_rate, i_vx, i_vz):
+    """``ekf.turn_velocity``: the direction of the horizontal velocity ``(x[i_vx], x[i_vz])`` turned by
+    the turn rate ``x[i_rate]``, the speed kept; written with the angle, the covariance through a
+    central-difference Jacobian."""
+    def f(v):
+        out = np.array(v, dtype=np.float64)
+        speed, psi = math.hypot(v[i_vx], v[i_vz]), math.atan2(v[i_vx], v[i_vz]) + v[i_rate]
+        out[i_vx], out[i_vz] = speed * math.sin(psi), speed * math.cos(psi)
+        return out
+
+    n = len(x)
+    J = np.empty((n, n))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = 1e-6
+        J[:, j] = (f(x + e) - f(x - e)) / 2e-6
+    return f(x), J @ X @ J.T

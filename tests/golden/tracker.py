@@ -384,6 +384,9 @@ def step(state, cam, m, H, W, cfg):
     for k in range(K):
         F, U = motion_of(state, k, cfg)
         x, X = gekf.predict(state["mean"][k], state["cov"][k], F, U)
+        turn = [_rate_slot(cfg, c) for c in ("ry", "tx", "tz")]
+        if cfg.ekf.turn_velocity and None not in turn:
+            x, X = gekf.turn_velocity(x, X, *turn)
         # Unobserved on the last height_return_after frames: t_y returns towards the slot's mean
         # height (covariance as predicted).
         if (height is not None and i_ty is not None
@@ -479,6 +482,15 @@ def step(state, cam, m, H, W, cfg):
         hist[k] = hist[k][-cfg.candidates.elim_frames:]
         if over[k] >= cfg.candidates.elim_frames:
             removed[k], alive[k], over[k], hist[k] = True, False, 0, []
+    # A candidate further than max_spread from the previous report (when that is still alive) has left
+    # the person: removed (not seen this frame, as the torch tracker counts after the candidate rules).
+    anchor = state.get("reported")
+    stray = [False] * K
+    if cfg.candidates.max_spread > 0 and anchor is not None and alive[anchor]:
+        t_idx = [i for i in (_slot(cfg, c) for c in ("tx", "ty", "tz")) if i is not None]
+        for k in range(K):
+            if alive[k] and np.linalg.norm(means[k][t_idx] - means[anchor][t_idx]) > cfg.candidates.max_spread:
+                removed[k], alive[k], unobserved[k], stray[k] = True, False, count[k] + 1, True
     inside = [inside[k] and alive[k] for k in range(K)]
     plausible_exists = any(alive[k] and not back[k] for k in range(K))
     eligible = [alive[k] and not (back[k] and plausible_exists) for k in range(K)]
@@ -494,7 +506,7 @@ def step(state, cam, m, H, W, cfg):
            "reported": reported, "walk": walk, "unobserved": unobserved, "height": height}
     out = {"criterion": crit, "n_obs": n_obs, "reason": reason, "region": regions, "box": boxes,
            "reported": reported, "removed": [r or m for r, m in zip(removed, merged)], "behind": behind,
-           "blind": blind, "realigned": moved}
+           "blind": blind, "realigned": moved, "strays": stray}
     return new, out
 
 
