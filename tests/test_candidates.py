@@ -660,6 +660,7 @@ class TestStrays:
     """``candidates.max_spread``: a candidate metres from the previous report has left the person."""
 
     ON = CFG.replace(**{"candidates.max_spread": 1.0})
+    OFF = CFG.replace(**{"candidates.max_spread": 0.0})
 
     def setup(self, tz):
         K = len(tz)
@@ -675,7 +676,7 @@ class TestStrays:
         alive = track.alive
         assert strays(state, alive, torch.tensor([0]), self.ON)[0].tolist() == [False, False, True, True]
         assert strays(state, alive, torch.tensor([2]), self.ON)[0].tolist() == [True, False, False, True]
-        assert not strays(state, alive, torch.tensor([0]), CFG).any()                      # 0: off
+        assert not strays(state, alive, torch.tensor([0]), self.OFF).any()                 # 0: off
         assert not strays(state, alive, None, self.ON).any()                               # no report yet
         dead = alive.clone()
         dead[0, 0] = False                                                                 # anchor dead
@@ -690,7 +691,7 @@ class TestStrays:
         state, track = self.setup([5.0, 7.4])
         ext = single_extremum(1.5, 2)
         crit = torch.tensor([[0.5, 0.1]], dtype=F64)
-        off = step_candidates(state, track, ext, crit, track.alive, CFG, previous=torch.tensor([0]))
+        off = step_candidates(state, track, ext, crit, track.alive, self.OFF, previous=torch.tensor([0]))
         assert off.reported.tolist() == [1] and off.track.alive[0].tolist() == [True, True]
         on = step_candidates(state, track, ext, crit, track.alive, self.ON, previous=torch.tensor([0]))
         assert on.reported.tolist() == [0]
