@@ -66,13 +66,12 @@ CASES = {"demo": ("demo", SIZE, (2, 3), (3,)), "occluder": ("occlude", (160, 120
          "turn": ("demo", SIZE, (2, 3), ()), "strays": ("demo", SIZE, (2, 3), ())}
 OVERRIDES = {"offsets": {"ekf.pixel_heading_std": 15.0, "ekf.pixel_turn_std": 1.0, "ekf.pixel_offset_speed": 0.1,
                          "ekf.pixel_velocity_std": 0.01},
-             "realign": {"candidates.realign_deg": 20.0, "candidates.realign_speed": 0.005, "ekf.facing_std": 10.0},
+             "realign": {"candidates.realign_deg": 20.0, "candidates.realign_speed": 0.005},
              "occluder": {"ekf.facing_std": 10.0},
              "turn": {"ekf.turn_velocity": True}, "strays": {"candidates.max_spread": 0.01}}
-# "occluder" and "realign" run with the walking direction at 10 degrees (the default until 2026-12-24):
-# at today's 6 degrees the occluder's frames 34-35 hold no hypothesis behind the occluder (the case
-# would not cover both outcomes), and in "realign" the tracker removes slot 1 where the golden keeps
-# it (alive [T, F, F, F] against [T, T, F, F]), not yet explained: docs/notes/2026-12-24-facing.md.
+# "occluder" runs with the walking direction at 10 degrees (the default until 2026-12-24): at today's
+# 6 degrees the occluder's frames 34-35 hold no hypothesis behind the occluder (the case would not
+# cover both outcomes).
 
 
 @pytest.mark.slow

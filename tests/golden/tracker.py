@@ -450,13 +450,14 @@ def step(state, cam, m, H, W, cfg):
         height = [(1 - w) * height[k] + w * means[k][i_ty] if seen[k] and alive[k] else height[k]
                   for k in range(K)]
     a = cfg.candidates.walk_smoothing
+    last_walk = [w.copy() for w in walk]
     for k in range(K):
         v = horizontal_velocity(means[k], cfg)
         if not alive[k] or v is None:
             walk[k] = np.zeros(2)
             continue
-        if added[k]:
-            walk[k] = walk[source[k]].copy() if source[k] is not None else np.zeros(2)
+        if added[k]:   # the source's walk of the last frame (not this frame's, updated above for a lower slot)
+            walk[k] = last_walk[source[k]].copy() if source[k] is not None else np.zeros(2)
         walk[k] = (1 - a) * walk[k] + a * v
     means, covs, moved, merged = realign(means, covs, walk, alive, cfg)
     for k in range(K):
