@@ -423,6 +423,16 @@ def walking_backwards(state: GaussianState, cfg: Config) -> Tensor:
     return (speed > speed_min) & (facing < 0)
 
 
+def _translation(mean: Tensor, names: tuple[str, ...]) -> Tensor:
+    """``(..., K, 3)`` or fewer: the free translation components of ``mean (..., K, n)``."""
+    return mean[..., [names.index(x) for x in ("tx", "ty", "tz") if x in names]]
+
+
+def _of_slot(x: Tensor, index: Tensor) -> Tensor:
+    """``(..., 1, d)``: row ``index (...)`` of ``x (..., K, d)``."""
+    return x.gather(-2, index[..., None, None].expand(index.shape + (1, x.shape[-1])))
+
+
 def realign(state: GaussianState, walk: Tensor, alive: Tensor, cfg: Config) -> tuple[GaussianState, Tensor, Tensor]:
     """Candidates far from their walking direction set onto it: ``(state, realigned (..., K), merged (..., K))``
     **[choice]**.
@@ -463,7 +473,7 @@ def realign(state: GaussianState, walk: Tensor, alive: Tensor, cfg: Config) -> t
     fresh = cov.masked_fill(cross, 0)
     fresh[..., iry, iry] = math.radians(cfg.ekf.facing_std) ** 2
     cov = torch.where(moved[..., None, None], fresh, cov)
-    pos = mean[..., [names.index(x) for x in ("tx", "ty", "tz") if x in names]]
+    pos = _translation(mean, names)
     K = alive.shape[-1]
     close = ((wrap_angle(mean[..., iry].unsqueeze(-1) - mean[..., iry].unsqueeze(-2)).abs()
               <= math.radians(c.vicinity_deg))
@@ -532,9 +542,9 @@ def _facing_tiebreak(index: Tensor, key: Tensor, alive: Tensor, state: GaussianS
     if "ry" not in names or not {"tx", "tz"} <= set(names):
         return index
     c = cfg.candidates
-    pos = state.mean[..., [names.index(x) for x in ("tx", "ty", "tz") if x in names]]
+    pos = _translation(state.mean, names)
     best_key = key.gather(-1, index.unsqueeze(-1))
-    best_pos = pos.gather(-2, index[..., None, None].expand(index.shape + (1, pos.shape[-1])))
+    best_pos = _of_slot(pos, index)
     tied = key <= c.facing_ratio * best_key if c.facing_ratio > 0 else torch.ones_like(alive)
     near = (alive & torch.isfinite(key) & tied
             & ((pos - best_pos).norm(dim=-1) <= c.facing_position))
@@ -574,8 +584,8 @@ def strays(state: GaussianState, alive: Tensor, previous: Tensor | None, cfg: Co
     spread = cfg.candidates.max_spread
     if previous is None or spread <= 0 or not {"tx", "tz"} <= set(names):
         return none
-    pos = state.mean[..., [names.index(x) for x in ("tx", "ty", "tz") if x in names]]
-    anchor = pos.gather(-2, previous[..., None, None].expand(previous.shape + (1, pos.shape[-1])))
+    pos = _translation(state.mean, names)
+    anchor = _of_slot(pos, previous)
     anchored = alive.gather(-1, previous.unsqueeze(-1))
     return alive & anchored & ((pos - anchor).norm(dim=-1) > spread)
 

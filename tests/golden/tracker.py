@@ -3,13 +3,15 @@
 Plain on purpose: one target at a time, one hypothesis at a time, one pixel at a
 time, float64, the stages called in the order of docs/method.md section 2:
 
-matching (``golden.matching``) -> prediction (10) (``golden.ekf``) -> window (the
+matching (``golden.matching``) -> prediction (10) (``golden.ekf``; with ``ekf.turn_velocity`` the
+velocity turned by the rate) -> window (the
 union of the model's image boxes at the cubature points) -> prior (6)
 (``golden.region``) -> predicted observations (A.1)-(A.5) with finite-difference
 Jacobians (``golden.observation``) -> posterior (3) and ``S_t`` (``golden.region``)
 -> shape observations (``golden.shape``) -> validation gate and the literal gain
 update (12)-(13) (``golden.ekf``) -> extrema of ``W_s(r_y)``, mirrored candidates
-(14), elimination and the reported candidate (``golden.ekf``).
+(14), elimination, the strays' removal (``candidates.max_spread``) and the reported candidate
+(``golden.ekf``).
 
 A hypothesis' pixels are those of its own box (the torch tracker's window is
 that box rounded up; the extra pixels take no part). The walking-direction rule
@@ -381,10 +383,10 @@ def step(state, cam, m, H, W, cfg):
     means, covs = [], []
     i_ty = _slot(cfg, "ty")
     height = state.get("height")
+    turn = [_rate_slot(cfg, c) for c in ("ry", "tx", "tz")]
     for k in range(K):
         F, U = motion_of(state, k, cfg)
         x, X = gekf.predict(state["mean"][k], state["cov"][k], F, U)
-        turn = [_rate_slot(cfg, c) for c in ("ry", "tx", "tz")]
         if cfg.ekf.turn_velocity and None not in turn:
             x, X = gekf.turn_velocity(x, X, *turn)
         # Unobserved on the last height_return_after frames: t_y returns towards the slot's mean
