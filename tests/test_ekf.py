@@ -10,7 +10,8 @@ from torchtrack.config import Config
 from torchtrack.state import free_pose_names
 from torchtrack.ekf import (GaussianState, innovation, marginal, motion_model, regate, stride_mask, within_gate,
                             with_nuisance,
-                            predict, return_to_level, turn_velocity, update_information, update_level, update_restricted)
+                            predict, return_to_level, turn_velocity, update_information, update_level, update_restricted,
+                            inflate_to_innovation)
 
 try:
     from tests.golden import ekf as golden
@@ -520,6 +521,63 @@ class TestUpdateRestricted:
         sample = torch.cov((est - x).T)
         torch.testing.assert_close(got.cov[0], sample, atol=0.02, rtol=0.03)
         assert torch.linalg.eigvalsh(got.cov).min() > 0
+
+
+class TestInflateToInnovation:
+    """The rotation's variance widened until the walking direction is ``sigma`` innovation stds off
+    (``ekf.facing_inflate``)."""
+
+    def _case(self, r):
+        g = torch.Generator().manual_seed(5)
+        A = torch.randn(3, 8, 8, generator=g, dtype=torch.float64)
+        cov = A @ A.transpose(-1, -2) / 8 + 0.01 * torch.eye(8, dtype=torch.float64)
+        s = GaussianState(torch.randn(3, 8, generator=g, dtype=torch.float64), cov)
+        H = torch.zeros(3, 8, dtype=torch.float64)
+        H[:, 0] = 1.0
+        mask = torch.zeros(8, dtype=torch.bool)
+        mask[[0, 4]] = True                 # r_y and its rate
+        W = torch.full((3,), 0.2, dtype=torch.float64)
+        return s, H, W, torch.as_tensor(r, dtype=torch.float64), mask
+
+    def test_a_far_observation_is_exactly_sigma_stds_off_after(self):
+        s, H, W, r, mask = self._case([5.0, -4.0, 0.1])
+        valid = torch.tensor([True, True, True])
+        got = inflate_to_innovation(s, H, W, r, valid, mask, 2.0)
+        S = got.cov[:, 0, 0] + W
+        torch.testing.assert_close(r[:2] ** 2 / S[:2], torch.full((2,), 4.0, dtype=torch.float64))
+        # within 2 stds already: kept exactly
+        assert torch.equal(got.cov[2], s.cov[2])
+        # the other components' covariance untouched, the correlation of r_y with them unchanged
+        keep = ~mask
+        assert torch.equal(got.cov[:, keep][:, :, keep], s.cov[:, keep][:, :, keep])
+        corr = lambda c: c[:, 0, 1] / (c[:, 0, 0] * c[:, 1, 1]).sqrt()
+        torch.testing.assert_close(corr(got.cov), corr(s.cov))
+        assert torch.equal(got.mean, s.mean)
+        assert torch.linalg.eigvalsh(got.cov).min() > 0
+
+    def test_off_and_not_valid_keep_the_state(self):
+        s, H, W, r, mask = self._case([5.0, -4.0, 3.0])
+        assert inflate_to_innovation(s, H, W, r, torch.ones(3, dtype=torch.bool), mask, 0.0) is s
+        got = inflate_to_innovation(s, H, W, r, torch.tensor([False, True, False]), mask, 2.0)
+        assert torch.equal(got.cov[0], s.cov[0]) and torch.equal(got.cov[2], s.cov[2])
+        assert not torch.equal(got.cov[1], s.cov[1])
+
+    def test_the_following_update_takes_most_of_a_far_observation(self):
+        # A confident, wrong r_y (std 0.03 rad) and a walking direction 0.6 rad off with std 0.1:
+        # the plain update moves r_y by 8 %, after widening to 2 stds by 1 - 4 W / r^2 = 89 %.
+        n = 8
+        s = GaussianState(torch.zeros(1, n, dtype=torch.float64),
+                          torch.diag(torch.full((n,), 0.03 ** 2, dtype=torch.float64))[None])
+        H = torch.zeros(1, n, dtype=torch.float64)
+        H[:, 0] = 1.0
+        W, r = torch.full((1,), 0.01, dtype=torch.float64), torch.full((1,), 0.6, dtype=torch.float64)
+        mask = torch.zeros(n, dtype=torch.bool)
+        mask[[0, 4]] = True
+        valid = torch.ones(1, dtype=torch.bool)
+        plain = update_restricted(s, H, W, r, valid, mask)
+        wide = update_restricted(inflate_to_innovation(s, H, W, r, valid, mask, 2.0), H, W, r, valid, mask)
+        assert float(plain.mean[0, 0]) == pytest.approx(0.6 * 0.0009 / 0.0109)
+        assert float(wide.mean[0, 0]) == pytest.approx(0.6 * (1 - 4 * 0.01 / 0.36))
 
 
 class TestRegate:

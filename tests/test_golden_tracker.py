@@ -59,16 +59,24 @@ def _numpy_match(m):
 # "turn": the demo with the predicted velocity turned by the turn rate (ekf.turn_velocity).
 # "strays": the demo with candidates.max_spread at 1 cm, under the 2 cm its candidates stand apart on
 # frame 2, so that slots are removed as strays.
+# "inflate": the demo with ekf.facing_inflate at 0.5 stds, low enough that hypotheses of its first
+# frames have their rotation's variance widened before the walking direction's update;
+# "inflate_reported": the same for the reported candidate alone and only above 0.03 m/frame (the
+# demo's hypotheses walk at 0.02-0.06 m/frame).
 # "realign": the demo with candidates.realign_deg and realign_speed low enough that candidates of its
 # first frames are set onto their walking direction and merged.
 CASES = {"demo": ("demo", SIZE, (2, 3), (3,)), "occluder": ("occlude", (160, 120), (34, 35), ()),
          "offsets": ("demo", SIZE, (2, 3), ()), "realign": ("demo", SIZE, (2, 3), ()),
-         "turn": ("demo", SIZE, (2, 3), ()), "strays": ("demo", SIZE, (2, 3), ())}
+         "turn": ("demo", SIZE, (2, 3), ()), "strays": ("demo", SIZE, (2, 3), ()),
+         "inflate": ("demo", SIZE, (2, 3), ()), "inflate_reported": ("demo", SIZE, (2, 3), ())}
 OVERRIDES = {"offsets": {"ekf.pixel_heading_std": 15.0, "ekf.pixel_turn_std": 1.0, "ekf.pixel_offset_speed": 0.1,
                          "ekf.pixel_velocity_std": 0.01},
              "realign": {"candidates.realign_deg": 20.0, "candidates.realign_speed": 0.005},
              "occluder": {"ekf.facing_std": 10.0},
-             "turn": {"ekf.turn_velocity": True}, "strays": {"candidates.max_spread": 0.01}}
+             "turn": {"ekf.turn_velocity": True}, "strays": {"candidates.max_spread": 0.01},
+             "inflate": {"ekf.facing_inflate": 0.5},
+             "inflate_reported": {"ekf.facing_inflate": 0.5, "ekf.facing_inflate_reported": True,
+                                  "ekf.facing_inflate_speed": 0.03}}
 # "occluder" runs with the walking direction at 10 degrees (the default until 2026-12-24): at today's
 # 6 degrees the occluder's frames 34-35 hold no hypothesis behind the occluder (the case would not
 # cover both outcomes).
@@ -87,7 +95,7 @@ def test_tracker_frame_agrees_with_the_golden(case):
     c = trk.cam
     cam = golden.Camera(c.f[0], c.cx[0], c.cy[0], c.baseline[0], c.Q_cw[0].double().numpy())
     H, W = size[1], size[0]
-    compared, behind, realigned, strayed = 0, [], [], []
+    compared, behind, realigned, strayed, widened = 0, [], [], [], []
     for t in compare:
         if t in unobserved:  # as if the last frames had no observation: the unobserved motion model
             # and the height's return towards its mean (5 cm below, so that the return shows)
@@ -99,6 +107,7 @@ def test_tracker_frame_agrees_with_the_golden(case):
         out = trk.update(left[t][None], right[t][None])
         realigned += g_out["realigned"]
         strayed += g_out["strays"]
+        widened += g_out["widened"]
         alive = out.alive[0].tolist()
         assert alive == g_state["alive"]
         assert trk.state.unobserved[0].tolist() == g_state["unobserved"]
@@ -131,5 +140,9 @@ def test_tracker_frame_agrees_with_the_golden(case):
         assert any(realigned)
     if case == "strays":
         assert any(strayed)
+    if case.startswith("inflate"):
+        assert any(widened)
+    if case == "inflate_reported":
+        assert sum(widened) < compared
     if case == "occluder":   # the case covers both outcomes behind the occluder
         assert any(not b and n > 0 for b, n in behind) and any(b for b, _ in behind), behind

@@ -135,6 +135,14 @@ class EKFConfig:
                                        "predicted horizontal speed over this, up to 1, for a body that twists "
                                        "only as it walks (0, the default: the full offsets at any speed)")
     facing_speed: float = _f(0.012, lo=0, doc="m/frame; slower hypotheses are not observed by their walking direction")
+    facing_inflate: float = _f(0.0, lo=0,
+                               doc="innovation stds; a walking direction further than this from r_y widens r_y's "
+                                   "and its rate's variance until it is this many stds off, before its update "
+                                   "(a heading that lags a turn is then pulled back within a few frames; 0: off)")
+    facing_inflate_speed: float = _f(0.0, lo=0, doc="m/frame; facing_inflate only for hypotheses walking faster than this "
+                                                     "(a slow walker's direction of travel swings with the gait)")
+    facing_inflate_reported: bool = _f(False, doc="facing_inflate widens the reported candidate's variance only "
+                                                  "(the others keep their headings apart); false: every candidate's")
     turn_velocity: bool = _f(False, doc="the predicted horizontal velocity turns with the predicted turn rate of r_y "
                                          "(a walker's path bends as they turn; false: (9)'s constant velocity)")
     consistency_max: float = _f(0.8, lo=0, doc="an occluded hypothesis whose pixel observations have a mean "

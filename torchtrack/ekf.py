@@ -63,6 +63,7 @@ __all__ = [
     "with_nuisance",
     "marginal",
     "within_gate",
+    "inflate_to_innovation",
     "stride_mask",
 ]
 
@@ -505,6 +506,46 @@ def update_restricted(state: GaussianState, H: Tensor, W: Tensor, residual: Tens
     new_cov = _symmetrise(A @ cov @ A.transpose(-1, -2) + W[..., None, None] * K.unsqueeze(-1) * K.unsqueeze(-2))
     keep = valid.unsqueeze(-1)
     return GaussianState(torch.where(keep, mean, state.mean), torch.where(keep.unsqueeze(-1), new_cov, cov))
+
+
+def inflate_to_innovation(state: GaussianState, H: Tensor, W: Tensor, residual: Tensor, valid: Tensor,
+                          components: Tensor, sigma: float) -> GaussianState:
+    """The covariance of ``components`` widened until one scalar observation is ``sigma`` stds off **[choice]**.
+
+    A filter whose prediction is confident and wrong (a heading that lags a turn by tens of
+    degrees while its variance, built up over many frames, is a few degrees) takes a fifth or
+    less of an observation that contradicts it, frame after frame. Where
+    ``r^2 > sigma^2 S`` (``S = H X~ H^T + W``) the rows and columns of ``components`` are
+    scaled by one factor ``s`` so that ``H X~' H^T = r^2 / sigma^2 - W``: the prediction is
+    then exactly ``sigma`` stds from the observation, as wide as the evidence says it must be
+    (an innovation-matched fading of memory). ``D X~ D`` with ``D`` diagonal keeps the
+    covariance positive semi-definite; the means are unchanged. ``sigma <= 0`` or a row
+    ``H`` that only touches other components keeps ``state``.
+
+    Args:
+        state: ``mean (..., n)``, ``cov (..., n, n)``.
+        H: ``(..., n)`` the observation's row (nonzero on ``components`` only); W: ``(...)`` its variance.
+        residual: ``(...)``; valid: ``(...)`` bool, where to widen.
+        components: ``(n,)`` bool, the components whose rows and columns are scaled.
+        sigma: innovation stds the prediction may be off (0: off).
+
+    Example:
+        >>> s = GaussianState(torch.zeros(2, dtype=torch.float64),
+        ...                   torch.tensor([[1.0, 0.5], [0.5, 1.0]], dtype=torch.float64))
+        >>> H = torch.tensor([1.0, 0.0], dtype=torch.float64)
+        >>> one = torch.tensor(1.0, dtype=torch.float64)
+        >>> out = inflate_to_innovation(s, H, one, 6 * one, torch.tensor(True), torch.tensor([True, False]), 2.0)
+        >>> [round(v, 3) for v in out.cov.flatten().tolist()]
+        [8.0, 1.414, 1.414, 1.0]
+    """
+    if sigma <= 0:
+        return state
+    cov = state.cov
+    hph = (H * (cov @ H.unsqueeze(-1)).squeeze(-1)).sum(-1)
+    want = residual * residual / (sigma * sigma) - W
+    scale2 = torch.where(valid & (want > hph) & (hph > 0), want / hph.clamp_min(1e-30), torch.ones_like(hph))
+    d = torch.where(components, scale2.sqrt().unsqueeze(-1), torch.ones_like(state.mean))      # (..., n)
+    return GaussianState(state.mean, _symmetrise(d.unsqueeze(-1) * cov * d.unsqueeze(-2)))
 
 
 def within_gate(r2: Tensor, innov: Tensor, valid: Tensor, sigma: float) -> Tensor:

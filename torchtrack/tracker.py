@@ -281,6 +281,9 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
             blind[:, None], cam.index(b_of), seq[b_of], matcher, image_size, S, cfg, timer, compiled)
     obs = _scatter(got, idx, pred, B, K)
     with _stage(timer, "ekf"):
+        widen = None if not cfg.ekf.facing_inflate_reported else (
+            torch.arange(K, device=work.device) == state.reported[:, None])
+        obs = obs._replace(est=_walking_direction(obs.est, obs.n_obs > 0, work, widen, cfg))
         nxt = _candidates(state, obs, cam, cfg)
     if active is not None:
         nxt = _keep_ended(state, nxt, ~active)
@@ -335,6 +338,28 @@ def _scatter(got: "_Observed | None", idx: Tensor, pred: ekf.GaussianState, B: i
             out[idx] = src
         fields[name] = out.reshape((B, K) + rest)
     return _Observed(ekf.GaussianState(mean.reshape(B, K, n), cov.reshape(B, K, n, n)), **fields)
+
+
+def _walking_direction(est: ekf.GaussianState, observed: Tensor, work: Tensor, widen: Tensor | None,
+                       cfg: Config) -> ekf.GaussianState:
+    """The walking direction observes ``r_y`` of the ``observed`` ``(B, K)`` slots, after (11) and outside
+    criterion (15) (docs/method.md section 10); its gain moves ``r_y`` and its rate only (the translation
+    is the pixels' to say). With ``ekf.facing_inflate`` the rotation's variance is widened first, in the
+    slots ``widen`` (``None``: all). ``r_y`` of the slots ``work`` is wrapped to ``(-pi, pi]``."""
+    fo = observation.observe_facing(est.mean, est.cov, cfg)
+    facing = fo.valid & observed
+    rotation = _rotation_components(cfg, est.mean)
+    widened = facing if widen is None else facing & widen
+    if cfg.ekf.facing_inflate > 0 and cfg.ekf.facing_inflate_speed > 0:
+        widened = widened & (_horizontal_speed(est.mean, cfg) > cfg.ekf.facing_inflate_speed)
+    wide = ekf.inflate_to_innovation(est, fo.jac, fo.var, fo.residual, widened, rotation, cfg.ekf.facing_inflate)
+    est = ekf.update_restricted(wide, fo.jac, fo.var, fo.residual, facing, rotation)
+    ry = pose_slot(cfg.state.free, "ry")
+    if ry is None:
+        return est
+    mean = est.mean.clone()
+    mean[..., ry] = torch.where(work, wrap_angle(mean[..., ry]), mean[..., ry])
+    return ekf.GaussianState(mean, est.cov)
 
 
 def _candidates(state: TrackerState, obs: "_Observed", cam: Camera, cfg: Config) -> TrackerState:
@@ -519,17 +544,7 @@ def _update(pred, blind, pix, sp, so, obs, obs_valid, obs_var, reg, win, cfg) ->
     for _ in range(cfg.ekf.gate_passes - 1):
         v_all = ekf.regate(pred, upd.state, H_all, W_all, r_all, v_all, cfg.ekf.gate_sigma)
         upd = solve(v_all)
-    # The walking direction observes r_y, after (11) and outside criterion (15).
-    # Its gain moves r_y and its rate only (the translation is the pixels' to say).
-    fo = observation.observe_facing(upd.state.mean, upd.state.cov, cfg)
-    est = ekf.update_restricted(upd.state, fo.jac, fo.var, fo.residual, fo.valid & (upd.n_obs > 0),
-                                _rotation_components(cfg, upd.state.mean))
-    ry = pose_slot(cfg.state.free, "ry")
-    if ry is not None:
-        wrapped = est.mean.clone()
-        wrapped[..., ry] = wrap_angle(wrapped[..., ry])
-        est = ekf.GaussianState(wrapped, est.cov)
-    return _Observed(est, upd.criterion, upd.n_obs, reg, win.x0, win.y0, so.reason, so.y, shape_used,
+    return _Observed(upd.state, upd.criterion, upd.n_obs, reg, win.x0, win.y0, so.reason, so.y, shape_used,
                      win.inside.flatten(2).any(-1), inconsistent=inconsistent)
 
 
@@ -563,6 +578,14 @@ def _solver(pred: ekf.GaussianState, H: Tensor, W: Tensor, r: Tensor, n_pixels: 
     return solve
 
 
+def _horizontal_speed(mean: Tensor, cfg: Config) -> Tensor:
+    """``(...)`` ``|(t'_x, t'_z)|`` of the free states ``mean (..., n)`` (0 where the translation is not free)."""
+    ix, iz = rate_slot(cfg.state.free, "tx"), rate_slot(cfg.state.free, "tz")
+    if ix is None or iz is None:
+        return torch.zeros(mean.shape[:-1], dtype=mean.dtype, device=mean.device)
+    return torch.hypot(mean[..., ix], mean[..., iz])
+
+
 def _walking_share(mean: Tensor, cfg: Config) -> Tensor | None:
     """``(B, K)`` ``min(1, |(t'_x, t'_z)| / ekf.pixel_offset_speed)`` of the free states ``mean (B, K, n)``
     (docs/method.md section 10): how much of the pixels' shared offsets a hypothesis walking this fast
@@ -570,8 +593,7 @@ def _walking_share(mean: Tensor, cfg: Config) -> Tensor | None:
     ix, iz = rate_slot(cfg.state.free, "tx"), rate_slot(cfg.state.free, "tz")
     if cfg.ekf.pixel_offset_speed <= 0 or ix is None or iz is None:
         return None
-    speed = torch.hypot(mean[..., ix], mean[..., iz])
-    return (speed / cfg.ekf.pixel_offset_speed).clamp(max=1.0)
+    return (_horizontal_speed(mean, cfg) / cfg.ekf.pixel_offset_speed).clamp(max=1.0)
 
 
 def _rotation_components(cfg: Config, like: Tensor) -> Tensor:

@@ -9,7 +9,8 @@ union of the model's image boxes at the cubature points) -> prior (6)
 (``golden.region``) -> predicted observations (A.1)-(A.5) with finite-difference
 Jacobians (``golden.observation``) -> posterior (3) and ``S_t`` (``golden.region``)
 -> shape observations (``golden.shape``) -> validation gate and the literal gain
-update (12)-(13) (``golden.ekf``) -> extrema of ``W_s(r_y)``, mirrored candidates
+update (12)-(13) (``golden.ekf``), then the walking direction's observation of ``r_y`` (with
+``ekf.facing_inflate`` the rotation's variance widened first) -> extrema of ``W_s(r_y)``, mirrored candidates
 (14), elimination, the strays' removal (``candidates.max_spread``) and the reported candidate
 (``golden.ekf``).
 
@@ -103,8 +104,9 @@ def uniform_ranges(cfg, width):
     return cfg.region.uniform_flow * s, cfg.region.uniform_disp * s
 
 
-def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
-    """Prior, posterior, shape and the update of one predicted hypothesis inside its box.
+def observe_hypothesis(cam, mean, cov, box, m, cfg, W, widen=True):
+    """Prior, posterior, shape and the update of one predicted hypothesis inside its box (``widen``:
+    ``ekf.facing_inflate`` may widen its rotation's variance).
 
     Returns a dict: ``mean``, ``cov``, ``criterion``, ``n_obs``, ``reason``, ``region``
     (a set of image pixels ``(u, v)``), ``shape_used``.
@@ -224,15 +226,17 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W):
         if sum(again) >= 0.5 * sum(keep):
             keep = again
             x_new, X_new, C, n_obs = update(keep)
+    widened = False
     if n_obs:
-        x_new, X_new = facing_update(x_new, X_new, cfg)
+        x_new, X_new, widened = facing_update(x_new, X_new, cfg, widen)
         i_ry = _slot(cfg, "ry")
         if i_ry is not None:
             x_new = x_new.copy()
             x_new[i_ry] = gekf.wrap(x_new[i_ry])
     reg_pixels = {(u, v) for (u, v) in pixels if region[v - y0, u - x0]}
     return {"mean": x_new, "cov": X_new, "criterion": C, "n_obs": n_obs, "reason": reason,
-            "region": reg_pixels, "shape_used": bool(shape_used), "behind": bool(behind), "blind": bool(blind)}
+            "region": reg_pixels, "shape_used": bool(shape_used), "behind": bool(behind), "blind": bool(blind),
+            "widened": widened}
 
 
 def _slot(cfg, component):
@@ -247,18 +251,18 @@ def _rate_slot(cfg, component):
     return None if i is None else i + len(gekf.free_names(cfg.state.free))
 
 
-def facing_update(x, X, cfg):
+def facing_update(x, X, cfg, widen=True):
     """The walking direction ``atan2(v_x, v_z)`` observes ``r_y``: one more scalar update after (11),
-    its gain restricted to ``r_y`` and its rate."""
+    its gain restricted to ``r_y`` and its rate. Returns ``(x, X, widened)``."""
     names = gekf.free_names(cfg.state.free)
     if cfg.ekf.facing_std <= 0 or not {"ry", "tx", "tz"} <= set(names):
-        return x, X
+        return x, X, False
     m = len(names)
     iry, ix, iz = names.index("ry"), m + names.index("tx"), m + names.index("tz")
     vx, vz = x[ix], x[iz]
     s2 = vx * vx + vz * vz
     if s2 <= cfg.ekf.facing_speed ** 2:
-        return x, X
+        return x, X, False
     # Variance of the direction: its gradient (v_z, -v_x) / |v|^2 through the velocity's covariance.
     g = np.zeros(len(x))
     g[ix], g[iz] = vz / s2, -vx / s2
@@ -267,12 +271,24 @@ def facing_update(x, X, cfg):
     h = np.zeros(len(x))
     h[iry] = 1.0
     resid = gekf.wrap(math.atan2(vx, vz) - x[iry])
+    # ekf.facing_inflate: a prediction more than that many stds off gets r_y's and its rate's rows and
+    # columns scaled by one factor, so that it is exactly that many stds off (with
+    # ekf.facing_inflate_reported only the previously reported candidate: widen).
+    widened = False
+    g = cfg.ekf.facing_inflate
+    fast = math.sqrt(s2) > cfg.ekf.facing_inflate_speed      # ekf.facing_inflate_speed: only walking faster
+    if widen and fast and g > 0 and resid * resid > g * g * (X[iry, iry] + var) and X[iry, iry] > 0:
+        s = math.sqrt((resid * resid / (g * g) - var) / X[iry, iry])
+        d = np.ones(len(x))
+        d[iry] = d[m + iry] = s
+        X = X * np.outer(d, d)
+        widened = True
     S = float(h @ X @ h) + var
     k = np.zeros(len(x))
     for j in (iry, m + iry):
         k[j] = float(X[j] @ h) / S
     A = np.eye(len(x)) - np.outer(k, h)
-    return x + k * resid, A @ X @ A.T + var * np.outer(k, k)
+    return x + k * resid, A @ X @ A.T + var * np.outer(k, k), widened
 
 
 def realign(means, covs, walk, alive, cfg):
@@ -399,7 +415,7 @@ def step(state, cam, m, H, W, cfg):
         covs.append(X)
     n = F.shape[0]
     crit, n_obs, reason, regions, boxes = [0.0] * K, [0] * K, [0] * K, [set()] * K, [None] * K
-    behind, blind = [False] * K, [False] * K
+    behind, blind, widened = [False] * K, [False] * K, [False] * K
     for k in range(K):
         if not state["alive"][k]:
             continue
@@ -409,10 +425,11 @@ def step(state, cam, m, H, W, cfg):
         if box is None:
             reason[k] = 1
             continue
-        got = observe_hypothesis(cam, means[k], covs[k], box, m, cfg, W)
+        widen = not cfg.ekf.facing_inflate_reported or k == state.get("reported")
+        got = observe_hypothesis(cam, means[k], covs[k], box, m, cfg, W, widen)
         means[k], covs[k] = got["mean"], got["cov"]
         crit[k], n_obs[k], reason[k], regions[k] = got["criterion"], got["n_obs"], got["reason"], got["region"]
-        behind[k], blind[k] = got["behind"], got["blind"]
+        behind[k], blind[k], widened[k] = got["behind"], got["blind"], got["widened"]
     # (14), (15): candidates.
     most = max(n_obs)   # candidates.observed_share of the target's best-observed candidate
     observed = [n_obs[k] > 0 and n_obs[k] >= cfg.candidates.observed_share * most for k in range(K)]
@@ -509,7 +526,7 @@ def step(state, cam, m, H, W, cfg):
            "reported": reported, "walk": walk, "unobserved": unobserved, "height": height}
     out = {"criterion": crit, "n_obs": n_obs, "reason": reason, "region": regions, "box": boxes,
            "reported": reported, "removed": [r or m for r, m in zip(removed, merged)], "behind": behind,
-           "blind": blind, "realigned": moved, "strays": stray}
+           "blind": blind, "realigned": moved, "strays": stray, "widened": widened}
     return new, out
 
 
