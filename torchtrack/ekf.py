@@ -518,7 +518,8 @@ def inflate_to_innovation(state: GaussianState, H: Tensor, W: Tensor, residual: 
     ``r^2 > sigma^2 S`` (``S = H X~ H^T + W``) the rows and columns of ``components`` are
     scaled by one factor ``s`` so that ``H X~' H^T = r^2 / sigma^2 - W``: the prediction is
     then exactly ``sigma`` stds from the observation, as wide as the evidence says it must be
-    (an innovation-matched fading of memory). ``D X~ D`` with ``D`` diagonal keeps the
+    (an innovation-matched fading of memory; ``ekf.facing_inflate``, docs/method.md section 10,
+    "The walking direction"). ``D X~ D`` with ``D`` diagonal keeps the
     covariance positive semi-definite; the means are unchanged. ``sigma <= 0`` or a row
     ``H`` that only touches other components keeps ``state``.
 

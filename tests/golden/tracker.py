@@ -275,10 +275,10 @@ def facing_update(x, X, cfg, widen=True):
     # columns scaled by one factor, so that it is exactly that many stds off (with
     # ekf.facing_inflate_reported only the previously reported candidate: widen).
     widened = False
-    g = cfg.ekf.facing_inflate
+    sigma = cfg.ekf.facing_inflate
     fast = math.sqrt(s2) > cfg.ekf.facing_inflate_speed      # ekf.facing_inflate_speed: only walking faster
-    if widen and fast and g > 0 and resid * resid > g * g * (X[iry, iry] + var) and X[iry, iry] > 0:
-        s = math.sqrt((resid * resid / (g * g) - var) / X[iry, iry])
+    if widen and fast and sigma > 0 and resid * resid > sigma * sigma * (X[iry, iry] + var) and X[iry, iry] > 0:
+        s = math.sqrt((resid * resid / (sigma * sigma) - var) / X[iry, iry])
         d = np.ones(len(x))
         d[iry] = d[m + iry] = s
         X = X * np.outer(d, d)
