@@ -127,6 +127,7 @@ init:                  # docs/method.md section 12
   extrema: true        # [choice] also a candidate at each extremum of W_s(r_y) in the free slots
   extrema_gap: 20.0    # deg; an extremum this close to a solution adds none
   body_size: true      # scale the model to the person: first-frame head-top height / model.stature
+  head_exponent: 1.0   # the head's height scales as the size to this power (0.5: heads vary less than bodies; 1: uniform)
   stature_min: 0.9     # m; the measured head-top height is clamped to [stature_min, stature_max]
   stature_max: 2.3
 

@@ -19,7 +19,8 @@ import torch
 
 from torchtrack.cli import batch_track as bt
 from torchtrack.cli.outputs import TracksError, TracksWriter, read_tracks, track_columns
-from torchtrack.config import load_config
+from torchtrack.config import Config, load_config
+from torchtrack.initialisation import size_of_stature
 from torchtrack.runner import tracker_boxes
 from torchtrack.state import STATE_NAMES
 from torchtrack.tracker import Tracker
@@ -114,8 +115,12 @@ class TestOutputs:
         size = {k: b["targets"][0].pop(k) for k in ("scale", "stature_m")}
         assert b["targets"] == [{"id": bt.MOTION_TARGET, "init": "motion", "box": None, "status": "tracked",
                                  "frame": None, "since": None, "reason": ""}]
-        # The scenes' people are the model's own size (1.70 m): the measured scale within 5 %.
-        assert abs(size["scale"] - 1.0) < 0.05 and size["stature_m"] == pytest.approx(1.7 * size["scale"], abs=1e-3)
+        # The scenes' people are the model's own size (1.70 m): the measured scale within 5 %, and the
+        # head-top height it stands for gives that scale back (init.head_exponent: a head scaled less).
+        assert abs(size["scale"] - 1.0) < 0.05 and abs(size["stature_m"] - 1.7) < 0.05 * 1.7
+        back = size_of_stature(torch.tensor([size["stature_m"]], dtype=torch.float64), Config().model,
+                               Config().init.head_exponent)
+        assert float(back) == pytest.approx(size["scale"], abs=1e-3)
         assert s["outcome"] == b["outcome"] == "tracked"
         assert set(s["source"]) == {"path", "calib", "init", "frames", "all"}
         assert s["source"]["path"] == str((data / "seq_a").resolve())

@@ -63,18 +63,23 @@ def _numpy_match(m):
 # frames have their rotation's variance widened before the walking direction's update;
 # "inflate_reported": the same for the reported candidate alone and only above 0.03 m/frame (the
 # demo's hypotheses walk at 0.02-0.06 m/frame).
+# "head": the demo with the head scaling as the square root of the size (init.head_exponent 0.5) and
+# the model's stature at 1.4 m, so that the person is about 1.2 times the model and the head's top
+# 2 cm lower than the uniformly scaled model's.
 # "realign": the demo with candidates.realign_deg and realign_speed low enough that candidates of its
 # first frames are set onto their walking direction and merged.
 CASES = {"demo": ("demo", SIZE, (2, 3), (3,)), "occluder": ("occlude", (160, 120), (34, 35), ()),
          "offsets": ("demo", SIZE, (2, 3), ()), "realign": ("demo", SIZE, (2, 3), ()),
          "turn": ("demo", SIZE, (2, 3), ()), "strays": ("demo", SIZE, (2, 3), ()),
-         "inflate": ("demo", SIZE, (2, 3), ()), "inflate_reported": ("demo", SIZE, (2, 3), ())}
+         "inflate": ("demo", SIZE, (2, 3), ()), "inflate_reported": ("demo", SIZE, (2, 3), ()),
+         "head": ("demo", SIZE, (2, 3), ())}
 OVERRIDES = {"offsets": {"ekf.pixel_heading_std": 15.0, "ekf.pixel_turn_std": 1.0, "ekf.pixel_offset_speed": 0.1,
                          "ekf.pixel_velocity_std": 0.01},
              "realign": {"candidates.realign_deg": 20.0, "candidates.realign_speed": 0.005},
              "occluder": {"ekf.facing_std": 10.0},
              "turn": {"ekf.turn_velocity": True}, "strays": {"candidates.max_spread": 0.01},
              "inflate": {"ekf.facing_inflate": 0.5},
+             "head": {"init.head_exponent": 0.5, "model.stature": 1.4},
              "inflate_reported": {"ekf.facing_inflate": 0.5, "ekf.facing_inflate_reported": True,
                                   "ekf.facing_inflate_speed": 0.03}}
 # "occluder" runs with the walking direction at 10 degrees (the default until 2026-12-24): at today's
@@ -103,7 +108,7 @@ def test_tracker_frame_agrees_with_the_golden(case):
             trk.state = trk.state._replace(unobserved=blind, height=trk.state.height - 0.05)
         state = _golden_state(trk)
         m = _numpy_match(match(left[t - 1][None], left[t][None], right[t][None], cfg))
-        g_state, g_out = golden.step(state, cam, m, H, W, cfg)
+        g_state, g_out = golden.step(state, cam, m, H, W, cfg, head=0.0 if trk.head is None else float(trk.head[0]))
         out = trk.update(left[t][None], right[t][None])
         realigned += g_out["realigned"]
         strayed += g_out["strays"]
@@ -144,5 +149,7 @@ def test_tracker_frame_agrees_with_the_golden(case):
         assert any(widened)
     if case == "inflate_reported":
         assert sum(widened) < compared
+    if case == "head":   # the case moves the head's top (a rise of 0 would not test it)
+        assert trk.head is not None and float(trk.head[0]) < -0.01, trk.head
     if case == "occluder":   # the case covers both outcomes behind the occluder
         assert any(not b and n > 0 for b, n in behind) and any(b for b, _ in behind), behind

@@ -9,7 +9,7 @@ from torchtrack.camera import Camera
 from torchtrack.state import wrap_angle
 from torchtrack.config import Config
 from torchtrack.initialisation import (FirstFrame, body_scale, connected_to, first_frame, heading_solutions,
-                                       initial_covariance, initialise)
+                                       initial_covariance, initialise, size_of_stature)
 from torchtrack.person import render_person, scaled_model as _scaled, shoulder_width_curve
 
 try:
@@ -428,9 +428,11 @@ class TestBodySize:
         out = initialise(cam, flow, fv, disp, dv, Config())
         assert float(out.scale[0]) == 1.0
 
-    def test_body_scale_matches_golden(self):
-        # Tilted and rolled-free cameras, vertices left and right of the body's line, one clamped.
-        cfg = Config().replace(**{"init.stature_max": 2.0})
+    @pytest.mark.parametrize("exponent", [1.0, 0.5, 0.8])
+    def test_body_scale_matches_golden(self, exponent):
+        # Tilted and rolled-free cameras, vertices left and right of the body's line, one clamped; the
+        # head scaling as the size (1) or less (init.head_exponent; the golden bisects for the size).
+        cfg = Config().replace(**{"init.stature_max": 2.0, "init.head_exponent": exponent})
         heights, tilts = [1.2, 2.3, 0.9, 1.6], [0.0, 0.35, -0.1, 0.2]
         cam = Camera.create(f=[150.0, 300.0, 220.0, 500.0], cx=[80.0, 160.0, 110.0, 320.0],
                             cy=[60.0, 120.0, 90.0, 240.0], baseline=0.12, height=heights, tilt=tilts, dtype=F64)
@@ -442,8 +444,14 @@ class TestBodySize:
         for b in range(4):
             want = golden.body_scale(float(cam.f[b]), float(cam.cx[b]), float(cam.cy[b]), cam.Q_cw[b].numpy(),
                                      vertex[b].tolist(), t0[b].tolist(), cfg.model.stature,
-                                     cfg.init.stature_min, cfg.init.stature_max)
-            assert float(got[b]) == pytest.approx(want, rel=1e-12), b
+                                     cfg.init.stature_min, cfg.init.stature_max, cfg.model.head_h, exponent)
+            assert float(got[b]) == pytest.approx(want, rel=1e-10), b
         # Only the last is above stature_max (its ray passes the body's line 2.09 m up): clamped.
-        assert (got * cfg.model.stature < 2.0 - 1e-3).tolist() == [True, True, True, False]
-        assert float(got[3]) == pytest.approx(2.0 / cfg.model.stature, rel=1e-12)
+        statures = size_of_stature(torch.tensor([2.0 - 1e-3, 2.0], dtype=F64), cfg.model, exponent)
+        assert (got < statures[0]).tolist() == [True, True, True, False]
+        assert float(got[3]) == pytest.approx(float(statures[1]), rel=1e-10)
+        # A head that scales less than the body: a child is smaller, a tall person larger, than uniform.
+        uniform = torch.tensor([1.2, 2.0], dtype=F64) / cfg.model.stature
+        s = size_of_stature(torch.tensor([1.2, 2.0], dtype=F64), cfg.model, exponent)
+        assert (s[0] <= uniform[0]) and (s[1] >= uniform[1])
+        assert (exponent == 1.0) == bool(torch.allclose(s, uniform, rtol=1e-12))

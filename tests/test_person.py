@@ -1,4 +1,5 @@
 """Person model of docs/method.md section 4.2 and (A.2)-(A.5): batched torch against the NumPy golden."""
+import dataclasses
 import doctest
 import math
 
@@ -283,6 +284,34 @@ class TestShoulder:
             ut, vt, zt, dtc = golden.vertex_image(F, CX, CY, Q_cw, np.array(qv), MODEL)
             np.testing.assert_allclose([*vx.uv[i, 0].tolist(), float(vx.depth[i, 0]), float(vx.d_tc[i, 0])],
                                        [ut, vt, zt, dtc], rtol=0, atol=tol)
+
+    def test_vertex_of_a_taller_head_equals_golden(self):
+        # init.head_exponent: a per-target rise of the head's top is the golden vertex of a model whose
+        # head_h is that much taller (its bottom on the same neck); two targets, two rises, one negative.
+        cases = [CASES[1], CASES[5]]   # the second camera tilted
+        cam, q = batch_of_cases(cases, F64)
+        rise = torch.tensor([0.06, -0.03], dtype=F64)
+        vx = vertex_image(cam, q, MODEL, rise)
+        plain = vertex_image(cam, q, MODEL)
+        for i, (height, tilt, qv) in enumerate(cases):
+            tall = dataclasses.replace(MODEL, head_h=MODEL.head_h + float(rise[i]))
+            ut, vt, zt, dtc = golden.vertex_image(F, CX, CY, golden.camera_to_world(height, tilt), np.array(qv), tall)
+            np.testing.assert_allclose([*vx.uv[i, 0].tolist(), float(vx.depth[i, 0]), float(vx.d_tc[i, 0])],
+                                       [ut, vt, zt, dtc], rtol=0, atol=1e-9)
+        # A higher head top is a higher image row (smaller v) and a longer d_tc; a lower one the reverse.
+        assert float(vx.d_tc[0, 0]) > float(plain.d_tc[0, 0]) and float(vx.d_tc[1, 0]) < float(plain.d_tc[1, 0])
+
+    @batch_invariance
+    def test_vertex_of_a_taller_head_does_not_depend_on_the_batch(self):
+        # The rise is added elementwise, so a target's vertex is the same bits alone and among others
+        # (the tracker's rows must not depend on batch-mates, docs/batch_track.md).
+        cam, q = batch_of_cases(CASES[:5], torch.float32)
+        rise = torch.tensor([0.06, -0.03, 0.0, 0.02, 0.05])
+        together = vertex_image(cam, q, MODEL, rise)
+        for i in range(5):
+            alone = vertex_image(cam.index(slice(i, i + 1)), q[i:i + 1], MODEL, rise[i:i + 1])
+            for a, b in zip(alone, together):
+                assert torch.equal(a[0], b[i]), i
 
     @pytest.mark.parametrize("ry", [0.0, math.pi])
     @pytest.mark.parametrize("z", [3.0, 5.0, 8.0])

@@ -292,6 +292,11 @@ class InitConfig:
     extrema_gap: float = _f(20.0, lo=0, hi=180, doc="deg; an extremum this close to a solution adds no candidate")
     body_size: bool = _f(True, doc="scale the model to the person: the head-top height measured in the first frame "
                                    "over model.stature (docs/method.md, section 12)")
+    head_exponent: float = _f(1.0, lo=0, hi=1,
+                              doc="with body_size, the head's height scales as the person's size to this power "
+                                  "(the rest of the model as the size): a person s times the model's size has its "
+                                  "head top model.head_h (s^e - s) higher than the uniformly scaled model's "
+                                  "(1: uniform; 0.5: heads vary less than bodies)")
     stature_min: float = _f(0.9, lo=0, lo_open=True, doc="m; a measured head-top height is clamped to "
                                                          "[stature_min, stature_max]")
     stature_max: float = _f(2.3, lo=0, lo_open=True, doc="m; see stature_min")

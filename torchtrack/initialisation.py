@@ -94,6 +94,7 @@ from torchtrack.shape import measure_shoulder, measure_vertex
 from torchtrack.window import image_boxes
 
 __all__ = ["Initialisation", "FirstFrame", "MAX_SOLUTIONS", "initialise", "first_frame", "body_scale",
+           "size_of_stature", "stature_of_size", "head_rise",
            "heading_solutions", "initial_covariance", "shows_motion", "depth_mode", "connected_to", "layer_reach",
            "median_column", "first_row"]
 
@@ -431,7 +432,8 @@ def _measure_first_frame(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Te
     if cfg.init.body_size:   # the model scaled to the person: the same measurement in the shrunk world
         scale = body_scale(cam, m, model, cfg)
         cam = scale_world(cam, scale)
-        m = first_frame(cam, flow, flow_valid, disp, disp_valid, cfg, model, boxes, given)
+        m = first_frame(cam, flow, flow_valid, disp, disp_valid, cfg, model, boxes, given,
+                        head=head_rise(scale, model, cfg))
     bad = m.static & ~given
     if bool(bad.any()):
         n = int(bad.nonzero()[0, 0])
@@ -605,16 +607,19 @@ def _moving_region(flow: Tensor, flow_valid: Tensor, disp_valid: Tensor, boxes: 
 
 
 def _shoulder_passes(cam: Camera, s_0: Tensor, topf: Tensor, head_col: Tensor, z_s: Tensor, cfg: Config,
-                     model: ModelConfig) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
-    """Step 3-4's two passes: ``w_s``, ``p_x``, ``L_t``, ``p_b``, ``q0`` and the shoulder and vertex ``ok``."""
+                     model: ModelConfig, head: Tensor | None = None
+                     ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Step 3-4's two passes: ``w_s``, ``p_x``, ``L_t``, ``p_b``, ``q0`` and the shoulder and vertex ``ok``
+    (``head``: the rise of each target's head top, :func:`head_rise`)."""
     B = s_0.shape[0]
     dev, dtype = z_s.device, z_s.dtype
     f = cam.f
     region = s_0.unsqueeze(1)                                            # a full-image window, K = 1
     zero = torch.zeros(B, 1, dtype=torch.long, device=dev)
+    head_h = model.head_h + (0.0 if head is None else head)
     # Pass 0: offsets from the model's proportions; pass 1: from the model at pass 0's pose.
-    shoulder_off = f * (model.head_h + model.neck + model.shoulder_dy) / z_s
-    d_tc = f * (model.head_h + model.neck + model.torso_h / 2) / z_s
+    shoulder_off = f * (head_h + model.neck + model.shoulder_dy) / z_s
+    d_tc = f * (head_h + model.neck + model.torso_h / 2) / z_s
     vertex_row, centre = topf, head_col
     for _ in range(2):
         w_s, _, p_x, _, ok_s = measure_shoulder(region, zero, zero, (vertex_row + shoulder_off)[:, None],
@@ -625,7 +630,7 @@ def _shoulder_passes(cam: Camera, s_0: Tensor, topf: Tensor, head_col: Tensor, z
         p_b = torch.stack([p_x[:, 0], L_t[:, 0] + d_tc], -1)
         t0 = _camera_to_world(cam, back_project(cam, p_b, z_s + model.r))   # (B, 3)
         q0 = torch.cat([torch.zeros(B, 3, dtype=dtype, device=dev), t0], -1)[:, None]  # (B, 1, 6)
-        vtx = vertex_image(cam, q0, model)
+        vtx = vertex_image(cam, q0, model, head)
         sh = shoulder(cam, q0, model)
         shoulder_off = (sh.row - vtx.uv[..., 1])[:, 0]
         d_tc = vtx.d_tc[:, 0]
@@ -634,8 +639,11 @@ def _shoulder_passes(cam: Camera, s_0: Tensor, topf: Tensor, head_col: Tensor, z
 
 
 def first_frame(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, disp_valid: Tensor,
-                cfg: Config, model: ModelConfig, boxes: Tensor | None, given: Tensor) -> FirstFrame:
-    """Steps 1-4 of the module docstring (regions, ``Z_m``, ``W_s``, ``p_B``, first translation); inputs trusted."""
+                cfg: Config, model: ModelConfig, boxes: Tensor | None, given: Tensor,
+                head: Tensor | None = None) -> FirstFrame:
+    """Steps 1-4 of the module docstring (regions, ``Z_m``, ``W_s``, ``p_B``, first translation); inputs trusted.
+
+    ``head`` ``(B,)``: the rise of each target's head top over the model's (:func:`head_rise`), or ``None``."""
     B, H, W = disp.shape
     ic, dev, dtype = cfg.init, flow.device, flow.dtype
     f = cam.f
@@ -661,13 +669,13 @@ def first_frame(cam: Camera, flow: Tensor, flow_valid: Tensor, disp: Tensor, dis
     near_axis = (u_img - axis[:, None, None]).abs() <= (f * model.head_w / z_s)[:, None, None]
     top, top_ok = first_row(s_0 & near_axis, cfg.shape.n_top)
     topf = top.to(dtype)
-    head_px = f * model.head_h / z_s
+    head_px = f * (model.head_h + (0.0 if head is None else head)) / z_s
     rows = v_img.expand(B, H, W)
     in_head = s_0 & near_axis & (rows >= topf[:, None, None]) & (rows <= (topf + head_px)[:, None, None])
     wh = in_head.to(dtype)
     head_col = (u_img * wh).sum((-2, -1)) / wh.sum((-2, -1)).clamp_min(1)
 
-    w_s, p_x, L_t, p_b, q0, ok_s, ok_v = _shoulder_passes(cam, s_0, topf, head_col, z_s, cfg, model)
+    w_s, p_x, L_t, p_b, q0, ok_s, ok_v = _shoulder_passes(cam, s_0, topf, head_col, z_s, cfg, model, head)
     ok = depth_ok & top_ok & ok_s[:, 0] & ok_v[:, 0]
     return FirstFrame(static, s_v, z_m, s_0, w_s[:, 0], p_b, z_s, q0, ok, torch.stack([p_x[:, 0], L_t[:, 0]], -1))
 
@@ -679,7 +687,9 @@ def body_scale(cam: Camera, m: FirstFrame, model: ModelConfig, cfg: Config) -> T
     vertex ray where it passes nearest (horizontally) to the first translation
     ``q0``'s vertical line. It is clamped to ``[init.stature_min, init.stature_max]``;
     a target whose first frame measured nothing, or whose head top is cut by the
-    image's top edge, keeps the model's size (1).
+    image's top edge, keeps the model's size (1). With ``init.head_exponent`` ``e`` < 1
+    the scale ``s`` solves ``H_t = s (stature - head_h) + s^e head_h`` (the head scales as
+    ``s^e``, :func:`head_rise`) by Newton's method; ``e = 1`` gives ``H_t / stature``.
 
     Example:
         >>> cam = Camera.create(f=100.0, cx=50.0, cy=50.0, baseline=0.1, height=1.0, tilt=0.0)
@@ -695,7 +705,57 @@ def body_scale(cam: Camera, m: FirstFrame, model: ModelConfig, cfg: Config) -> T
     lam = (to_axis * ray * flat).sum(-1) / (ray * ray * flat).sum(-1).clamp_min(1e-12)
     height = (centre[:, 1] + lam * ray[:, 1]).clamp(cfg.init.stature_min, cfg.init.stature_max)
     seen = m.ok & (m.vertex[:, 1] >= 1) & (lam > 0)
-    return torch.where(seen, height / model.stature, torch.ones_like(height))
+    return torch.where(seen, size_of_stature(height, model, cfg.init.head_exponent), torch.ones_like(height))
+
+
+def size_of_stature(height: Tensor, model: ModelConfig, exponent: float) -> Tensor:
+    """``s`` with ``height = s (model.stature - model.head_h) + s^exponent model.head_h`` (``(B,)``).
+
+    Example:
+        >>> from torchtrack.config import ModelConfig
+        >>> s = size_of_stature(torch.tensor([1.16, 1.7, 2.0]), ModelConfig(), 0.5)
+        >>> [round(v, 4) for v in s.tolist()]
+        [0.6609, 1.0, 1.1905]
+    """
+    body, head = model.stature - model.head_h, model.head_h
+    s = height / model.stature
+    if exponent == 1.0:
+        return s
+    for _ in range(8):   # g(s) = body s + head s^e - height is increasing and concave: Newton from above
+        g = body * s + head * s.pow(exponent) - height
+        s = s - g / (body + exponent * head * s.pow(exponent - 1.0))
+    return s
+
+
+def stature_of_size(scale: float, model: ModelConfig, exponent: float) -> float:
+    """The head-top height (m) of a person ``scale`` times the model's size whose head scales as
+    ``scale^exponent``: ``scale (model.stature - model.head_h) + scale^exponent model.head_h``
+    (the inverse of :func:`size_of_stature`).
+
+    Example:
+        >>> from torchtrack.config import ModelConfig
+        >>> round(stature_of_size(0.6609, ModelConfig(), 0.5), 3), round(stature_of_size(0.6609, ModelConfig(), 1.0), 3)
+        (1.16, 1.124)
+    """
+    return scale * (model.stature - model.head_h) + scale ** exponent * model.head_h
+
+
+def head_rise(scale: Tensor, model: ModelConfig, cfg: Config) -> Tensor | None:
+    """``(B,)`` how much higher a person ``scale`` times the model's size has the head's top, in the
+    world of :func:`torchtrack.camera.scale_world` (m), when the head scales as ``scale^e``
+    (``init.head_exponent``): ``model.head_h (scale^(e - 1) - 1)``. ``None`` where ``e = 1`` or
+    without ``init.body_size`` (the model scaled uniformly).
+
+    Example:
+        >>> from torchtrack.config import Config
+        >>> cfg = Config().replace(**{"init.head_exponent": 0.5})
+        >>> [round(v, 4) for v in head_rise(torch.tensor([0.64, 1.0]), cfg.model, cfg).tolist()]   # 0.24 (1 / 0.8 - 1)
+        [0.06, 0.0]
+    """
+    e = cfg.init.head_exponent
+    if not cfg.init.body_size or e == 1.0:
+        return None
+    return model.head_h * (scale.pow(e - 1.0) - 1.0)
 
 
 def _rays_over_model(cam: Camera, q: Tensor, model: ModelConfig, n: int = _OFFSET_GRID) -> Tensor:

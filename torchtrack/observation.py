@@ -386,7 +386,7 @@ def _shape_h(cam: Camera, q: Tensor, model: ModelConfig) -> Tensor:
     return torch.cat([shoulder(cam, q, model).width.unsqueeze(-1), p_B], -1)
 
 
-def predict_shape(cam: Camera, mean: Tensor, cfg: Config) -> ShapePrediction:
+def predict_shape(cam: Camera, mean: Tensor, cfg: Config, head: Tensor | None = None) -> ShapePrediction:
     """Predicted shoulder width (A.4) and body origin (A.5) with their Jacobians, and the image guides.
 
     ``W_s`` is the exact tangent form **[choice]** (Eq. (A.4); the paper's
@@ -398,6 +398,8 @@ def predict_shape(cam: Camera, mean: Tensor, cfg: Config) -> ShapePrediction:
         cam: ``(B,)`` cameras.
         mean: ``(B, K, n)`` free states.
         cfg: configuration.
+        head: optional ``(B,)`` rise of each target's head top over the model's
+            (:func:`torchtrack.initialisation.head_rise`): the vertex and ``d_tc`` of a taller head.
 
     Returns:
         :class:`ShapePrediction`.
@@ -425,7 +427,7 @@ def predict_shape(cam: Camera, mean: Tensor, cfg: Config) -> ShapePrediction:
 
     jac = _forward_jacobian(flat_h, mean.reshape(B * K, n)).reshape(B, K, 3, n)
     sh = shoulder(cam, q, model)
-    vx = vertex_image(cam, q, model)
+    vx = vertex_image(cam, q, model, head)
     corners = head_corners(model, dtype=mean.dtype, device=mean.device)
     p_c = torch.einsum("bkij,cj->bkci", body_to_camera(cam, q)[..., :3, :3], corners) \
         + body_to_camera(cam, q)[..., None, :3, 3]

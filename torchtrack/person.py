@@ -628,13 +628,15 @@ def body_origin_image(cam: Camera, q: Tensor) -> tuple[Tensor, Tensor]:
     return _project_uv(cam, p), p[..., 2]
 
 
-def vertex_image(cam: Camera, q: Tensor, model: ModelConfig) -> Vertex:
+def vertex_image(cam: Camera, q: Tensor, model: ModelConfig, head: Tensor | None = None) -> Vertex:
     """The projected vertex (top of the head) and ``d_tc`` (docs/method.md section 4.2).
 
     Args:
         cam: ``(B,)`` cameras.
         q: ``(B, ..., 6)`` poses.
         model: ``Config().model``.
+        head: optional ``(B,)`` rise of the head's top above the model's (m, body ``Y_b``), per target:
+            a head ``model.head_h + head`` tall on the same neck (``init.head_exponent``).
 
     Returns:
         :class:`Vertex` with fields ``(B, ...)``.
@@ -651,9 +653,15 @@ def vertex_image(cam: Camera, q: Tensor, model: ModelConfig) -> Vertex:
     _check_model(model)
     _check_pose(q, cam, exact_dims=None)
     p_o, p_v = _points_c(cam, q, model, ("origin", "vertex"))
-    uv_o, uv_v = _project_uv(cam, p_o), _project_uv(cam, p_v)
     q_bc = body_to_camera(cam, q)
-    corners = _apply(q_bc[..., None, :, :], head_corners(model, dtype=q.dtype, device=q.device))  # (B, ..., 8, 3)
+    local = head_corners(model, dtype=q.dtype, device=q.device)                                   # (8, 3)
+    corners = _apply(q_bc[..., None, :, :], local)                                               # (B, ..., 8, 3)
+    if head is not None:   # the top corners and the vertex raised along Y_b (elementwise: batch-invariant)
+        up = head.to(q.dtype).reshape(-1, *([1] * (q.dim() - 2)))[..., None] * q_bc[..., :3, 1]  # (B, ..., 3)
+        p_v = p_v + up
+        top_row = (local[:, 1] == local[:, 1].amax()).to(q.dtype)                                 # (8,)
+        corners = corners + top_row[:, None] * up[..., None, :]
+    uv_o, uv_v = _project_uv(cam, p_o), _project_uv(cam, p_v)
     top = _project_uv(cam, corners)[..., 1].amin(-1)
     uv = torch.stack([uv_v[..., 0], top], -1)
     return Vertex(uv, p_v[..., 2], uv_o[..., 1] - top)

@@ -30,7 +30,7 @@ from torchtrack import candidates as cand
 from torchtrack import ekf, observation, occlusion, region, shape
 from torchtrack.camera import Camera, check_camera, scale_world
 from torchtrack.config import Config
-from torchtrack.initialisation import initialise
+from torchtrack.initialisation import head_rise, initialise
 from torchtrack.matching import MatchResult, match
 from torchtrack.rigid import scale_translation
 from torchtrack.state import pose_slot, rate_slot, to_full, wrap_angle
@@ -242,7 +242,8 @@ class Motion(NamedTuple):
 def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], MatchResult],
          image_size: tuple[int, int], seq: Tensor, cfg: Config, motion: Motion,
          active: Tensor | None = None, num_sequences: int | None = None,
-         timer: StageTimer | None = None, compiled: bool = False) -> tuple[TrackerState, FrameOutput]:
+         timer: StageTimer | None = None, compiled: bool = False,
+         head: Tensor | None = None) -> tuple[TrackerState, FrameOutput]:
     """One frame of docs/method.md section 2 for all targets and candidates.
 
     Args:
@@ -260,6 +261,8 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
         num_sequences: ``S`` (default ``seq.max() + 1``).
         timer: optional :data:`StageTimer` around each stage (``None``: no cost).
         compiled: run the prior and the posterior through ``torch.compile`` (see :func:`_stages`).
+        head: optional ``(B,)`` rise of each target's head top over the model's
+            (:func:`torchtrack.initialisation.head_rise`, ``init.head_exponent``).
 
     Returns:
         the next :class:`TrackerState` and this frame's :class:`FrameOutput`.
@@ -278,7 +281,8 @@ def step(state: TrackerState, cam: Camera, matcher: Callable[[Tensor | None], Ma
                  else state.unobserved.reshape(B * K)[idx] > 0)
         got = _observe_and_update(
             ekf.GaussianState(pred.mean.reshape(B * K, n)[idx, None], pred.cov.reshape(B * K, n, n)[idx, None]),
-            blind[:, None], cam.index(b_of), seq[b_of], matcher, image_size, S, cfg, timer, compiled)
+            blind[:, None], cam.index(b_of), seq[b_of], matcher, image_size, S, cfg, timer, compiled,
+            None if head is None else head[b_of])
     obs = _scatter(got, idx, pred, B, K)
     with _stage(timer, "ekf"):
         widen = None if not cfg.ekf.facing_inflate_reported else (
@@ -430,7 +434,7 @@ class _Observed(NamedTuple):
 def _observe_and_update(pred: ekf.GaussianState, blind: Tensor, cam: Camera, seq: Tensor,
                         matcher: Callable[[Tensor | None], MatchResult], image_size: tuple[int, int],
                         num_sequences: int, cfg: Config, timer: StageTimer | None = None,
-                        compiled: bool = False) -> _Observed:
+                        compiled: bool = False, head: Tensor | None = None) -> _Observed:
     """Window, matching, prior, predicted observations, region, shape and EKF update of hypotheses.
 
     The matching runs once for all; the per-pixel stages run per group of hypotheses of
@@ -448,14 +452,15 @@ def _observe_and_update(pred: ekf.GaussianState, blind: Tensor, cam: Camera, seq
         m = matcher(sequence_roi(win, everyone, seq, num_sequences))
     groups = size_groups(win, cfg.region.window_fill)
     if len(groups) == 1:
-        return _observe_window(pred, blind, cam, seq, m, win, W, cfg, timer, compiled)
+        return _observe_window(pred, blind, cam, seq, m, win, W, cfg, timer, compiled, head)
     parts = []
     for g in groups:
         pg = ekf.GaussianState(pred.mean[g], pred.cov[g])
         cg = cam.index(g)
         with _stage(timer, "prior"):
             wg = hypothesis_window(cg, pg.mean, pg.cov, cfg, (H, W))
-        parts.append(_observe_window(pg, blind[g], cg, seq[g], m, wg, W, cfg, timer, compiled))
+        parts.append(_observe_window(pg, blind[g], cg, seq[g], m, wg, W, cfg, timer, compiled,
+                                     None if head is None else head[g]))
     return _merge_groups(parts, groups)
 
 
@@ -481,7 +486,8 @@ def _merge_groups(parts: list[_Observed], groups: list[Tensor]) -> _Observed:
 
 
 def _observe_window(pred: ekf.GaussianState, blind: Tensor, cam: Camera, seq: Tensor, m: MatchResult, win: Window,
-                    W: int, cfg: Config, timer: StageTimer | None, compiled: bool) -> _Observed:
+                    W: int, cfg: Config, timer: StageTimer | None, compiled: bool,
+                    head: Tensor | None = None) -> _Observed:
     """Prior, predicted observations, region, shape and EKF update of hypotheses in their windows.
 
     ``m`` is the frame's matching; ``W`` the image width (the uniform background's ranges
@@ -505,7 +511,7 @@ def _observe_window(pred: ekf.GaussianState, blind: Tensor, cam: Camera, seq: Te
         observed = region.fully_observed(obs_valid, cfg.region.cues)
     # Shape observations (docs/method.md section 9).
     with _stage(timer, "features"):
-        sp = observation.predict_shape(cam, pred.mean, cfg)
+        sp = observation.predict_shape(cam, pred.mean, cfg, head)
         # H_i X~ H_i^T per pixel and cue (the diagonal of the O_i of (5)): "agrees with the target".
         spread = torch.einsum("bkhwcn,bknm,bkhwcm->bkhwc", pix.jac, pred.cov, pix.jac)
         front_var = occlusion.front_variance(obs_var[..., 2], obs_valid[..., 2])
@@ -688,6 +694,7 @@ class Tracker:
         self.cameras = cameras
         self.cam = cameras.index(self.seq)
         self.scale = torch.ones_like(self.cam.f)
+        self.head: Tensor | None = None   # (B,) the rise of each head's top (init.head_exponent)
         self.boxes = boxes
         dtype = cameras.f.dtype
         self.motion = Motion(*ekf.motion_model(cfg, dtype=dtype, device=cameras.f.device),
@@ -714,11 +721,12 @@ class Tracker:
             self._prev = left
             self.state, out, self.scale = start(self.cam, m, self.seq, self.cfg, self.boxes)
             self.cam = scale_world(self.cam, self.scale)
+            self.head = head_rise(self.scale, self.cfg.model, self.cfg)
             return in_metres(out, self.scale, self.cfg)
         act = None if active is None else active.to(self.seq.device)[self.seq]
         self.state, out = step(self.state, self.cam, lambda roi: self.match(left, right, roi),
                                tuple(left.shape[-2:]), self.seq, self.cfg, self.motion, act,
                                num_sequences=self.cameras.f.shape[0], timer=self.timer,
-                               compiled=self.compiled)
+                               compiled=self.compiled, head=self.head)
         self._prev = left
         return in_metres(out, self.scale, self.cfg)

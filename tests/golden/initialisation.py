@@ -214,9 +214,11 @@ def heading_solutions(width, t, f, cam_height, m, samples=360, steps=60):
     return [wrap(s) for s in sols[:4]]
 
 
-def body_scale(f, cx, cy, Q_cw, vertex, t0, stature, lo, hi):
+def body_scale(f, cx, cy, Q_cw, vertex, t0, stature, lo, hi, head_h=0.0, exponent=1.0):
     """The person's size over the model's: the height of the vertex ray where it passes nearest (in the
-    floor plane) to the vertical line through ``t0``, clamped to ``[lo, hi]``, over ``stature``."""
+    floor plane) to the vertical line through ``t0``, clamped to ``[lo, hi]``, over ``stature``; with a
+    head that scales as ``s^exponent`` the ``s`` of ``height = s (stature - head_h) + s^exponent head_h``
+    (found by bisection)."""
     Q_cw = np.asarray(Q_cw, dtype=float)
     centre = Q_cw[:3, 3]
     ray = Q_cw[:3, :3] @ np.array([(vertex[0] - cx) / f, (vertex[1] - cy) / f, 1.0])
@@ -224,4 +226,13 @@ def body_scale(f, cx, cy, Q_cw, vertex, t0, stature, lo, hi):
     dx, dz = t0[0] - centre[0], t0[2] - centre[2]
     lam = (dx * ray[0] + dz * ray[2]) / (ray[0] ** 2 + ray[2] ** 2)
     height = min(max(centre[1] + lam * ray[1], lo), hi)
-    return height / stature
+    if exponent == 1.0:
+        return height / stature
+    a, b = 1e-3, 10.0
+    for _ in range(200):
+        mid = 0.5 * (a + b)
+        if (stature - head_h) * mid + head_h * mid ** exponent < height:
+            a = mid
+        else:
+            b = mid
+    return 0.5 * (a + b)

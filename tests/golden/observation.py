@@ -6,6 +6,7 @@ The ray casting is the person golden's (``tests/golden/person.py``).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -120,8 +121,9 @@ def head_band(f, cx, cy, Q_cw, q, model):
     return min(us), max(us)
 
 
-def predict_shape(f, cx, cy, Q_cw, x_free, free, model, eps=1e-6):
-    """``(h (3,), jac (3, n), shoulder_row, shoulder_centre, head_band (2,), d_tc)``."""
+def predict_shape(f, cx, cy, Q_cw, x_free, free, model, eps=1e-6, head=0.0):
+    """``(h (3,), jac (3, n), shoulder_row, shoulder_centre, head_band (2,), d_tc)``; ``head``: the rise of
+    the head's top over the model's (the vertex and ``d_tc`` of a head ``model.head_h + head`` tall)."""
     x12 = full_state(x_free, free)
     h = shape_h(f, cx, cy, Q_cw, x12, model)
     n = len(x_free)
@@ -132,5 +134,6 @@ def predict_shape(f, cx, cy, Q_cw, x_free, free, model, eps=1e-6):
         J[:, j] = (shape_h(f, cx, cy, Q_cw, full_state(x_free + dx, free), model)
                    - shape_h(f, cx, cy, Q_cw, full_state(x_free - dx, free), model)) / (2 * eps)
     sh = gp.shoulder(f, cx, cy, Q_cw, x12[:6], model)
-    d_tc = gp.vertex_image(f, cx, cy, Q_cw, x12[:6], model)[3]
+    tall = dataclasses.replace(model, head_h=model.head_h + head) if head else model
+    d_tc = gp.vertex_image(f, cx, cy, Q_cw, x12[:6], tall)[3]
     return h, J, sh[5], sh[4], np.array(head_band(f, cx, cy, Q_cw, x12[:6], model)), d_tc

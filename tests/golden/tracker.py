@@ -104,7 +104,7 @@ def uniform_ranges(cfg, width):
     return cfg.region.uniform_flow * s, cfg.region.uniform_disp * s
 
 
-def observe_hypothesis(cam, mean, cov, box, m, cfg, W, widen=True):
+def observe_hypothesis(cam, mean, cov, box, m, cfg, W, widen=True, head=0.0):
     """Prior, posterior, shape and the update of one predicted hypothesis inside its box (``widen``:
     ``ekf.facing_inflate`` may widen its rotation's variance).
 
@@ -158,7 +158,8 @@ def observe_hypothesis(cam, mean, cov, box, m, cfg, W, widen=True):
             for c in range(3) if valid[c])
         obs_at.append((o, valid, var))
     # docs/method.md section 9: shape observations.
-    sh, sJ, s_row, s_centre, band, d_tc = gobs.predict_shape(cam.f, cam.cx, cam.cy, cam.Q_cw, mean, free, model)
+    sh, sJ, s_row, s_centre, band, d_tc = gobs.predict_shape(cam.f, cam.cx, cam.cy, cam.Q_cw, mean, free, model,
+                                                             head=head)
     sc = cfg.shape
     y_s, var_s, reason, front, front_share = gshape.observe_shape(
         region, x0, y0, s_row, s_centre, sh[0], band, d_tc, sil, d_obs, d_valid, d_pred, d_var,
@@ -386,8 +387,9 @@ def width_extrema(cam, mean, cfg):
     return gekf.extrema(width, grid)
 
 
-def step(state, cam, m, H, W, cfg):
-    """One frame for one target: ``(new state, output)``.
+def step(state, cam, m, H, W, cfg, head=0.0):
+    """One frame for one target: ``(new state, output)``; ``head`` is the rise of the target's head
+    top over the model's (``init.head_exponent``).
 
     ``m`` is the frame's matching (:func:`match`) covering every alive hypothesis'
     box. The output holds per slot ``criterion``, ``n_obs``, ``reason``, ``region``
@@ -426,7 +428,7 @@ def step(state, cam, m, H, W, cfg):
             reason[k] = 1
             continue
         widen = not cfg.ekf.facing_inflate_reported or k == state.get("reported")
-        got = observe_hypothesis(cam, means[k], covs[k], box, m, cfg, W, widen)
+        got = observe_hypothesis(cam, means[k], covs[k], box, m, cfg, W, widen, head)
         means[k], covs[k] = got["mean"], got["cov"]
         crit[k], n_obs[k], reason[k], regions[k] = got["criterion"], got["n_obs"], got["reason"], got["region"]
         behind[k], blind[k], widened[k] = got["behind"], got["blind"], got["widened"]

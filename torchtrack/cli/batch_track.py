@@ -51,6 +51,7 @@ from torchtrack.cli.status import FAILED_TO_START, LOST, TRACKED, LossMonitor, T
 from torchtrack.config import Config, ConfigError, config_to_dict, load_config, resolve_device
 from torchtrack.io import BatchReader, DatasetError, Sequence, batches_by_size, find_datasets, read_dataset
 from torchtrack.io.atomic import move_into_place, umask
+from torchtrack.initialisation import stature_of_size
 from torchtrack.runner import Step, Targets, TrackingError, outputs_to_numpy, run
 from torchtrack.tracker import Tracker, describe_flags
 
@@ -668,7 +669,8 @@ def _target_size(job: Job, i: int, cfg: Config) -> dict[str, Any]:
     if job.sizes is None or i not in (job.shown or []):
         return {"scale": None, "stature_m": None}
     s = job.sizes[i]
-    return {"scale": round(s, 4), "stature_m": round(s * cfg.model.stature, 3)}
+    exponent = cfg.init.head_exponent if cfg.init.body_size else 1.0
+    return {"scale": round(s, 4), "stature_m": round(stature_of_size(s, cfg.model, exponent), 3)}
 
 
 def _detected(job: Job, i: int) -> dict[str, Any]:
