@@ -101,6 +101,26 @@ class TestFirstFrameGolden:
             np.testing.assert_allclose(got.p_b[b].numpy(), want["p_b"], atol=1e-9)
             np.testing.assert_allclose(got.q0[b, 0, 3:].numpy(), want["t"], atol=1e-9)
 
+    def test_taller_head_matches_golden(self):
+        # init.head_exponent's second pass: a per-target rise of the head's top is the golden's first frame
+        # of a model whose head_h is that much taller (the vertex offsets, d_tc and the head band's height).
+        cfg = BASE_CFG
+        cam, flow, fv, disp, dv, q = scene(POSES[:2], dtype=F64, holes=0.03)
+        given = torch.zeros(2, dtype=torch.bool)
+        rise = torch.tensor([0.05, -0.02], dtype=F64)
+        got = first_frame(cam, flow, fv, disp, dv, cfg, cfg.model, None, given, head=rise)
+        plain = first_frame(cam, flow, fv, disp, dv, cfg, cfg.model, None, given)
+        for b in range(2):
+            tall = {**model_dict(cfg), "head_h": cfg.model.head_h + float(rise[b])}
+            want = golden.first_frame(flow[b].numpy(), fv[b].numpy(), disp[b].numpy(), dv[b].numpy(),
+                                      F, CX, CY, BASE, CAM_H, None, tall, golden_params(cfg))
+            assert bool(got.ok[b]) and want["ok"]
+            assert float(got.width[b]) == pytest.approx(want["width"], abs=1e-9)
+            np.testing.assert_allclose(got.p_b[b].numpy(), want["p_b"], atol=1e-9)
+            np.testing.assert_allclose(got.q0[b, 0, 3:].numpy(), want["t"], atol=1e-9)
+        # A taller head puts the body origin further below the same vertex, a shorter one less far.
+        assert float(got.p_b[0, 1]) > float(plain.p_b[0, 1]) and float(got.p_b[1, 1]) < float(plain.p_b[1, 1])
+
     def test_static_rectangle_matches_golden(self):
         cfg = BASE_CFG
         cam, flow, fv, disp, dv, q = scene(POSES[:1], dtype=F64, moving=False)

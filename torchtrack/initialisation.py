@@ -721,7 +721,9 @@ def size_of_stature(height: Tensor, model: ModelConfig, exponent: float) -> Tens
     s = height / model.stature
     if exponent == 1.0:
         return s
-    for _ in range(8):   # g(s) = body s + head s^e - height is increasing and concave: Newton from above
+    # g(s) = body s + head s^e - height is increasing and concave, so from the first step on Newton's
+    # iterates approach the root from below, monotonically; 8 steps reach float64 precision.
+    for _ in range(8):
         g = body * s + head * s.pow(exponent) - height
         s = s - g / (body + exponent * head * s.pow(exponent - 1.0))
     return s

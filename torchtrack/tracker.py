@@ -694,7 +694,6 @@ class Tracker:
         self.cameras = cameras
         self.cam = cameras.index(self.seq)
         self.scale = torch.ones_like(self.cam.f)
-        self.head: Tensor | None = None   # (B,) the rise of each head's top (init.head_exponent)
         self.boxes = boxes
         dtype = cameras.f.dtype
         self.motion = Motion(*ekf.motion_model(cfg, dtype=dtype, device=cameras.f.device),
@@ -704,6 +703,12 @@ class Tracker:
         self.frame_index = -1
         self.timer: StageTimer | None = None  # optional per-stage timing hook (see StageTimer)
         self.compiled = compiled
+
+    @property
+    def head(self) -> Tensor | None:
+        """``(B,)`` the rise of each target's head top over the model's in the scaled world
+        (:func:`torchtrack.initialisation.head_rise` of ``scale``; ``None``: the model scaled uniformly)."""
+        return head_rise(self.scale, self.cfg.model, self.cfg)
 
     def match(self, left: Tensor, right: Tensor, roi: Tensor | None = None) -> MatchResult:
         """The frame's flow (from the previous left image) and disparity, per sequence."""
@@ -721,7 +726,6 @@ class Tracker:
             self._prev = left
             self.state, out, self.scale = start(self.cam, m, self.seq, self.cfg, self.boxes)
             self.cam = scale_world(self.cam, self.scale)
-            self.head = head_rise(self.scale, self.cfg.model, self.cfg)
             return in_metres(out, self.scale, self.cfg)
         act = None if active is None else active.to(self.seq.device)[self.seq]
         self.state, out = step(self.state, self.cam, lambda roi: self.match(left, right, roi),

@@ -669,8 +669,7 @@ def _target_size(job: Job, i: int, cfg: Config) -> dict[str, Any]:
     if job.sizes is None or i not in (job.shown or []):
         return {"scale": None, "stature_m": None}
     s = job.sizes[i]
-    exponent = cfg.init.head_exponent if cfg.init.body_size else 1.0
-    return {"scale": round(s, 4), "stature_m": round(stature_of_size(s, cfg.model, exponent), 3)}
+    return {"scale": round(s, 4), "stature_m": round(stature_of_size(s, cfg.model, cfg.init.head_exponent), 3)}
 
 
 def _detected(job: Job, i: int) -> dict[str, Any]:
