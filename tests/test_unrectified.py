@@ -162,4 +162,6 @@ def test_meets_the_scenario_targets(tmp_path):
     if e["rmse_m"] > 0.05:
         # 2026-12-24: 6.8 cm with the walking direction at 6 degrees (ekf.facing_std), 4.2 at 10; the
         # rendered frames give 3.3 cm (docs/notes/2026-12-24-facing.md). Shown, not hidden.
+        # The tool's remap bicubic instead of bilinear: 5.3 cm; Lanczos: 7.9 (2026-12-24): not
+        # monotone in the interpolation's sharpness, so it is the candidate choice, not the blur.
         pytest.xfail(f"approach from the raw frames: RMSE {100 * e['rmse_m']:.1f} cm > 5 cm not reached yet")
