@@ -111,7 +111,7 @@ candidates:            # docs/method.md section 11, (14)-(15)
   realign_speed: 0.02  # m/frame; slower candidates are not realigned
   keep_reported: true  # no candidate observed this frame (or none over elim_frames): keep the reported one
   heading_doubt: 45.0  # [choice] deg; reported heading this far from its walking direction ...
-  heading_doubt_frames: 5  # ... for this many frames in a row: declared lost (0: off)
+  heading_doubt_frames: 3  # ... for this many frames in a row: declared lost (0: off)
   lost_after: 50       # frames in a row without an observation of the reported candidate: the target is lost (batch_track)
 
 init:                  # docs/method.md section 12

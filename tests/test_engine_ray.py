@@ -172,8 +172,10 @@ def test_killed_worker_gives_complete_results(on_ray, data, local, tmp_path):
     killed: dict = {}
 
     def kill_a_long_worker() -> None:
+        # The limit guards against a hang; it is not a speed test: on a 2-core machine busy with
+        # other work, starting ray and tracking b_short took more than 120 s.
         _wait_for(lambda: (out / "b_short").exists() and (out / "b_short").stat().st_ino != old["b_short"],
-                  120, "b_short to be done")
+                  600, "b_short to be done")
         killed["b_short"] = (out / "b_short").stat().st_ino
         pid = next(p for p in _pids_of_workers() if _holds_file_under(p, f"{out}/.a_long."))
         os.kill(pid, signal.SIGKILL)

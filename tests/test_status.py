@@ -129,6 +129,16 @@ def test_a_heading_away_from_the_walking_direction_is_lost():
     assert _walk([90.0] * 20, doubt=0.0).status == TRACKED
 
 
+def test_the_default_doubt_needs_three_frames():
+    # candidates.heading_doubt_frames = 3 (chosen on the suite's tuning seeds; docs/evaluation.md)
+    from torchtrack.config import Config
+    m = LossMonitor.from_config(Config())
+    assert (m.heading_doubt, m.heading_doubt_frames) == (45.0, 3)
+    r = _walk([5.0] * 8 + [80.0] * 3 + [5.0] * 8, frames=m.heading_doubt_frames)
+    assert (r.status, r.since, r.frame) == (LOST, 10, 12)
+    assert _walk([5.0] * 8 + [80.0] * 2 + [5.0] * 9, frames=m.heading_doubt_frames).status == TRACKED
+
+
 def test_from_config_takes_the_candidates_limits():
     from torchtrack.config import Config
     m = LossMonitor.from_config(Config().replace(**{"candidates.heading_doubt": 30.0,

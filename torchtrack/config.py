@@ -265,7 +265,7 @@ class CandidateConfig:
                               doc="deg; a target whose reported heading is this far from the direction its reported "
                                   "position walks in (over 5 frames, faster than 0.02 m/frame) for heading_doubt_frames "
                                   "frames in a row is declared lost (batch_track; 0: off)")
-    heading_doubt_frames: int = _f(5, lo=1, hi=100_000, doc="frames in a row of heading_doubt")
+    heading_doubt_frames: int = _f(3, lo=1, hi=100_000, doc="frames in a row of heading_doubt")
     lost_after: int = _f(50, lo=1, hi=100_000,
                          doc="a target whose reported candidate goes more than this many frames in a row "
                              "without an observation (no_observation, out_of_image or inconsistent) is "

@@ -106,7 +106,7 @@ class LossMonitor:
         heading_doubt_frames: ``candidates.heading_doubt_frames``.
     """
 
-    def __init__(self, lost_after: int, heading_doubt: float = 0.0, heading_doubt_frames: int = 5) -> None:
+    def __init__(self, lost_after: int, heading_doubt: float = 0.0, heading_doubt_frames: int = 3) -> None:
         self.lost_after = int(lost_after)
         self.heading_doubt = float(heading_doubt)
         self.heading_doubt_frames = int(heading_doubt_frames)
