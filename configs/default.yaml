@@ -82,6 +82,7 @@ region:                # docs/method.md section 8, (3)-(8)
   partial: prior       # prior | marginal: pixels with some invalid components
   prior_max: 0.9       # cap on the prior (1: none, as first written): observations can take a pixel out of S_t
   obs_var_scale: 0.05  # W_i of the likelihood (5): max(scale x (18), var_min), first 1; the EKF keeps (18)
+  model_depth_std: 0.0 # [choice] m; the model's surface this far from a real body's, in the likelihood's disparity variance (0: off)
   window_fill: 0.6     # hypotheses share a window size while their boxes fill this share of it (0: one size)
 
 shape:                 # docs/method.md section 9

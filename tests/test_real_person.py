@@ -17,7 +17,7 @@ import torch
 from torchtrack.camera import Camera
 from torchtrack.state import wrap_angle
 from torchtrack.config import Config
-from torchtrack.tracker import Tracker
+from torchtrack.tracker import FLAG_NO_SHAPE, Tracker
 
 cv2 = pytest.importorskip("cv2")
 
@@ -31,8 +31,7 @@ BOX = (120.0, 40.0, 290.0, 239.0)      # head and torso, 320x240 pixels
 NOT_YET = {"still", "region", "facing"}
 
 
-@pytest.fixture(scope="module")
-def run(data_root):
+def _track(data_root, cfg):
     d = data_root / "oakd-selfie"
     if not d.is_dir():
         pytest.skip(f"{d} not found")
@@ -45,9 +44,21 @@ def run(data_root):
     fx, cx, cy = (float(calib[k]) for k in ("fx", "cx0", "cy"))
     cam = Camera.create(f=fx / 2, cx=cx / 2, cy=cy / 2, baseline=float(calib["baseline_meters"]), height=1.1,
                         tilt=0.0)
-    trk = Tracker(Config(), cam, boxes=torch.tensor([BOX]))
+    trk = Tracker(cfg, cam, boxes=torch.tensor([BOX]))
     outs = [trk.update(imgs[0][None], imgs[1][None]) for _ in range(FRAMES)]
     return outs[1:]   # frame 1 on
+
+
+@pytest.fixture(scope="module")
+def run(data_root):
+    return _track(data_root, Config())
+
+
+@pytest.fixture(scope="module")
+def run_model_error(data_root):
+    # region.model_depth_std, an option: the model's surface may lie 5 cm from the real body's
+    # (docs/notes/2026-12-24-model-depth.md).
+    return _track(data_root, Config().replace(**{"region.model_depth_std": 0.05}))
 
 
 def _check(what, ok, figure):
@@ -87,3 +98,14 @@ def test_faces_the_camera(run):
     # Facing the camera: the chest towards it, r_y = pi for a camera looking along +Z.
     off = abs(math.degrees(float(wrap_angle(_reported(run[-1])[1] - math.pi))))
     _check("facing", off <= 30.0, f"{off:.0f} deg from facing the camera")
+
+
+def test_a_model_depth_error_keeps_the_region(run_model_error):
+    """With the model's own depth error in the likelihood the region keeps the body to the last frame
+    (measured: 14,810 px against S_0's 8,645) and the shape is observed on most frames."""
+    s0 = int(run_model_error[0].region[0, int(run_model_error[0].reported[0])].sum())
+    last = run_model_error[-1]
+    s_t = int(last.region[0, int(last.reported[0])].sum())
+    assert s_t >= 0.8 * s0, f"S_t {s_t} px against S_0 {s0} px"
+    shaped = sum(not int(o.flags[0]) & FLAG_NO_SHAPE for o in run_model_error[2:])
+    assert shaped >= 0.8 * len(run_model_error[2:]), f"shape observed on {shaped} of {len(run_model_error[2:])} frames"

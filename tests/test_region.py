@@ -8,7 +8,7 @@ import torch
 from torchtrack.camera import Camera
 from torchtrack.config import Config
 from torchtrack.person import render_person
-from torchtrack.region import likelihood_variance, posterior, prior, uniform_ranges
+from torchtrack.region import likelihood_variance, model_disparity_variance, posterior, prior, uniform_ranges
 from torchtrack.state import to_full
 from torchtrack.window import Window, cubature_points, gather_window, hypothesis_window, size_groups
 
@@ -267,3 +267,37 @@ def test_a_sharper_likelihood_tells_a_faint_background_from_the_target():
     sharp = likelihood_variance(var, CFG.replace(**{"region.obs_var_scale": 0.05}))
     assert posterior(prior_, obs, valid, sharp, h, jac, cov, **kw).item() < 0.01
     assert posterior(prior_, h, valid, sharp, h, jac, cov, **kw).item() > 0.99  # the target itself stays
+
+
+def test_model_disparity_variance_is_a_depth_error_seen_in_disparity():
+    """``(d^2 sigma_Z / f b)^2`` against the disparities d = f b / Z of the surface moved by +-sigma_Z / 2."""
+    fb = torch.tensor([19.0, 36.0], dtype=F64)
+    z = torch.tensor([0.8, 5.0], dtype=F64)
+    d = (fb / z).reshape(2, 1, 1, 1)
+    sigma = 0.01
+    got = model_disparity_variance(d, fb, sigma).sqrt().flatten()
+    spread = fb / (z - sigma / 2) - fb / (z + sigma / 2)
+    assert torch.allclose(got, spread, rtol=1e-3)
+    # Close to the camera it is pixels; at walking distances a small part of the 0.29 px floor of W_i.
+    at5cm = model_disparity_variance(d, fb, 0.05).sqrt().flatten()
+    assert at5cm[0] > 1.0 and at5cm[1] < 0.1
+    assert torch.equal(model_disparity_variance(d, fb, 0.0), torch.zeros_like(d))
+
+
+def test_model_depth_std_keeps_a_surface_off_the_model_in_the_region():
+    """A pixel 2.4 px of disparity nearer than the model predicts at 0.8 m (8 cm, a real face in
+    front of the model's head): out of S_t with the matcher's variance alone, in it with a model
+    error of 5 cm."""
+    fb = torch.tensor([19.0])
+    h = torch.tensor([[[[[0.0, 0.0, 23.75]]]]])
+    obs = torch.tensor([[[[[0.0, 0.0, 26.15]]]]])
+    valid = torch.ones(1, 1, 1, 1, 3, dtype=torch.bool)
+    var = torch.full((1, 1, 1, 1, 3), 0.29 ** 2)
+    jac = torch.zeros(1, 1, 1, 1, 3, 8)
+    cov = torch.eye(8).expand(1, 1, 8, 8)
+    kw = dict(flow_range=10.0, disp_range=130.0)
+    prior_ = torch.full((1, 1, 1, 1), 0.9)
+    assert posterior(prior_, obs, valid, var, h, jac, cov, **kw).item() < CFG.region.t_T
+    wider = var.clone()
+    wider[..., 2] += model_disparity_variance(h[..., 2], fb, 0.05)
+    assert posterior(prior_, obs, valid, wider, h, jac, cov, **kw).item() > CFG.region.t_T

@@ -203,6 +203,9 @@ class RegionConfig:
                               "a pixel out of S_t")
     obs_var_scale: float = _f(0.05, lo=0, hi=1, lo_open=True,
                               doc="W_i of the likelihood (5) is max(scale x (18), var_min); the EKF keeps (18)")
+    model_depth_std: float = _f(0.0, lo=0,
+                                doc="m; how far a real body's surface may lie from the model's: added to the "
+                                    "likelihood's disparity variance as (d^2 std / f b)^2 (0: off)")
     window_fill: float = _f(0.6, lo=0, hi=1,
                             doc="hypotheses share a window size while their boxes fill this share of it (0: one size)")
 

@@ -42,7 +42,8 @@ from torchtrack.person import silhouette
 from torchtrack.state import to_full
 from torchtrack.window import Window, cubature_points
 
-__all__ = ["prior", "window_rays", "posterior", "likelihood_variance", "cue_mask", "uniform_ranges",
+__all__ = ["prior", "window_rays", "posterior", "likelihood_variance", "model_disparity_variance", "cue_mask",
+           "uniform_ranges",
            "fully_observed"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -125,6 +126,20 @@ def likelihood_variance(obs_var: Tensor, cfg: Config) -> Tensor:
     """
     scale = cfg.region.obs_var_scale
     return obs_var if scale == 1.0 else (obs_var * scale).clamp_min(cfg.matching.var_min)
+
+
+def model_disparity_variance(h_d: Tensor, fb: Tensor, depth_std: float) -> Tensor:
+    """The disparity variance of the model's own error, ``(d^2 sigma_Z / f b)^2`` (**[choice]**).
+
+    The model's surface is a few centimetres from a real body's wherever the body is; in
+    disparity that is ``d^2 / (f b)`` times as much, so it matters close to the camera
+    (21 px of disparity at 0.8 m with f b = 17 px m: 1.3 px for 5 cm) and hardly at walking distances
+    (4 px at 5 m: 0.04 px). ``h_d (B, K, Hc, Wc)`` is the predicted disparity, ``fb (B,)``
+    focal length times baseline.
+    """
+    if depth_std <= 0:
+        return torch.zeros_like(h_d)
+    return (h_d.clamp_min(0) ** 2 * depth_std / fb.reshape(-1, 1, 1, 1)) ** 2
 
 
 def posterior(prior: Tensor, obs: Tensor, obs_valid: Tensor, obs_var: Tensor, h: Tensor,
