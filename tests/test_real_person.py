@@ -107,5 +107,5 @@ def test_a_model_depth_error_keeps_the_region(run_model_error):
     last = run_model_error[-1]
     s_t = int(last.region[0, int(last.reported[0])].sum())
     assert s_t >= 0.8 * s0, f"S_t {s_t} px against S_0 {s0} px"
-    shaped = sum(not int(o.flags[0]) & FLAG_NO_SHAPE for o in run_model_error[2:])
+    shaped = sum(not (int(o.flags[0]) & FLAG_NO_SHAPE) for o in run_model_error[2:])
     assert shaped >= 0.8 * len(run_model_error[2:]), f"shape observed on {shaped} of {len(run_model_error[2:])} frames"

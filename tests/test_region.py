@@ -301,3 +301,8 @@ def test_model_depth_std_keeps_a_surface_off_the_model_in_the_region():
     wider = var.clone()
     wider[..., 2] += model_disparity_variance(h[..., 2], fb, 0.05)
     assert posterior(prior_, obs, valid, wider, h, jac, cov, **kw).item() > CFG.region.t_T
+    # likelihood_variance adds it to the disparity component alone (scale 1: W_i as given).
+    cfg = CFG.replace(**{"region.obs_var_scale": 1.0, "region.model_depth_std": 0.05})
+    assert torch.equal(likelihood_variance(var, cfg, h[..., 2], fb), wider)
+    with pytest.raises(ValueError, match="model_depth_std"):
+        likelihood_variance(var, cfg)

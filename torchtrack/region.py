@@ -116,20 +116,32 @@ def prior(cam: Camera, mean: Tensor, cov: Tensor, window: Window, cfg: Config,
     return torch.where(window.inside, p.clamp(0.0, 1.0), torch.zeros_like(p))
 
 
-def likelihood_variance(obs_var: Tensor, cfg: Config) -> Tensor:
+def likelihood_variance(obs_var: Tensor, cfg: Config, h_d: Tensor | None = None,
+                        fb: Tensor | None = None) -> Tensor:
     """``W_i`` as the likelihood (5) sees it: ``max(obs_var_scale * W_i, var_min)`` (**[choice]**).
 
     The matcher's variance (18), ``k / s``, is kept for the EKF update (11), where the
     pixels' errors are correlated over the SAD window; the target/background test of a
     single pixel uses it scaled by ``cfg.region.obs_var_scale`` (evidence in
-    docs/notes/2026-12-13-region-obs-var-scale.md).
+    docs/notes/2026-12-13-region-obs-var-scale.md). With ``cfg.region.model_depth_std > 0``
+    the model's own depth error (:func:`model_disparity_variance`) is added to the
+    disparity component; that needs the predicted disparity ``h_d (B, K, Hc, Wc)`` and
+    ``fb (B,)``, focal length times baseline.
     """
     scale = cfg.region.obs_var_scale
-    return obs_var if scale == 1.0 else (obs_var * scale).clamp_min(cfg.matching.var_min)
+    var = obs_var if scale == 1.0 else (obs_var * scale).clamp_min(cfg.matching.var_min)
+    depth_std = cfg.region.model_depth_std
+    if depth_std <= 0:
+        return var
+    if h_d is None or fb is None:
+        raise ValueError("region.model_depth_std > 0 needs the predicted disparity h_d and f b")
+    model = model_disparity_variance(h_d, fb, depth_std)
+    return torch.cat([var[..., :2], var[..., 2:] + model.unsqueeze(-1)], dim=-1)
 
 
 def model_disparity_variance(h_d: Tensor, fb: Tensor, depth_std: float) -> Tensor:
-    """The disparity variance of the model's own error, ``(d^2 sigma_Z / f b)^2`` (**[choice]**).
+    """The disparity variance of the model's own error, ``(d^2 sigma_Z / f b)^2`` (**[choice]**),
+    added to ``W_i`` of the likelihood (5) (docs/method.md section 8, ``region.model_depth_std``).
 
     The model's surface is a few centimetres from a real body's wherever the body is; in
     disparity that is ``d^2 / (f b)`` times as much, so it matters close to the camera

@@ -503,11 +503,7 @@ def _observe_window(pred: ekf.GaussianState, blind: Tensor, cam: Camera, seq: Te
     with _stage(timer, "region"):
         obs, obs_valid, obs_var = _window_observations(m, seq, win)
         a, b = region.uniform_ranges(cfg, W)
-        lik_var = region.likelihood_variance(obs_var, cfg)
-        if cfg.region.model_depth_std > 0:
-            model_var = region.model_disparity_variance(pix.h[..., 2], cam.f * cam.baseline,
-                                                        cfg.region.model_depth_std)
-            lik_var = torch.cat([lik_var[..., :2], lik_var[..., 2:] + model_var.unsqueeze(-1)], dim=-1)
+        lik_var = region.likelihood_variance(obs_var, cfg, pix.h[..., 2], cam.f * cam.baseline)
         post = posterior_fn(pri, obs, obs_valid, lik_var, pix.h, pix.jac, pred.cov,
                                 flow_range=a, disp_range=b, cues=cfg.region.cues, partial=cfg.region.partial,
                                 prior_max=cfg.region.prior_max)
