@@ -107,6 +107,8 @@ candidates:            # docs/method.md section 11, (14)-(15)
   facing_position: 0.1 # m; candidates this close to the best: report the one facing the walking direction
   facing_ratio: 0.0    # mean criterion ratio to the best for the facing tie-break (0: every alive one within facing_position)
   observed_share: 0.25 # fewer observations than this share of the target's best-observed candidate: not observed
+  unexplained_cost: 4.0    # [choice] (15) over the best-observed rival's observations: each lacking one costs this x its criterion (0: off)
+  unexplained_heading: 15.0 # deg; candidates this close in heading are rivals
   max_spread: 1.0      # [choice] m; a candidate further than this from the last report is removed (0: off)
   realign_deg: 0.0     # deg; a candidate this far from its smoothed walking direction is set onto it (0: off)
   realign_speed: 0.02  # m/frame; slower candidates are not realigned

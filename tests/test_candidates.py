@@ -656,6 +656,50 @@ def test_well_observed_is_a_share_of_the_targets_best():
     assert not well_observed(torch.zeros(1, 4, dtype=torch.long), 0.25).any()   # nothing seen
 
 
+class TestExplainedCriterion:
+    """``candidates.unexplained_cost``: (15) over the observations of the best-observed rival."""
+
+    def test_against_the_sum_written_out(self):
+        from torchtrack.candidates import explained_criterion
+        C = torch.tensor([[0.5, 0.3, 2.0, 0.0, 0.2], [0.2, 0.1, 0.0, 0.0, 0.0]], dtype=F64)
+        n = torch.tensor([[2500, 1000, 2500, 0, 400], [40, 10, 0, 0, 0]])
+        deg = torch.tensor([[10.0, 0.0, -4.0, 0.0, 40.0], [179.0, -175.0, 0.0, 0.0, 0.0]], dtype=F64)
+        out = explained_criterion(C, n, torch.deg2rad(deg), 2.0, 15.0)
+        # row 0: slots 0-2 are rivals (within 15 deg), slot 0 the first of the two best-observed
+        # (ties: the lower slot), slot 3 has no observation, slot 4 no rival; row 1: 179 and -175 deg
+        # are 6 deg apart across the wrap
+        want = [[0.5, (0.3 * 1000 + 2 * 0.5 * 1500) / 2500, 2.0, 0.0, 0.2],
+                [0.2, (0.1 * 10 + 2 * 0.2 * 30) / 40, 0.0, 0.0, 0.0]]
+        assert torch.allclose(out, torch.tensor(want, dtype=F64), rtol=0, atol=1e-12)
+        assert torch.equal(explained_criterion(C, n, torch.deg2rad(deg), 0.0, 15.0), C)   # the paper's (15)
+        apart = explained_criterion(C, n, torch.deg2rad(deg), 2.0, 3.0)    # no rivals within 3 deg
+        assert apart[0, 1] == C[0, 1] and apart[1, 1] == C[1, 1]
+
+    def test_a_hypothesis_beside_the_person_is_no_longer_reported(self):
+        """Slot 1, at the heading of slot 0, sees 40 % of the pixels slot 0 sees, with a lower mean
+        over its own: (15) reports it and eliminates slot 0 (0.5 over 0.3 is above elim_ratio 1.5).
+        At cost 1 (0.42) both are kept, at cost 2 (0.72) slot 0 is reported, at cost 3 (1.02) slot 1
+        is the one eliminated."""
+        from torchtrack.candidates import explained_criterion
+        n = torch.tensor([[2500, 1000]])
+        C = torch.tensor([[0.5, 0.3]], dtype=F64)
+        ry = torch.deg2rad(torch.tensor([[3.0, -2.0]], dtype=F64))
+        seen = torch.ones(1, 2, dtype=torch.bool)
+
+        def run(cost):
+            cfg = CFG.replace(**{"candidates.unexplained_cost": cost})
+            track = new_track(seen.clone(), cfg.candidates.elim_frames, F64)
+            for _ in range(cfg.candidates.elim_frames):
+                crit = explained_criterion(C, n, ry, cost, cfg.candidates.unexplained_heading)
+                track = update_elimination(track, crit, seen, cfg).track
+            return reported_candidate(track)[0].item(), track.alive[0].tolist()
+
+        assert run(0.0) == (1, [False, True])
+        assert run(1.0) == (1, [True, True])
+        assert run(2.0) == (0, [True, True])
+        assert run(3.0) == (0, [True, False])
+
+
 class TestStrays:
     """``candidates.max_spread``: a candidate metres from the previous report has left the person."""
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from torchtrack.camera import Camera
-from torchtrack.candidates import well_observed
+from torchtrack.candidates import explained_criterion, well_observed
 from torchtrack import ekf
 from torchtrack.config import Config
 from torchtrack.metrics import heading_error_deg, position_error_m
@@ -102,8 +102,10 @@ def _assert_same_decisions(a: FrameOutput, b: FrameOutput, key: torch.Tensor, cr
     same criterion; near a side view they differ by less than float32 rounding of (15))."""
     # the candidates elimination compares: alive and well observed (candidates.observed_share)
     obs = a.alive & well_observed(a.n_obs, TIE_FREE.candidates.observed_share)
+    cc = TIE_FREE.candidates   # elimination compares the criterion over the best-observed rival's observations
+    crit = explained_criterion(a.criterion, a.n_obs, a.state[..., 1], cc.unexplained_cost, cc.unexplained_heading)
     for i in range(a.alive.shape[0]):
-        c = a.criterion[i][obs[i]]
+        c = crit[i][obs[i]]
         if c.numel() > 1:
             ratio = c / c.min()
             margin = float((ratio - TIE_FREE.candidates.elim_ratio).abs().min())

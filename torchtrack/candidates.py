@@ -62,6 +62,7 @@ __all__ = [
     "new_track",
     "mirror_candidates",
     "update_elimination",
+    "explained_criterion",
     "reported_candidate",
     "walking_backwards",
     "well_observed",
@@ -398,6 +399,47 @@ def well_observed(n_obs: Tensor, share: float) -> Tensor:
         [[True, False, True, False]]
     """
     return (n_obs > 0) & (n_obs >= share * n_obs.amax(-1, keepdim=True))
+
+
+def explained_criterion(criterion: Tensor, n_obs: Tensor, ry: Tensor, cost: float,
+                        heading_deg: float) -> Tensor:
+    """Criterion (15) over the observations of the best-observed rival **[choice]**
+    (``candidates.unexplained_cost``, ``candidates.unexplained_heading``): ``(..., K)``.
+
+    (15) is a mean over a candidate's own observations, so a hypothesis beside the person,
+    whose model covers only part of the region, is judged on the pixels it does explain and
+    can look as good as, or better than, the one that explains them all. A candidate's
+    rivals are the candidates with observations whose heading ``r_y`` is within
+    ``heading_deg`` of its own (itself included): among those, fewer observations mean a
+    model that misses the person, while between headings further apart the model's own
+    width makes the counts differ. With ``j`` the rival with the most observations
+    ``n_j``, each of the ``n_j - n_k`` observations ``k`` lacks counts ``cost`` times
+    ``C_j``::
+
+        C'_k = (n_k C_k + cost C_j (n_j - n_k)) / n_j
+
+    The rival's own mean sets the scale, because criteria differ tenfold between scenes
+    (0.02 to 0.9 on the suite). The best-observed rival keeps its ``C``; where ``n_k = 0``
+    the criterion stays 0 (no observation: it takes no part). ``cost = 0`` is (15) itself.
+
+    Example:
+        >>> C = torch.tensor([[0.5, 0.3, 0.1]], dtype=torch.float64)
+        >>> ry = torch.tensor([[0.0, 0.1, 1.5]], dtype=torch.float64)    # slot 2: another heading
+        >>> explained_criterion(C, torch.tensor([[100, 50, 10]]), ry, 2.0, 15.0).tolist()
+        [[0.5, 0.65, 0.1]]
+    """
+    if cost <= 0:
+        return criterion
+    seen = n_obs > 0
+    n = n_obs.to(criterion.dtype)
+    d = wrap_angle(ry.unsqueeze(-1) - ry.unsqueeze(-2)).abs()                    # (..., K, K)
+    rival = (d <= math.radians(heading_deg)) & seen.unsqueeze(-1) & seen.unsqueeze(-2)
+    n_rival = torch.where(rival, n.unsqueeze(-2), torch.full_like(d, -1.0))
+    j = n_rival.argmax(-1, keepdim=True)                                         # ties: the lower slot
+    n_j = n.unsqueeze(-2).expand_as(d).gather(-1, j).squeeze(-1)
+    c_j = criterion.unsqueeze(-2).expand_as(d).gather(-1, j).squeeze(-1)
+    out = (n * criterion + cost * c_j * (n_j - n)) / n_j.clamp(min=1)
+    return torch.where(seen, out, criterion)
 
 
 def walking_backwards(state: GaussianState, cfg: Config) -> Tensor:

@@ -259,6 +259,12 @@ class CandidateConfig:
                                doc="a candidate with fewer observations this frame than this share of its target's "
                                    "best-observed candidate counts as not observed (elimination, report, frames "
                                    "without observation); 0: any observation counts")
+    unexplained_cost: float = _f(4.0, lo=0,
+                                 doc="criterion (15) over the observations of the best-observed rival (a "
+                                     "candidate within unexplained_heading): each one a candidate lacks counts "
+                                     "this many times the rival's criterion (0: the paper's mean over its own only)")
+    unexplained_heading: float = _f(15.0, lo=0, hi=180,
+                                    doc="deg; candidates this close in heading are rivals for unexplained_cost")
     max_spread: float = _f(1.0, lo=0,
                            doc="m; an alive candidate further than this from the previously reported one (its "
                                "translation) is removed: it has left the person (0: off)")

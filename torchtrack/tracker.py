@@ -370,10 +370,13 @@ def _candidates(state: TrackerState, obs: "_Observed", cam: Camera, cfg: Config)
     """(14), (15): new candidates, elimination and the reported one; the slots' counts of frames
     without observation and their mean heights follow."""
     est, observed = obs.est, cand.well_observed(obs.n_obs, cfg.candidates.observed_share)
-    if pose_slot(cfg.state.free, "ry") is not None:
+    ry = pose_slot(cfg.state.free, "ry")
+    if ry is not None:
+        criterion = cand.explained_criterion(obs.criterion, obs.n_obs, est.mean[..., ry],
+                                             cfg.candidates.unexplained_cost, cfg.candidates.unexplained_heading)
         grid = cand.heading_grid(est.mean.dtype, est.mean.device)
         extrema = cand.extrema_of_width(observation.ry_width_curve(cam, est.mean, cfg, grid), grid)
-        cs = cand.step_candidates(est, state.track, extrema, obs.criterion, observed, cfg, state.reported)
+        cs = cand.step_candidates(est, state.track, extrema, criterion, observed, cfg, state.reported)
         est, track, reported = cs.state, cs.track, cs.reported
         seen = cand.inherit(observed, cs.added, cs.source)
         unobserved, height = [None if t is None else cand.inherit(t, cs.added, cs.source)
