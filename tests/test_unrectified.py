@@ -114,15 +114,19 @@ def test_summary_and_tracks(pair, tmp_path):
     6.4 cm on these 12 frames, where the first frames of either are 7-13 cm off).
 
     Both are tracked with the reported candidate chosen by criterion (15) alone
-    (``candidates.walk_smoothing=0``): with the facing tie-break the report goes to the candidate
+    (``candidates.walk_smoothing=0``, ``candidates.unexplained_cost=0``): with the facing tie-break the report goes to the candidate
     nearest the walking direction among those within ``facing_position`` (0.1 m), and the
     interpolation's small differences flip that choice between candidates 5 cm apart (2026-12-24,
     the walking direction at 6 degrees: raw 8.1 against rectified 5.8 cm, from frame 7 on 9 against
-    4.5 cm with the same heading). This test is of the rectification, not of that choice."""
+    4.5 cm with the same heading). Likewise the elimination and the report by the criterion over the
+    best-observed rival's observations (``candidates.unexplained_cost``, 2026-12-24): with it raw 8.3
+    against rectified 4.6 cm, every candidate of the raw track 2-4 cm beside the rectified one's from
+    the first frame, which the choice then amplifies. This test is of the rectification, not of that
+    choice."""
     scenario, _, rect_dir, raw_dir, raw = pair
     out = tmp_path / "out"
     assert main([str(rect_dir), str(raw_dir), "--out", str(out), "--quiet",
-                 "--set", "candidates.walk_smoothing=0"]) == 0
+                 "--set", "candidates.walk_smoothing=0", "--set", "candidates.unexplained_cost=0"]) == 0
     summary = __import__("json").loads((out / "raw/summary.json").read_text())
     cam = summary["camera"]
     assert cam["calibration"] == "raw" and cam["floor"] == "given"
