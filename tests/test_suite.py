@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from torchtrack.cli import eval_suite
+from torchtrack.config import Config
 from torchtrack.synth.random_scenes import (EVALUATION_SEEDS, LIMITS, PATH_KINDS, TUNING_SEEDS, random_scenario,
                                             scenario_hash, scene_problems, write_yaml)
 from torchtrack.synth.scenarios import load_scenario
@@ -164,6 +165,8 @@ def test_eval_suite_on_two_tiny_scenes(tmp_path, capsys):
         assert e["size"] == [128, 96] and e["scene_frames"] == 6 and e["render_seconds"] > 0
         assert len(e["positions_m"]) == len(e["errors_m"]) == len(e["flags"]) and len(e["positions_m"][0]) == 3
         assert len(e["headings_deg"]) == len(e["true_headings_deg"]) == len(e["errors_m"])
+        assert len(e["reported_slots"]) == len(e["errors_m"])
+        assert all(0 <= k < Config().candidates.max_candidates for k in e["reported_slots"])
         head = np.abs((np.subtract(e["headings_deg"], e["true_headings_deg"]) + 180) % 360 - 180)
         assert np.median(head[-e["scored_frames"]:]) == pytest.approx(e["heading_median_deg"], abs=0.02)
     assert {t["target"] for t in a["targets"]} == {t[0] for t in eval_suite.TARGETS}

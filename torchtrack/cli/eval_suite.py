@@ -160,6 +160,7 @@ def run_suite(scenes: Sequence[dict], cfg: Config, *, cache: Path | None = DEFAU
             entry["headings_deg"] = np.round(np.degrees(run["state"][:, 1]), 2).tolist()   # its r_y
             entry["true_headings_deg"] = np.round(np.degrees(run["truth"][:, 1]), 2).tolist()
             entry["flags"] = [int(f) for f in run["flags"]]
+            entry["reported_slots"] = [int(k) for k in run["reported"]]   # which candidate slot was reported
             results[i] = entry
         del rendered, runs
         if device is not None and getattr(torch.device(device), "type", "cpu") == "cuda":  # pragma: no cover
