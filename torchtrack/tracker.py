@@ -103,7 +103,9 @@ class FrameOutput(NamedTuple):
     Attributes:
         state: ``(B, K, 12)`` full states (the layout of docs/method.md section 4.3).
         cov: ``(B, K, n, n)`` covariances of the free states.
-        criterion: ``(B, K)`` Eq. (15) (0 where nothing was observed).
+        criterion: ``(B, K)`` Eq. (15) (0 where nothing was observed); the elimination and the
+            report compare it over the best-observed rival's observations
+            (:func:`torchtrack.candidates.explained_criterion`).
         alive: ``(B, K)`` bool.
         reported: ``(B,)`` slot of the reported candidate.
         flags: ``(B,)`` int bit set (``FLAG_*``) of the reported candidate. On the initial frame
@@ -371,9 +373,10 @@ def _candidates(state: TrackerState, obs: "_Observed", cam: Camera, cfg: Config)
     without observation and their mean heights follow."""
     est, observed = obs.est, cand.well_observed(obs.n_obs, cfg.candidates.observed_share)
     ry = pose_slot(cfg.state.free, "ry")
+    heading = torch.zeros_like(obs.criterion) if ry is None else est.mean[..., ry]   # fixed r_y: all rivals
+    criterion = cand.explained_criterion(obs.criterion, obs.n_obs, heading,
+                                         cfg.candidates.unexplained_cost, cfg.candidates.unexplained_heading)
     if ry is not None:
-        criterion = cand.explained_criterion(obs.criterion, obs.n_obs, est.mean[..., ry],
-                                             cfg.candidates.unexplained_cost, cfg.candidates.unexplained_heading)
         grid = cand.heading_grid(est.mean.dtype, est.mean.device)
         extrema = cand.extrema_of_width(observation.ry_width_curve(cam, est.mean, cfg, grid), grid)
         cs = cand.step_candidates(est, state.track, extrema, criterion, observed, cfg, state.reported)
@@ -382,7 +385,7 @@ def _candidates(state: TrackerState, obs: "_Observed", cam: Camera, cfg: Config)
         unobserved, height = [None if t is None else cand.inherit(t, cs.added, cs.source)
                               for t in (state.unobserved, state.height)]
     else:
-        track = cand.update_elimination(state.track, obs.criterion, observed & state.track.alive, cfg).track
+        track = cand.update_elimination(state.track, criterion, observed & state.track.alive, cfg).track
         reported = cand.reported_candidate(track)[0]
         seen, unobserved, height = observed, state.unobserved, state.height
     seen = seen & track.alive
